@@ -1,0 +1,42 @@
+# agile: two set-up commands for a fresh machine (see README):
+#   make demo   installs everything and runs the main job on the default preset
+#   make test   installs everything and runs the test suite
+PYTHON ?= python3
+VENV   := .venv
+PY     := $(VENV)/bin/python
+AGILE  := $(VENV)/bin/agile
+STAMP  := $(VENV)/.installed
+
+.PHONY: install demo test bench-env bench-physics bench-train reproduce-fig6 clean
+
+$(STAMP): pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet --upgrade pip
+	# torch pinned exactly: this machine's pip takes the local CPU build for 2.13.0
+	$(PY) -m pip install --quiet "torch==2.13.0"
+	$(PY) -m pip install --quiet -e ".[test,export]"
+	touch $(STAMP)
+
+install: $(STAMP)
+
+demo: $(STAMP)
+	$(AGILE) train --seed 3
+
+test: $(STAMP)
+	$(PY) -m pytest -q
+
+bench-env: $(STAMP)
+	$(AGILE) bench env --envs 2048
+
+bench-physics: $(STAMP)
+	$(AGILE) bench physics
+
+bench-train: $(STAMP)
+	$(AGILE) bench train
+
+reproduce-fig6: $(STAMP)
+	$(AGILE) sweep experiments/fig6.toml
+	$(AGILE) symmetry-report runs/fig6/* --out figures
+
+clean:
+	rm -rf $(VENV) build *.egg-info

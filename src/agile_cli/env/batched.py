@@ -1,0 +1,325 @@
+"""N independent A1 simulations stepped together in MuJoCo's C++ thread pool.
+
+`A1Batch` owns the physics states of all environments as one numpy array and advances
+them with `mujoco.rollout.Rollout` (persistent threads, GIL released): one call runs the
+`substeps` physics steps of a control step for every environment, with the drive mapping
+evaluated by the actuators at each physics step. Everything around that call is
+vectorized numpy over the batch; the only per-environment Python loop is building the
+randomized model copies once, at construction.
+
+One control step:
+  1. action (+ optional Gaussian action noise) -> ctrl = theta0 + scale * action
+  2. pushes (scheduled per environment) change the trunk velocity in the state array
+  3. rollout: `substeps` physics steps for all environments
+  4. observation, reward terms, termination / truncation from the final state and the
+     per-substep sensors (torques, contacts)
+Resets are explicit (`reset(mask)`), so a TorchRL collector can read the terminal
+observation before the environment starts its next episode.
+"""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import dataclass, field
+
+import mujoco
+import mujoco.rollout
+import numpy as np
+
+from agile_cli.env import core
+from agile_cli.env.config import EnvConfig
+from agile_cli.env.core import REWARD_TERMS, STATE_QPOS, STATE_QVEL, STATE_SIZE
+from agile_cli.env.observation import OBS_LAYOUT, OBS_SIZE
+from agile_cli.env.terrain import ground_height, make_ground, wrap_xy
+from agile_cli.robot import a1
+from agile_cli.robot.layout import NUM_JOINTS
+
+S = a1.SENSOR_SLICES
+
+
+@dataclass
+class StepResult:
+    obs: np.ndarray  # (N, 48), what the policy sees (noise included)
+    reward: np.ndarray  # (N,)
+    terms: dict[str, np.ndarray]  # unweighted reward terms, (N,) each
+    terminated: np.ndarray  # (N,) bool: fell (or diverged); no bootstrapping
+    truncated: np.ndarray  # (N,) bool: time limit reached; bootstrap from obs
+    info: dict[str, np.ndarray] = field(default_factory=dict)
+
+
+@dataclass
+class FinishedEpisodes:
+    """Episodes that ended during the last steps, as parallel arrays (for the logs)."""
+
+    env: np.ndarray
+    command: np.ndarray  # (k, 3)
+    side: np.ndarray  # +1 left, -1 right, 0 none
+    length: np.ndarray
+    fell: np.ndarray
+    timed_out: np.ndarray
+    ret: np.ndarray
+    terms: dict[str, np.ndarray]
+
+    @staticmethod
+    def concat(parts: list["FinishedEpisodes"]) -> "FinishedEpisodes":
+        if not parts:
+            empty = np.zeros(0)
+            return FinishedEpisodes(empty.astype(int), np.zeros((0, 3)), empty.astype(np.int8), empty.astype(int),
+                                    empty.astype(bool), empty.astype(bool), empty, {k: empty for k in REWARD_TERMS})
+        return FinishedEpisodes(
+            *(np.concatenate([getattr(p, f) for p in parts]) for f in ("env", "command", "side", "length", "fell", "timed_out", "ret")),
+            terms={k: np.concatenate([p.terms[k] for p in parts]) for k in REWARD_TERMS},
+        )
+
+
+def randomized_models(base: mujoco.MjModel, cfg: EnvConfig, rng: np.random.Generator) -> list[mujoco.MjModel]:
+    """One model copy per environment with its domain-randomized parameters."""
+    dr = cfg.randomization
+    n = cfg.num_envs
+
+    def draw(item: str, shape=()) -> np.ndarray | None:
+        if not dr.active(item):
+            return None
+        lo, hi = getattr(dr, item).range
+        return rng.uniform(lo, hi, size=(n, *shape))
+
+    friction = draw("friction")
+    mass = draw("added_mass")
+    com = draw("com_shift", (2,))
+    strength = draw("motor_strength")
+    jfric = draw("joint_friction", (NUM_JOINTS,))
+    jdamp = draw("joint_damping", (NUM_JOINTS,))
+    trunk = mujoco.mj_name2id(base, mujoco.mjtObj.mjOBJ_BODY, "trunk")
+    ground_geoms = np.flatnonzero(base.geom_conaffinity == 1)
+    models = []
+    for i in range(n):
+        m = copy.copy(base)
+        if friction is not None:
+            m.geom_friction[ground_geoms, 0] = friction[i]
+        if mass is not None:
+            m.body_mass[trunk] = base.body_mass[trunk] + mass[i]
+        if com is not None:
+            m.body_ipos[trunk, :2] = base.body_ipos[trunk, :2] + com[i]
+        if strength is not None:
+            m.actuator_gainprm[:, 0] = base.actuator_gainprm[:, 0] * strength[i]
+            m.actuator_biasprm[:, 1:3] = base.actuator_biasprm[:, 1:3] * strength[i]
+        if jfric is not None:
+            m.dof_frictionloss[6:] = jfric[i]
+        if jdamp is not None:
+            m.dof_damping[6:] = jdamp[i]
+        models.append(m)
+    return models
+
+
+class A1Batch:
+    """The batched A1 environment in numpy. See the module docstring."""
+
+    def __init__(self, cfg: EnvConfig, seed: int = 0):
+        self.cfg = cfg
+        self.num_envs = n = cfg.num_envs
+        self.ground = make_ground(cfg.terrain, cfg.terrain_seed)
+        self.model = a1.build_model(
+            self.ground, gains=a1.DriveGains(cfg.control.kp, cfg.control.kd), symmetric=cfg.symmetric_model
+        )
+        self.rng = np.random.default_rng(seed)
+        self.models: list[mujoco.MjModel] = [self.model] * n  # rollout takes one model per env
+        if cfg.randomization.enabled:
+            self.models = randomized_models(self.model, cfg, np.random.default_rng([seed, 1]))
+        self.threads = min(cfg.threads, n)
+        self.datas = [mujoco.MjData(self.model) for _ in range(self.threads)]
+        self.pool = mujoco.rollout.Rollout(nthread=self.threads)
+        self.default_joint_pos = a1.standing_joint_positions()
+        self.substeps = cfg.control.substeps
+        self.max_steps = cfg.max_episode_steps
+        self.push_every = int(round(cfg.randomization.push.interval_s / cfg.control_dt))
+        interval = cfg.commands.resample_interval_s
+        self.resample_every = int(round(interval / cfg.control_dt)) if interval else 0
+
+        # batch state
+        self.state = np.zeros((n, STATE_SIZE))
+        self.command = np.zeros((n, 3))
+        self.last_action = np.zeros((n, NUM_JOINTS))
+        self.episode_step = np.zeros(n, dtype=np.int64)
+        self.episode_return = np.zeros(n)
+        self.episode_terms = np.zeros((n, len(REWARD_TERMS)))
+        self.episode_side = np.zeros(n, dtype=np.int8)
+        self.xy_offset = np.zeros((n, 2))  # wrapped-away displacement, for unwrapped positions
+        self.obs = np.zeros((n, OBS_SIZE))
+        # counters for the logs (read and cleared by the trainer)
+        self.side_steps = np.zeros(3, dtype=np.int64)  # right, none, left (index side + 1)
+        self.diverged_total = 0
+        self._finished: list[FinishedEpisodes] = []
+        # preallocated rollout buffers
+        self._ctrl = np.zeros((n, self.substeps, self.model.nu))  # held over the substeps
+        self._out_state = np.zeros((n, self.substeps, STATE_SIZE))
+        self._out_sensor = np.zeros((n, self.substeps, self.model.nsensordata))
+        self._warmstart = np.zeros((n, self.model.nv))
+        self.reset(np.ones(n, dtype=bool))
+
+    # ------------------------------------------------------------------ reset
+    def reset(self, mask: np.ndarray) -> np.ndarray:
+        """Start new episodes in the environments where mask is True; returns all observations."""
+        idx = np.flatnonzero(mask)
+        k = len(idx)
+        if k:
+            rng = self.rng
+            qpos = np.tile(a1.standing_qpos(self.model), (k, 1))
+            xy = rng.uniform(-4.0, 4.0, size=(k, 2))
+            yaw = rng.uniform(-np.pi, np.pi, size=k)
+            qpos[:, 0:2] = xy
+            qpos[:, 2] += ground_height(self.ground, xy[:, 0], xy[:, 1]) + (0.05 if self.ground.kind == "hfield" else 0.0)
+            qpos[:, 3] = np.cos(yaw / 2)
+            qpos[:, 6] = np.sin(yaw / 2)
+            qpos[:, 7:19] += rng.uniform(-0.1, 0.1, size=(k, NUM_JOINTS))
+            self.state[idx] = 0.0
+            self.state[idx, STATE_QPOS] = qpos
+            self.xy_offset[idx] = 0.0
+            self.command[idx] = self._draw_commands(k)
+            self.episode_side[idx] = core.command_side(self.command[idx], self.cfg.commands.side_deadband)
+            self.last_action[idx] = 0.0
+            self.episode_step[idx] = 0
+            self.episode_return[idx] = 0.0
+            self.episode_terms[idx] = 0.0
+            self.obs[idx] = self._observe(idx)
+        return self.obs
+
+    def _draw_commands(self, k: int) -> np.ndarray:
+        c = self.cfg.commands
+        lo = np.array([c.vx[0], c.vy[0], c.wz[0]])
+        hi = np.array([c.vx[1], c.vy[1], c.wz[1]])
+        return self.rng.uniform(lo, hi, size=(k, 3))
+
+    # ------------------------------------------------------------------ step
+    def step(self, action: np.ndarray) -> StepResult:
+        cfg = self.cfg
+        action = np.clip(np.asarray(action, dtype=float), -cfg.control.action_clip, cfg.control.action_clip)
+        applied = action
+        if cfg.randomization.enabled and cfg.randomization.action_noise > 0:
+            applied = action + self.rng.normal(0.0, cfg.randomization.action_noise, size=action.shape)
+        self._ctrl[:] = (self.default_joint_pos + cfg.control.action_scale * applied)[:, None, :]
+        self._apply_pushes()
+        t_before = self.state[:, 0].copy()
+
+        self.pool.rollout(
+            self.models, self.datas, self.state, self._ctrl,
+            nstep=self.substeps, initial_warmstart=self._warmstart,
+            state=self._out_state, sensordata=self._out_sensor, skip_checks=True,
+        )
+        final = self._out_state[:, -1]
+        diverged = ~np.isfinite(final).all(axis=1) | (np.abs(final[:, STATE_QVEL]).max(axis=1) > cfg.divergence_velocity)
+        # MuJoCo resets a simulation whose accelerations blow up (time jumps back): diverged too
+        diverged |= final[:, 0] < t_before + 0.5 * self.substeps * a1.PHYSICS_DT
+        self.state[:] = final
+        if diverged.any():
+            self.diverged_total += int(diverged.sum())
+            self.state[diverged] = 0.0
+            self.state[diverged, STATE_QPOS] = a1.standing_qpos(self.model)
+
+        qpos, qvel = self.state[:, STATE_QPOS], self.state[:, STATE_QVEL]
+        sensors = self._out_sensor
+        body = core.body_frame_quantities(qpos, qvel)
+        torques = np.abs(sensors[:, :, S["torque"]]).mean(axis=1)  # mean |tau| over the control step
+        knee = (sensors[:, :, S["thigh_contact"]].max(axis=(1, 2)) > 0) | (sensors[:, :, S["calf_contact"]].max(axis=(1, 2)) > 0)
+        terms = core.reward_terms(body, self.command, torques, knee, action, self.last_action, cfg.reward.tracking_sigma)
+        reward = core.total_reward(terms, cfg.reward)
+
+        fell = core.tilted_over(body["gravity"], cfg.termination.max_tilt_deg)
+        if cfg.termination.trunk_contact:
+            body_contact = np.concatenate([sensors[:, :, S["trunk_contact"]], sensors[:, :, S["hip_contact"]]], axis=2)
+            fell |= body_contact.max(axis=(1, 2)) > 0
+        terminated = fell | diverged
+        reward = np.where(diverged, 0.0, reward)
+        for name in terms:
+            terms[name] = np.where(diverged, 0.0, terms[name])
+
+        self.episode_step += 1
+        truncated = (self.episode_step >= self.max_steps) & ~terminated
+        self.side_steps += np.bincount(core.command_side(self.command, cfg.commands.side_deadband) + 1, minlength=3)
+        self.episode_return += reward
+        self.episode_terms += np.stack([terms[k] for k in REWARD_TERMS], axis=1)
+        self.last_action = action
+
+        # periodic terrain: wrap horizontal positions (invisible to the observation)
+        xy = self.state[:, 1:3]
+        wrapped = wrap_xy(xy)
+        self.xy_offset += xy - wrapped
+        self.state[:, 1:3] = wrapped
+
+        if self.resample_every:
+            due = (self.episode_step % self.resample_every == 0) & ~(terminated | truncated)
+            if due.any():
+                self.command[due] = self._draw_commands(int(due.sum()))
+        self.obs = self._observe(None, body)
+        done = terminated | truncated
+        if done.any():
+            self._record_finished(np.flatnonzero(done), fell, truncated)
+        info = {"fell": fell, "diverged": diverged, "knee_contact": knee, "side": self.episode_side.copy()}
+        return StepResult(self.obs, reward, terms, terminated, truncated, info)
+
+    def _apply_pushes(self) -> None:
+        push = self.cfg.randomization.push
+        if not (self.cfg.randomization.enabled and push.enabled and self.push_every > 0):
+            return
+        due = (self.episode_step > 0) & (self.episode_step % self.push_every == 0)
+        if due.any():
+            k = int(due.sum())
+            self.state[due, STATE_QVEL.start : STATE_QVEL.start + 2] += self.rng.uniform(-push.max_velocity, push.max_velocity, size=(k, 2))
+
+    def _observe(self, idx: np.ndarray | None, body: dict[str, np.ndarray] | None = None) -> np.ndarray:
+        sel = slice(None) if idx is None else idx
+        qpos, qvel = self.state[sel, STATE_QPOS], self.state[sel, STATE_QVEL]
+        if body is None:
+            body = core.body_frame_quantities(qpos, qvel)
+        obs = core.observation(body, self.command[sel], qpos[:, 7:19], qvel[:, 6:18], self.default_joint_pos, self.last_action[sel])
+        noise = self.cfg.randomization.obs_noise
+        if self.cfg.randomization.enabled and noise.enabled:
+            scale = np.zeros(OBS_SIZE)
+            for block in ("base_lin_vel", "base_ang_vel", "gravity", "joint_pos", "joint_vel"):
+                scale[OBS_LAYOUT.slice(block)] = getattr(noise, block)
+            obs = obs + self.rng.uniform(-1.0, 1.0, size=obs.shape) * scale
+        return obs
+
+    def _record_finished(self, idx: np.ndarray, fell: np.ndarray, truncated: np.ndarray) -> None:
+        self._finished.append(
+            FinishedEpisodes(
+                env=idx.copy(), command=self.command[idx].copy(), side=self.episode_side[idx].copy(),
+                length=self.episode_step[idx].copy(), fell=fell[idx].copy(), timed_out=truncated[idx].copy(),
+                ret=self.episode_return[idx].copy(),
+                terms={k: self.episode_terms[idx, j].copy() for j, k in enumerate(REWARD_TERMS)},
+            )
+        )
+
+    # ------------------------------------------------------------------ bookkeeping
+    def drain_finished(self) -> FinishedEpisodes:
+        """Episodes finished since the last call (and forget them)."""
+        out = FinishedEpisodes.concat(self._finished)
+        self._finished = []
+        return out
+
+    def drain_side_steps(self) -> dict[str, int]:
+        right, none, left = (int(x) for x in self.side_steps)
+        self.side_steps[:] = 0
+        return {"left": left, "right": right, "none": none}
+
+    def unwrapped_xy(self) -> np.ndarray:
+        return self.state[:, 1:3] + self.xy_offset
+
+    def state_dict(self) -> dict:
+        """Everything needed to continue bit-identically (physics, commands, counters, RNG)."""
+        return {
+            "state": self.state.copy(), "command": self.command.copy(), "last_action": self.last_action.copy(),
+            "episode_step": self.episode_step.copy(), "episode_return": self.episode_return.copy(),
+            "episode_terms": self.episode_terms.copy(), "episode_side": self.episode_side.copy(),
+            "xy_offset": self.xy_offset.copy(), "obs": self.obs.copy(), "side_steps": self.side_steps.copy(),
+            "diverged_total": self.diverged_total, "rng": self.rng.bit_generator.state,
+        }
+
+    def load_state_dict(self, d: dict) -> None:
+        for key in ("state", "command", "last_action", "episode_step", "episode_return", "episode_terms",
+                    "episode_side", "xy_offset", "obs", "side_steps"):
+            getattr(self, key)[...] = np.asarray(d[key])
+        self.diverged_total = int(d["diverged_total"])
+        self.rng.bit_generator.state = d["rng"]
+
+    def close(self) -> None:
+        self.pool.close()

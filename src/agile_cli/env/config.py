@@ -1,0 +1,159 @@
+"""Environment configuration (pydantic). Every number the environment uses lives here.
+
+Unknown keys are rejected (`extra="forbid"`), ranges must satisfy low <= high, counts must
+be positive; pydantic's error names the offending field, e.g. `randomization.friction.range`.
+Defaults follow the paper where it gives a figure and legged_gym's A1 task elsewhere.
+"""
+
+from __future__ import annotations
+
+import os
+from typing import Annotated, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, PositiveFloat, PositiveInt, field_validator, model_validator
+
+from agile_cli.env.terrain import TERRAINS
+from agile_cli.robot.a1 import PHYSICS_DT
+
+Range = tuple[float, float]
+
+
+class Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", validate_assignment=True, frozen=False)
+
+
+def _check_range(value: Range) -> Range:
+    low, high = value
+    if low > high:
+        raise ValueError(f"range low {low} is greater than high {high}")
+    return value
+
+
+class CommandConfig(Strict):
+    """Velocity commands, drawn uniformly at every reset (paper)."""
+
+    vx: Range = (-2.0, 2.0)
+    vy: Range = (-2.0, 2.0)
+    wz: Range = (-3.14, 3.14)
+    resample_interval_s: PositiveFloat | None = None  # None: only at reset, as in the paper
+    side_deadband: Annotated[float, Field(ge=0.0)] = 0.0  # |vy| <= deadband counts as side "none"
+
+    _ranges = field_validator("vx", "vy", "wz")(_check_range)
+
+
+class ControlConfig(Strict):
+    """Loose-neighbourhood drive mapping (paper S3): tau = kp (a*scale + theta0 - theta) - kd theta_dot."""
+
+    kp: PositiveFloat = 40.0
+    kd: Annotated[float, Field(ge=0.0)] = 1.0
+    action_scale: PositiveFloat = 0.25
+    substeps: PositiveInt = 4  # physics steps (5 ms) per policy step: 50 Hz control
+    action_clip: PositiveFloat = 100.0
+
+
+class RewardConfig(Strict):
+    """Weights of paper S2: r = r_lv + 0.5 r_az + 3 r_lvp + 0.05 r_azp + r_g + 5e-4 r_tau + 0.25 r_collide + 0.1 r_ar."""
+
+    lin_vel: float = 1.0
+    ang_vel_z: float = 0.5
+    lin_vel_z: float = 3.0
+    ang_vel_xy: float = 0.05
+    orientation: float = 1.0
+    torque: float = 5e-4
+    collision: float = 0.25
+    action_rate: float = 0.1
+    tracking_sigma: PositiveFloat = 3.0  # the 3 in exp(-3 ...)
+
+
+class RandomItem(Strict):
+    enabled: bool = True
+    range: Range = (0.0, 0.0)
+
+    _range = field_validator("range")(_check_range)
+
+
+def _item(low: float, high: float, enabled: bool = True) -> RandomItem:
+    return RandomItem(enabled=enabled, range=(low, high))
+
+
+class ObsNoise(Strict):
+    enabled: bool = True
+    base_lin_vel: Annotated[float, Field(ge=0)] = 0.1
+    base_ang_vel: Annotated[float, Field(ge=0)] = 0.2
+    gravity: Annotated[float, Field(ge=0)] = 0.05
+    joint_pos: Annotated[float, Field(ge=0)] = 0.01
+    joint_vel: Annotated[float, Field(ge=0)] = 1.5
+
+
+class PushConfig(Strict):
+    enabled: bool = True
+    interval_s: PositiveFloat = 15.0
+    max_velocity: Annotated[float, Field(ge=0)] = 1.0  # m/s added to the trunk's horizontal velocity
+
+
+class RandomizationConfig(Strict):
+    """Domain randomization: switch all of it with `enabled`, or each item on its own.
+
+    Model parameters are drawn once per environment when the batch is built.
+    """
+
+    enabled: bool = True
+    friction: RandomItem = _item(0.5, 1.25)  # ground friction coefficient
+    added_mass: RandomItem = _item(-1.0, 1.0)  # kg on the trunk
+    com_shift: RandomItem = _item(-0.02, 0.02)  # m, trunk COM x and y
+    motor_strength: RandomItem = _item(0.9, 1.1)  # scale of kp and kd
+    joint_friction: RandomItem = _item(0.0, 0.05)  # N*m friction loss per joint
+    joint_damping: RandomItem = _item(0.05, 0.2)  # N*m*s/rad passive damping per joint
+    action_noise: Annotated[float, Field(ge=0)] = 0.02  # std of Gaussian noise on the action output
+    obs_noise: ObsNoise = ObsNoise()
+    push: PushConfig = PushConfig()
+
+    def active(self, item: str) -> bool:
+        return self.enabled and getattr(self, item).enabled
+
+
+class TerminationConfig(Strict):
+    """An episode ends early when the trunk or a hip touches the ground, or the body tilts
+    past `max_tilt_deg` from upright (a flip)."""
+
+    trunk_contact: bool = True
+    max_tilt_deg: Annotated[float, Field(gt=0, le=180)] = 90.0
+
+
+class EnvConfig(Strict):
+    num_envs: PositiveInt = 256
+    terrain: str = "flat"
+    terrain_seed: int = 0
+    episode_length_s: PositiveFloat = 15.0
+    threads: PositiveInt = Field(default_factory=lambda: os.cpu_count() or 1)
+    symmetric_model: bool = False  # the exactly mirror-symmetric mass distribution
+    commands: CommandConfig = CommandConfig()
+    control: ControlConfig = ControlConfig()
+    reward: RewardConfig = RewardConfig()
+    randomization: RandomizationConfig = RandomizationConfig()
+    termination: TerminationConfig = TerminationConfig()
+    divergence_velocity: PositiveFloat = 100.0  # |qvel| beyond this counts as a diverged simulation
+
+    @field_validator("terrain")
+    @classmethod
+    def _known_terrain(cls, name: str) -> str:
+        if name not in TERRAINS:
+            raise ValueError(f"unknown terrain {name!r}; choose one of {', '.join(TERRAINS)}")
+        return name
+
+    @model_validator(mode="after")
+    def _episode_fits(self) -> "EnvConfig":
+        if self.episode_length_s < PHYSICS_DT * self.control.substeps:
+            raise ValueError(f"episode_length_s {self.episode_length_s} is shorter than one control step")
+        return self
+
+    @property
+    def control_dt(self) -> float:
+        return PHYSICS_DT * self.control.substeps
+
+    @property
+    def max_episode_steps(self) -> int:
+        return int(round(self.episode_length_s / self.control_dt))
+
+
+Preset = Literal["smoke", "small", "paper"]

@@ -1,0 +1,317 @@
+"""The project's own Unitree A1 model, generated as MJCF from a parameter table.
+
+The figures come from the public A1 description (Unitree's URDF as summarised for this
+project); no third-party model file is read or vendored. `build_a1_xml` turns the table
+into MJCF text and `build_model` compiles it together with a ground (see `env.terrain`).
+
+Design choices, measured in `agile bench physics` (see README):
+- Pyramidal friction cones with condim 3 on every contact: about 2x faster than elliptic
+  cones with condim 6 at the same time step, and stable at dt = 5 ms with the Newton solver.
+- The drive mapping of the paper (S3) is the actuator itself: a MuJoCo "general" actuator
+  with fixed gain kp and affine bias (-kp*q - kd*qdot) produces exactly
+  tau = kp*(ctrl - q) - kd*qdot, clamped to the torque limit, at every physics step.
+  The policy only sets ctrl = theta0 + action_scale*a once per control step.
+- Collisions happen only between the robot and the ground (contype/conaffinity bits), so
+  a contact on a leg link always means that link touched the ground.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import mujoco
+import numpy as np
+
+from agile_cli.robot.layout import JOINT_NAMES, LEG_END, LEG_SIDE, LEGS
+
+# ---------------------------------------------------------------------------------------
+# Parameter table (kg, m, kg*m^2, rad). Signs of per-leg offsets come from LEG_SIDE/LEG_END.
+# ---------------------------------------------------------------------------------------
+TRUNK_MASS = 4.713
+TRUNK_COM = (0.0, 0.0041, -0.0005)  # 4.1 mm to the left: the real A1 is not symmetric
+TRUNK_INERTIA = dict(ixx=0.0158533, iyy=0.0377999, izz=0.0456542, ixy=-3.66e-05, ixz=-6.11e-05, iyz=-2.75e-05)
+TRUNK_BOX_HALF = (0.125, 0.04, 0.057)
+
+HIP_X, HIP_Y = 0.183, 0.047  # hip joint position in the trunk frame (x front +, y left +)
+HIP_MASS = 0.696
+HIP_COM_X, HIP_COM_Y, HIP_COM_Z = 0.003311, 0.000635, 3.1e-05  # signs: x -front/+rear, y by side
+HIP_INERTIA = (0.000807752, 0.00055293, 0.000468983)
+HIP_CYL_RADIUS, HIP_CYL_HALF, HIP_CYL_Y = 0.04, 0.04, 0.055
+
+THIGH_Y = 0.08505  # thigh body offset from hip, outward
+THIGH_MASS = 1.013
+THIGH_COM = (-0.003237, 0.022327, -0.027326)  # y sign: + for right legs, - for left legs
+THIGH_INERTIA = (0.00555739, 0.00513936, 0.00133944)
+THIGH_LENGTH, THIGH_RADIUS = 0.2, 0.015
+
+CALF_MASS = 0.226
+CALF_COM = (0.00472659, 0.0, -0.131975)
+CALF_INERTIA = (0.00340344, 0.00339393, 3.54834e-05)
+CALF_LENGTH, CALF_RADIUS = 0.2, 0.01
+FOOT_RADIUS = 0.02
+
+JOINT_RANGE = {"hip": (-0.802851, 0.802851), "thigh": (-1.0472, 4.18879), "calf": (-2.69653, -0.916298)}
+TORQUE_LIMIT = 33.5  # N*m, every joint
+JOINT_SPEED_LIMIT = 21.0  # rad/s; MuJoCo has no velocity limit: checked by the env (see env.core)
+ARMATURE = 0.01
+JOINT_DAMPING = 0.1  # passive, on top of the drive's kd; randomized by domain randomization
+JOINT_FRICTIONLOSS = 0.0
+
+STANDING_POSE = {"hip": 0.0, "thigh": 0.9, "calf": -1.8}  # theta0, every leg
+STANDING_HEIGHT = 0.27  # trunk height above flat ground in the standing pose
+SPAWN_CLEARANCE = 0.04  # spawned this much higher and dropped onto the ground
+
+PHYSICS_DT = 0.005  # s, paper
+FOOT_FRICTION = 0.8
+GROUND_FRICTION = 1.0
+
+
+def standing_joint_positions() -> np.ndarray:
+    """theta0 in JOINT_NAMES order."""
+    return np.array([STANDING_POSE[name.split("_")[1]] for name in JOINT_NAMES])
+
+
+@dataclass(frozen=True)
+class DriveGains:
+    """Scalar gains of the loose-neighbourhood drive mapping (paper S3)."""
+
+    kp: float = 20.0
+    kd: float = 0.5
+
+
+@dataclass(frozen=True)
+class SolverSettings:
+    """Contact and solver settings; defaults chosen by `agile bench physics`."""
+
+    cone: str = "pyramidal"
+    condim: int = 3
+    iterations: int = 20
+    ls_iterations: int = 10
+    integrator: str = "implicitfast"
+    impratio: float = 1.0
+    disable_warmstart: bool = False
+
+
+@dataclass(frozen=True)
+class Ground:
+    """What the robot stands on. Produced by `env.terrain.make_ground`.
+
+    kind "plane": an infinite plane. kind "hfield": a height field of `heights`
+    (nrow x ncol, metres) spanning [-half_x, half_x] x [-half_y, half_y]. kind "tiles": a
+    grid of flat boxes with per-tile friction (`tile_friction`, nrow x ncol).
+    """
+
+    kind: str = "plane"
+    friction: float = GROUND_FRICTION
+    heights: np.ndarray | None = None
+    half_x: float = 10.0
+    half_y: float = 10.0
+    tile_friction: np.ndarray | None = None
+    solref: tuple[float, float] = (0.02, 1.0)
+    solimp: tuple[float, float, float] = (0.9, 0.95, 0.001)
+    extra: dict = field(default_factory=dict)
+
+
+def _vec(v) -> str:
+    return " ".join(f"{x:.9g}" for x in v)
+
+
+def _leg_xml(leg: str, symmetric: bool) -> str:
+    s, e = LEG_SIDE[leg], LEG_END[leg]
+    lo = {k: v for k, v in JOINT_RANGE.items()}
+    hip_com = (-e * HIP_COM_X, s * HIP_COM_Y, HIP_COM_Z)
+    thigh_com = (THIGH_COM[0], -s * THIGH_COM[1], THIGH_COM[2])
+    del symmetric  # every leg is already the exact mirror of its partner
+    return f"""
+      <body name="{leg}_hip" pos="{_vec((e * HIP_X, s * HIP_Y, 0))}">
+        <inertial pos="{_vec(hip_com)}" mass="{HIP_MASS}" diaginertia="{_vec(HIP_INERTIA)}"/>
+        <joint name="{leg}_hip" class="abduction" range="{_vec(lo['hip'])}"/>
+        <geom name="{leg}_hip" class="collision" type="cylinder" size="{HIP_CYL_RADIUS} {HIP_CYL_HALF}"
+              pos="0 {s * HIP_CYL_Y:.9g} 0" zaxis="0 1 0"/>
+        <body name="{leg}_thigh" pos="0 {s * THIGH_Y:.9g} 0">
+          <inertial pos="{_vec(thigh_com)}" mass="{THIGH_MASS}" diaginertia="{_vec(THIGH_INERTIA)}"/>
+          <joint name="{leg}_thigh" class="pitch" range="{_vec(lo['thigh'])}"/>
+          <geom name="{leg}_thigh" class="collision" type="capsule" size="{THIGH_RADIUS}"
+                fromto="0 0 0 0 0 {-THIGH_LENGTH}"/>
+          <body name="{leg}_calf" pos="0 0 {-THIGH_LENGTH}">
+            <inertial pos="{_vec(CALF_COM)}" mass="{CALF_MASS}" diaginertia="{_vec(CALF_INERTIA)}"/>
+            <joint name="{leg}_calf" class="pitch" range="{_vec(lo['calf'])}"/>
+            <geom name="{leg}_calf" class="collision" type="capsule" size="{CALF_RADIUS}"
+                  fromto="0 0 0 0 0 {-(CALF_LENGTH - FOOT_RADIUS)}"/>
+            <body name="{leg}_foot" pos="0 0 {-CALF_LENGTH}">
+              <geom name="{leg}_foot" class="collision" type="sphere" size="{FOOT_RADIUS}"
+                    friction="{FOOT_FRICTION} 0.02 0.01" mass="0"/>
+              <site name="{leg}_foot" size="{FOOT_RADIUS}"/>
+            </body>
+          </body>
+        </body>
+      </body>"""
+
+
+def _ground_xml(ground: Ground) -> tuple[str, str]:
+    """(asset xml, worldbody xml) for the ground. Ground geoms have priority 1 so their
+    friction and softness, not the feet's, decide every contact (what randomization varies)."""
+    common = (
+        f'class="ground" friction="{ground.friction} 0.005 0.0001" '
+        f'solref="{_vec(ground.solref)}" solimp="{_vec(ground.solimp)}"'
+    )
+    if ground.kind == "plane":
+        return "", f'<geom name="floor" type="plane" size="0 0 0.05" {common}/>'
+    if ground.kind == "hfield":
+        h = np.asarray(ground.heights, dtype=float)
+        base = 1.0
+        lo, hi = float(h.min()), float(h.max())
+        span = max(hi - lo, 1e-3)
+        asset = (
+            f'<hfield name="terrain" nrow="{h.shape[0]}" ncol="{h.shape[1]}" '
+            f'size="{ground.half_x} {ground.half_y} {span:.9g} {base}"/>'
+        )
+        # elevation data is set after compilation (see build_model); geom sits at z = lo
+        return asset, f'<geom name="floor" type="hfield" hfield="terrain" pos="0 0 {lo:.9g}" {common}/>'
+    if ground.kind == "tiles":
+        f = np.asarray(ground.tile_friction, dtype=float)
+        nr, nc = f.shape
+        tx, ty = 2 * ground.half_x / nc, 2 * ground.half_y / nr
+        geoms = []
+        for r in range(nr):
+            for c in range(nc):
+                x = -ground.half_x + (c + 0.5) * tx
+                y = -ground.half_y + (r + 0.5) * ty
+                geoms.append(
+                    f'<geom name="tile_{r}_{c}" type="box" size="{tx / 2:.9g} {ty / 2:.9g} 0.05" '
+                    f'pos="{x:.9g} {y:.9g} -0.05" class="ground" friction="{f[r, c]:.9g} 0.005 0.0001" '
+                    f'solref="{_vec(ground.solref)}" solimp="{_vec(ground.solimp)}"/>'
+                )
+        return "", "\n    ".join(geoms)
+    raise ValueError(f"ground.kind: unknown ground kind {ground.kind!r} (plane, hfield, tiles)")
+
+
+def build_a1_xml(
+    ground: Ground | None = None,
+    *,
+    gains: DriveGains = DriveGains(),
+    solver: SolverSettings = SolverSettings(),
+    symmetric: bool = False,
+) -> str:
+    """MJCF text of the A1 on `ground`.
+
+    symmetric=True moves the trunk COM onto the sagittal plane and drops the inertia
+    products that change sign under y -> -y (Ixy, Iyz): the exactly mirror-symmetric
+    variant on which the mirror maps are an exact symmetry of the physics.
+    """
+    ground = ground or Ground()
+    com = (TRUNK_COM[0], 0.0, TRUNK_COM[2]) if symmetric else TRUNK_COM
+    it = dict(TRUNK_INERTIA)
+    if symmetric:
+        it["ixy"] = it["iyz"] = 0.0
+    fullinertia = _vec((it["ixx"], it["iyy"], it["izz"], it["ixy"], it["ixz"], it["iyz"]))
+    asset, ground_geoms = _ground_xml(ground)
+    legs = "".join(_leg_xml(leg, symmetric) for leg in LEGS)
+    kp, kd = gains.kp, gains.kd
+    actuators = "\n    ".join(
+        f'<general name="{n}" joint="{n}" gainprm="{kp}" biastype="affine" biasprm="0 {-kp} {-kd}"/>'
+        for n in JOINT_NAMES
+    )
+    sensors = _sensors_xml()
+    flags = '<flag warmstart="disable"/>' if solver.disable_warmstart else ""
+    return f"""<mujoco model="agile_a1">
+  <compiler angle="radian" autolimits="true"/>
+  <option timestep="{PHYSICS_DT}" integrator="{solver.integrator}" cone="{solver.cone}"
+          iterations="{solver.iterations}" ls_iterations="{solver.ls_iterations}" impratio="{solver.impratio}">
+    {flags}
+  </option>
+  <size memory="2M"/>
+  <default>
+    <joint type="hinge" armature="{ARMATURE}" damping="{JOINT_DAMPING}" frictionloss="{JOINT_FRICTIONLOSS}"/>
+    <default class="abduction"><joint axis="1 0 0"/></default>
+    <default class="pitch"><joint axis="0 1 0"/></default>
+    <default class="collision"><geom contype="1" conaffinity="0" condim="{solver.condim}" group="3"/></default>
+    <default class="ground"><geom contype="0" conaffinity="1" condim="{solver.condim}" priority="1"/></default>
+    <general forcelimited="true" forcerange="{-TORQUE_LIMIT} {TORQUE_LIMIT}" ctrllimited="false" gaintype="fixed"/>
+  </default>
+  <asset>{asset}</asset>
+  <worldbody>
+    {ground_geoms}
+    <body name="trunk" pos="0 0 {STANDING_HEIGHT + SPAWN_CLEARANCE}">
+      <freejoint name="root"/>
+      <inertial pos="{_vec(com)}" mass="{TRUNK_MASS}" fullinertia="{fullinertia}"/>
+      <geom name="trunk" class="collision" type="box" size="{_vec(TRUNK_BOX_HALF)}"/>
+      <site name="imu"/>{legs}
+    </body>
+  </worldbody>
+  <actuator>
+    {actuators}
+  </actuator>
+  <sensor>
+{sensors}
+  </sensor>
+</mujoco>
+"""
+
+
+# Sensor block layout: one name per row, in this order; SENSOR_SLICES gives the slices.
+def _sensor_rows() -> list[tuple[str, str, int]]:
+    rows: list[tuple[str, str, int]] = [("trunk_contact", '<contact name="trunk_contact" body1="trunk" data="found" num="1"/>', 1)]
+    for leg in LEGS:
+        rows.append((f"{leg}_hip_contact", f'<contact name="{leg}_hip_contact" body1="{leg}_hip" data="found" num="1"/>', 1))
+    for leg in LEGS:
+        rows.append((f"{leg}_thigh_contact", f'<contact name="{leg}_thigh_contact" body1="{leg}_thigh" data="found" num="1"/>', 1))
+    for leg in LEGS:
+        rows.append((f"{leg}_calf_contact", f'<contact name="{leg}_calf_contact" body1="{leg}_calf" data="found" num="1"/>', 1))
+    for leg in LEGS:
+        rows.append((f"{leg}_foot_contact", f'<contact name="{leg}_foot_contact" body1="{leg}_foot" data="found" num="1"/>', 1))
+    for n in JOINT_NAMES:
+        rows.append((f"{n}_torque", f'<actuatorfrc name="{n}_torque" actuator="{n}"/>', 1))
+    for leg in LEGS:
+        rows.append((f"{leg}_foot_pos", f'<framepos name="{leg}_foot_pos" objtype="site" objname="{leg}_foot" reftype="body" refname="trunk"/>', 3))
+    for leg in LEGS:
+        rows.append((f"{leg}_foot_vel", f'<framelinvel name="{leg}_foot_vel" objtype="site" objname="{leg}_foot"/>', 3))
+    return rows
+
+
+def _sensors_xml() -> str:
+    return "\n".join(f"    {xml}" for _, xml, _ in _sensor_rows())
+
+
+def _sensor_slices() -> dict[str, slice]:
+    out, i = {}, 0
+    groups = {
+        "trunk_contact": 1, "hip_contact": 4, "thigh_contact": 4, "calf_contact": 4, "foot_contact": 4,
+        "torque": 12, "foot_pos": 12, "foot_vel": 12,
+    }
+    for name, width in groups.items():
+        out[name] = slice(i, i + width)
+        i += width
+    assert i == sum(w for _, _, w in _sensor_rows())
+    return out
+
+
+SENSOR_SLICES: dict[str, slice] = _sensor_slices()
+"""Slices of `MjData.sensordata` (per physics step) by quantity."""
+
+
+def build_model(
+    ground: Ground | None = None,
+    *,
+    gains: DriveGains = DriveGains(),
+    solver: SolverSettings = SolverSettings(),
+    symmetric: bool = False,
+) -> mujoco.MjModel:
+    """Compile the A1 on `ground` into an MjModel (height-field data filled in)."""
+    ground = ground or Ground()
+    model = mujoco.MjModel.from_xml_string(build_a1_xml(ground, gains=gains, solver=solver, symmetric=symmetric))
+    if ground.kind == "hfield":
+        h = np.asarray(ground.heights, dtype=float)
+        lo, span = float(h.min()), max(float(h.max() - h.min()), 1e-3)
+        # MuJoCo stores elevations normalised to [0, 1]; row 0 is at y = -half_y.
+        model.hfield_data[:] = ((h - lo) / span).ravel()
+    return model
+
+
+def standing_qpos(model: mujoco.MjModel) -> np.ndarray:
+    """qpos of the standing pose, trunk at the spawn height above z = 0."""
+    q = np.zeros(model.nq)
+    q[2] = STANDING_HEIGHT + SPAWN_CLEARANCE
+    q[3] = 1.0
+    q[7:19] = standing_joint_positions()
+    return q

@@ -1,0 +1,1 @@
+"""Left/right symmetry: mirror maps, the mirror-world controller, symmetry analysis."""
