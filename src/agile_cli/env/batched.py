@@ -148,6 +148,9 @@ class A1Batch:
         # counters for the logs (read and cleared by the trainer)
         self.side_steps = np.zeros(3, dtype=np.int64)  # right, none, left (index side + 1)
         self.diverged_total = 0
+        self._term_sums = np.zeros(len(REWARD_TERMS))
+        self._tracking_error_sums = np.zeros(3)  # |vx - cx|, |vy - cy|, |wz - cwz|, true (noise-free) values
+        self._stat_steps = 0
         self._finished: list[FinishedEpisodes] = []
         # preallocated rollout buffers
         self._ctrl = np.zeros((n, self.substeps, self.model.nu))  # held over the substeps
@@ -236,6 +239,11 @@ class A1Batch:
         truncated = (self.episode_step >= self.max_steps) & ~terminated
         self.side_steps += np.bincount(core.command_side(self.command, cfg.commands.side_deadband) + 1, minlength=3)
         self.episode_return += reward
+        self._term_sums += [terms[k].mean() for k in REWARD_TERMS]
+        self._tracking_error_sums += np.abs(
+            np.stack([body["lin_vel"][:, 0], body["lin_vel"][:, 1], body["ang_vel"][:, 2]], 1) - self.command
+        ).mean(axis=0)
+        self._stat_steps += 1
         self.episode_terms += np.stack([terms[k] for k in REWARD_TERMS], axis=1)
         self.last_action = action
 
@@ -301,6 +309,16 @@ class A1Batch:
         self.side_steps[:] = 0
         return {"left": left, "right": right, "none": none}
 
+    def drain_step_stats(self) -> dict[str, float]:
+        """Mean reward terms and true tracking errors per env-step since the last call."""
+        k = max(self._stat_steps, 1)
+        out = {f"term_{name}": float(v / k) for name, v in zip(REWARD_TERMS, self._term_sums)}
+        out.update(zip(("err_vx", "err_vy", "err_wz"), (float(v / k) for v in self._tracking_error_sums)))
+        self._term_sums[:] = 0.0
+        self._tracking_error_sums[:] = 0.0
+        self._stat_steps = 0
+        return out
+
     def unwrapped_xy(self) -> np.ndarray:
         return self.state[:, 1:3] + self.xy_offset
 
@@ -312,6 +330,8 @@ class A1Batch:
             "episode_terms": self.episode_terms.copy(), "episode_side": self.episode_side.copy(),
             "xy_offset": self.xy_offset.copy(), "obs": self.obs.copy(), "side_steps": self.side_steps.copy(),
             "diverged_total": self.diverged_total, "rng": self.rng.bit_generator.state,
+            "term_sums": self._term_sums.copy(), "tracking_error_sums": self._tracking_error_sums.copy(),
+            "stat_steps": self._stat_steps,
         }
 
     def load_state_dict(self, d: dict) -> None:
@@ -319,6 +339,9 @@ class A1Batch:
                     "episode_side", "xy_offset", "obs", "side_steps"):
             getattr(self, key)[...] = np.asarray(d[key])
         self.diverged_total = int(d["diverged_total"])
+        self._term_sums[:] = np.asarray(d["term_sums"])
+        self._tracking_error_sums[:] = np.asarray(d["tracking_error_sums"])
+        self._stat_steps = int(d["stat_steps"])
         self.rng.bit_generator.state = d["rng"]
 
     def close(self) -> None:

@@ -73,14 +73,16 @@ def marker_path(run_dir: Path, stage: str) -> Path:
     return stage_dir(run_dir, stage) / MARKER_NAME
 
 
-def _hash_path(path: Path, digest: Any) -> None:
-    """Feed a file's content, or a folder's files (relative name and content), to ``digest``."""
+def _content_digest(path: Path) -> bytes:
+    """sha256 of a file's content, or of a folder's files (relative name and content)."""
+    digest = hashlib.sha256()
     if path.is_dir():
         for file in sorted(p for p in path.rglob("*") if p.is_file()):
             digest.update(file.relative_to(path).as_posix().encode() + b"\0")
             digest.update(hashlib.sha256(file.read_bytes()).digest())
     else:
-        digest.update(hashlib.sha256(path.read_bytes()).digest())
+        digest.update(path.read_bytes())
+    return digest.digest()
 
 
 def inputs_hash(*parts: Any) -> str:
@@ -89,16 +91,14 @@ def inputs_hash(*parts: Any) -> str:
     the folder) they name. A missing path raises ``FileNotFoundError``."""
     digest = hashlib.sha256()
     for part in parts:
-        # Each part is tagged and hashed separately so that parts cannot run into each other.
-        part_digest = hashlib.sha256()
+        # Each part is tagged and reduced to a fixed-size digest first, so that
+        # neighbouring parts cannot run into each other.
         if isinstance(part, Path):
             if not part.exists():
                 raise FileNotFoundError(f"{part}: stage input not found")
-            _hash_path(part, part_digest)
-            digest.update(b"path\0" + part_digest.digest())
+            digest.update(b"path\0" + _content_digest(part))
         else:
-            part_digest.update(canonical_json(part))
-            digest.update(b"json\0" + part_digest.digest())
+            digest.update(b"json\0" + hashlib.sha256(canonical_json(part)).digest())
     return digest.hexdigest()[:16]
 
 
@@ -117,7 +117,9 @@ def _missing_outputs(run_dir: Path, marker: StageMarker) -> list[str]:
     return [output for output in marker.outputs if not (Path(run_dir) / output).exists()]
 
 
-def _status_and_marker(run_dir: Path, stage: str, inputs_hash: str) -> tuple[StageStatus, StageMarker | None]:
+def _status_and_marker(
+    run_dir: Path, stage: str, inputs_hash: str
+) -> tuple[StageStatus, StageMarker | None]:
     try:
         marker = _read_marker(run_dir, stage)
     except StageError:
@@ -145,31 +147,32 @@ def mark_complete(
 ) -> dict[str, Any]:
     """Atomically write the stage's marker and return its contents.
 
-    ``outputs`` are paths inside ``run_dir`` (absolute, or relative to ``run_dir``); each
-    must exist, since a marker listing files that were never written would be a lie.
+    ``outputs`` are paths inside ``run_dir``, as a stage builds them from its folder
+    (``stage_dir / "report.json"``); they are stored relative to ``run_dir``. Each must
+    exist, since a marker listing files that were never written would be a lie.
     """
     run_dir = Path(run_dir)
+    path = marker_path(run_dir, stage)
     relative = []
-    for output in outputs:
-        output = Path(output)
-        absolute = output if output.is_absolute() else run_dir / output
-        if not absolute.exists():
-            raise StageError(f"{stage} stage reported output {absolute}, which does not exist")
+    for output in map(Path, outputs):
+        if not output.exists():
+            raise StageError(f"{stage} stage reported output {output}, which does not exist")
         try:
-            relative.append(absolute.resolve().relative_to(run_dir.resolve()).as_posix())
+            relative.append(output.resolve().relative_to(run_dir.resolve()).as_posix())
         except ValueError:
-            raise StageError(f"{stage} stage output {absolute} is outside the run directory {run_dir}") from None
+            raise StageError(
+                f"{stage} stage output {output} is outside the run directory {run_dir}"
+            ) from None
     marker = StageMarker(
         stage=stage,
         inputs_hash=inputs_hash,
         config_hash=config_hash,
         finished_at=utc_now_iso(),
         outputs=relative,
-    )
-    path = marker_path(run_dir, stage)
+    ).model_dump()
     path.parent.mkdir(parents=True, exist_ok=True)
-    write_json_atomic(path, marker.model_dump())
-    return marker.model_dump()
+    write_json_atomic(path, marker)
+    return marker
 
 
 def clear_stage(run_dir: Path, stage: str) -> None:
@@ -194,10 +197,17 @@ def run_stage(
     """
     status, marker = _status_and_marker(run_dir, stage, inputs_hash)
     if status == "complete" and marker is not None and not force:
-        log(f"{stage}: already complete for these inputs ({marker_path(run_dir, stage)}); skipping, use --force to redo it")
+        log(
+            f"{stage}: already complete for these inputs ({marker_path(run_dir, stage)}); "
+            "skipping, use --force to redo it"
+        )
         return StageResult(stage=stage, skipped=True, marker=marker.model_dump())
 
-    reason = {"complete": "forced", "stale": "inputs changed", "missing": "not done yet"}[status]
+    reason = {
+        "missing": "not done yet",
+        "stale": "inputs changed or earlier result damaged",
+        "complete": "forced",
+    }[status]
     log(f"{stage}: running ({reason})")
     # Drop the old marker first: from here on the stage's folder may be half rewritten.
     clear_stage(run_dir, stage)

@@ -51,7 +51,11 @@ def checkpoint_path(ckpt_dir: Path, iteration: int) -> Path:
 
 
 def save_checkpoint(path: Path, payload: dict[str, Any]) -> None:
-    """Write ``payload`` to ``path`` atomically, then point ``latest`` at it."""
+    """Write ``payload`` to ``path`` atomically, then point ``latest`` at it.
+
+    The payload is serialized in memory and loaded back with ``weights_only=True`` first:
+    one that could not be resumed from raises ``CheckpointError`` and nothing is written.
+    """
     path = Path(path)
     buffer = io.BytesIO()
     torch.save(payload, buffer)
@@ -78,15 +82,23 @@ def load_checkpoint(path: Path) -> dict[str, Any]:
         with zipfile.ZipFile(path) as archive:
             damaged_member = archive.testzip()
     except Exception as exc:  # BadZipFile for a truncated file, OSError, EOFError, ...
-        raise CheckpointError(f"{path}: checkpoint is truncated or not a torch checkpoint ({exc})") from exc
+        raise CheckpointError(
+            f"{path}: checkpoint is truncated or not a torch checkpoint ({exc})"
+        ) from exc
     if damaged_member is not None:
-        raise CheckpointError(f"{path}: checkpoint is corrupt (checksum mismatch in {damaged_member})")
+        raise CheckpointError(
+            f"{path}: checkpoint is corrupt (checksum mismatch in {damaged_member})"
+        )
     try:
         payload = torch.load(path, weights_only=True, map_location="cpu")
     except Exception as exc:  # torch raises RuntimeError, EOFError, KeyError, UnpicklingError, ...
-        raise CheckpointError(f"{path}: checkpoint cannot be loaded ({type(exc).__name__}: {exc})") from exc
+        raise CheckpointError(
+            f"{path}: checkpoint cannot be loaded ({type(exc).__name__}: {exc})"
+        ) from exc
     if not isinstance(payload, dict):
-        raise CheckpointError(f"{path}: checkpoint holds a {type(payload).__name__}, expected a dict")
+        raise CheckpointError(
+            f"{path}: checkpoint holds a {type(payload).__name__}, expected a dict"
+        )
     return payload
 
 
@@ -136,7 +148,10 @@ def latest_checkpoint(ckpt_dir: Path) -> Path | None:
     candidates = [path for path in reversed(_iteration_files(ckpt_dir)) if path != target]
     if not candidates:
         return None
-    problem = "is missing or unreadable" if target is None else f"names {target.name}, which does not load"
+    if target is None:
+        problem = "is missing or unreadable"
+    else:
+        problem = f"names {target.name}, which does not load"
     for candidate in candidates:
         if _is_loadable(candidate):
             warnings.warn(
@@ -197,4 +212,6 @@ def restore_rng_state(state: dict[str, Any]) -> None:
         )
     )
     python_state = state["python"]
-    random.setstate((python_state["version"], tuple(python_state["state"]), python_state["gauss_next"]))
+    random.setstate(
+        (python_state["version"], tuple(python_state["state"]), python_state["gauss_next"])
+    )

@@ -112,8 +112,8 @@ def write_json_atomic(path: Path, obj: Any) -> None:
 
 def _git(repo_dir: Path, *args: str) -> bytes | None:
     """stdout of ``git -C repo_dir args``, or None if git is missing or the command fails."""
-    # Optional locks off: `git status` must not take the index lock another git
-    # process (an editor, a concurrent commit) may hold.
+    # Without optional locks `git status` does not rewrite the index, so it cannot make
+    # a git command the user runs at the same moment fail on index.lock.
     env = {**os.environ, "GIT_OPTIONAL_LOCKS": "0"}
     try:
         done = subprocess.run(

@@ -1,0 +1,176 @@
+"""Training configuration: every hyperparameter in one place (pydantic, unknown keys rejected).
+
+`TrainConfig` nests the environment's `EnvConfig`. Presets set the scale:
+  smoke  a few seconds, for tests and CI
+  small  the default: a 2-core laptop learns flat-ground walking in minutes
+  paper  the paper's scale: 4096 envs x 24 steps = 98,304 samples per epoch (Table S3)
+A TOML file (`--config`) and `--set section.key=value` overrides are applied on top of a
+preset, in that order.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from pathlib import Path
+from typing import Any, Literal
+
+from pydantic import Field, PositiveFloat, PositiveInt, ValidationError
+
+from agile_cli.env.config import EnvConfig, Strict
+from agile_cli.env.terrain import TRAINING_TERRAINS
+
+
+class PPOConfig(Strict):
+    """PPO hyperparameters (Table S3 where the paper gives them, rsl_rl's defaults elsewhere)."""
+
+    learning_rate: PositiveFloat = 3e-4  # start of the linear decay (Table S3)
+    min_learning_rate: PositiveFloat = 1e-6  # floor of the decay (Table S3)
+    desired_kl: PositiveFloat = 0.008  # KL-d threshold (Table S3)
+    kl_factor: float = Field(1.5, gt=1.0)
+    clip: PositiveFloat = 0.2
+    gamma: float = Field(0.99, gt=0, le=1)
+    lam: float = Field(0.95, ge=0, le=1)
+    epochs: PositiveInt = 5
+    minibatches: PositiveInt = 4
+    entropy_coef: float = Field(0.01, ge=0)
+    value_coef: float = Field(1.0, ge=0)
+    max_grad_norm: PositiveFloat = 1.0
+    init_noise_std: PositiveFloat = 1.0
+    normalize_advantage: bool = True
+
+
+class NetworkConfig(Strict):
+    hidden: tuple[PositiveInt, ...] = (512, 256, 128)  # Table S2
+
+
+class CurriculumConfig(Strict):
+    """Fig. 5C: flat -> slopes -> steps, moving on after the mean episode reward per step has
+    stayed above `reward_threshold` for `patience_epochs` consecutive epochs."""
+
+    terrains: tuple[str, ...] = TRAINING_TERRAINS
+    reward_threshold: float = 0.6
+    patience_epochs: PositiveInt = 20
+    epochs_per_terrain: PositiveInt = 300  # budget of `agile curriculum` per terrain
+
+
+class LogConfig(Strict):
+    checkpoint_every: PositiveInt = 1  # epochs; every epoch makes resume cheap and exact
+    keep_checkpoints: PositiveInt = 3
+    mcap_chunk_bytes: PositiveInt = 512 * 1024
+
+
+class TrainConfig(Strict):
+    preset: Literal["smoke", "small", "paper"] = "small"
+    seed: int = 0
+    epochs: PositiveInt = 150
+    steps_per_env: PositiveInt = 24  # Table S3: 4096 x 24 = 98,304 per epoch
+    torch_threads: PositiveInt = 2
+    symmetry: Literal["none", "augment", "loss"] = "none"
+    symmetry_coef: float = Field(1.0, ge=0)
+    env: EnvConfig = EnvConfig()
+    ppo: PPOConfig = PPOConfig()
+    network: NetworkConfig = NetworkConfig()
+    curriculum: CurriculumConfig = CurriculumConfig()
+    log: LogConfig = LogConfig()
+
+    @property
+    def samples_per_epoch(self) -> int:
+        return self.env.num_envs * self.steps_per_env
+
+
+PRESETS: dict[str, dict[str, Any]] = {
+    "smoke": {
+        "epochs": 3, "steps_per_env": 8,
+        "env": {"num_envs": 32, "episode_length_s": 2.0},
+        "ppo": {"epochs": 2, "minibatches": 2},
+        "network": {"hidden": [64, 64]},
+    },
+    "small": {
+        "epochs": 150, "steps_per_env": 24,
+        "env": {"num_envs": 1024},
+        "ppo": {"epochs": 5, "minibatches": 4},
+    },
+    "paper": {
+        "epochs": 1500, "steps_per_env": 24,
+        "env": {"num_envs": 4096},
+        "ppo": {"epochs": 5, "minibatches": 4},
+    },
+}
+
+
+class ConfigError(ValueError):
+    """A configuration problem, with a message naming the field or file."""
+
+
+def deep_merge(base: dict, update: dict) -> dict:
+    out = dict(base)
+    for key, value in update.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = deep_merge(out[key], value)
+        else:
+            out[key] = value
+    return out
+
+
+def parse_override(text: str) -> dict:
+    """'ppo.learning_rate=1e-4' -> {'ppo': {'learning_rate': 1e-4}} (value parsed as TOML)."""
+    if "=" not in text:
+        raise ConfigError(f"--set {text!r}: expected section.key=value")
+    key, raw = text.split("=", 1)
+    key = key.strip()
+    try:
+        value = tomllib.loads(f"v = {raw.strip()}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = raw.strip()  # bare words are strings: --set env.terrain=slopes
+    out: dict = {}
+    node = out
+    parts = key.split(".")
+    for part in parts[:-1]:
+        node = node.setdefault(part, {})
+    node[parts[-1]] = value
+    return out
+
+
+def format_validation_error(err: ValidationError, source: str) -> str:
+    lines = [f"invalid configuration ({source}):"]
+    for e in err.errors():
+        field = ".".join(str(p) for p in e["loc"])
+        lines.append(f"  {field}: {e['msg']}")
+    return "\n".join(lines)
+
+
+def resolve_config(
+    preset: str = "small",
+    config_file: Path | None = None,
+    overrides: list[str] | tuple[str, ...] = (),
+    seed: int | None = None,
+) -> TrainConfig:
+    """Preset, then the TOML file, then --set overrides, then --seed. Errors name the field."""
+    if preset not in PRESETS:
+        raise ConfigError(f"--preset: unknown preset {preset!r}; choose one of {', '.join(PRESETS)}")
+    data: dict = deep_merge({"preset": preset}, PRESETS[preset])
+    source = f"preset {preset}"
+    if config_file is not None:
+        path = Path(config_file)
+        try:
+            file_data = tomllib.loads(path.read_text())
+        except FileNotFoundError:
+            raise ConfigError(f"{path}: config file not found") from None
+        except tomllib.TOMLDecodeError as e:
+            raise ConfigError(f"{path}: not valid TOML: {e}") from None
+        file_data.pop("pipeline", None)  # pipeline files may carry a [pipeline] table
+        if "preset" in file_data:
+            if file_data["preset"] not in PRESETS:
+                raise ConfigError(f"{path}: preset: unknown preset {file_data['preset']!r}")
+            data = deep_merge(deep_merge({"preset": file_data["preset"]}, PRESETS[file_data["preset"]]), {})
+        data = deep_merge(data, file_data)
+        source = str(path)
+    for text in overrides:
+        data = deep_merge(data, parse_override(text))
+        source += f" + --set {text}"
+    if seed is not None:
+        data["seed"] = seed
+    try:
+        return TrainConfig.model_validate(data)
+    except ValidationError as err:
+        raise ConfigError(format_validation_error(err, source)) from None

@@ -1,0 +1,144 @@
+"""One PPO update (Schulman et al. 2017) on a collected batch, with TorchRL's pieces.
+
+Read top to bottom: GAE advantages -> for each epoch, shuffled minibatches -> ClipPPOLoss
+-> gradient step -> KL-adaptive learning rate. The learning rate follows TorchRL's
+`KLAdaptiveLR` (rsl_rl's rule, threshold 0.008 in Table S3) under a ceiling that decays
+linearly from 3e-4 to 1e-6 over training (Table S3's dynamic learning rate).
+
+Symmetry options (beyond the paper, see `agile train --symmetry`):
+  augment  every minibatch is doubled with its mirror image (Mittal et al. 2024, rsl_rl)
+  loss     an extra term ||pi(M s) - M_a pi(s)||^2 pulls the policy toward equivariance
+           (Yu et al. 2018)
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from torchrl.objectives import ClipPPOLoss, KLAdaptiveLR
+from torchrl.objectives.value import GAE
+
+from agile_cli.rl.config import TrainConfig
+from agile_cli.symmetry.mirror import ACTION_MIRROR, OBS_MIRROR
+
+
+def linear_lr_ceiling(cfg: TrainConfig, epoch: int) -> float:
+    """Table S3: linear decay from learning_rate to min_learning_rate over cfg.epochs."""
+    frac = min(max(epoch / max(cfg.epochs - 1, 1), 0.0), 1.0)
+    p = cfg.ppo
+    return max(p.min_learning_rate, p.learning_rate + frac * (p.min_learning_rate - p.learning_rate))
+
+
+@dataclass
+class UpdateStats:
+    loss_policy: float
+    loss_value: float
+    entropy: float
+    kl: float
+    clip_fraction: float
+    lr: float
+    symmetry_loss: float | None = None
+
+
+class PPO:
+    """Holds the loss modules, the optimizer and the learning-rate schedule."""
+
+    def __init__(self, cfg: TrainConfig, actor, critic, actor_net):
+        self.cfg = cfg
+        p = cfg.ppo
+        self.actor_net = actor_net
+        self.advantage = GAE(gamma=p.gamma, lmbda=p.lam, value_network=critic, average_gae=False)
+        self.loss = ClipPPOLoss(
+            actor_network=actor,
+            critic_network=critic,
+            clip_epsilon=p.clip,
+            entropy_coeff=p.entropy_coef,
+            critic_coeff=p.value_coef,
+            loss_critic_type="l2",
+            normalize_advantage=p.normalize_advantage,
+        )
+        self.optimizer = torch.optim.Adam(self.loss.parameters(), lr=p.learning_rate)
+        self.scheduler = KLAdaptiveLR(
+            self.optimizer, target_kl=p.desired_kl, factor=p.kl_factor,
+            min_lr=p.min_learning_rate, max_lr=p.learning_rate,
+        )
+
+    def update(self, batch: TensorDictBase, epoch: int) -> UpdateStats:
+        cfg, p = self.cfg, self.cfg.ppo
+        ceiling = linear_lr_ceiling(cfg, epoch)
+        self.scheduler.max_lr = ceiling
+        for group in self.optimizer.param_groups:
+            group["lr"] = min(group["lr"], ceiling)
+
+        with torch.no_grad():
+            self.advantage(batch)
+        flat = batch.reshape(-1)
+        n = flat.shape[0]
+        mb_size = n // p.minibatches
+        sums = {"loss_policy": 0.0, "loss_value": 0.0, "entropy": 0.0, "kl": 0.0, "clip_fraction": 0.0, "sym": 0.0}
+        count = 0
+        for _ in range(p.epochs):
+            order = torch.randperm(n)
+            for k in range(p.minibatches):
+                mb = flat[order[k * mb_size : (k + 1) * mb_size]]
+                if cfg.symmetry == "augment":
+                    mb = mb.select(*AUGMENT_KEYS)
+                    mb = torch.cat([mb, mirror_minibatch(mb)], 0)
+                out = self.loss(mb)
+                loss = out["loss_objective"] + out["loss_critic"] + out["loss_entropy"]
+                sym = None
+                if cfg.symmetry == "loss":
+                    sym = symmetry_loss(self.actor_net, mb.get("observation"))
+                    loss = loss + cfg.symmetry_coef * sym
+                self.optimizer.zero_grad(set_to_none=True)
+                loss.backward()
+                torch.nn.utils.clip_grad_norm_(self.loss.parameters(), p.max_grad_norm)
+                self.optimizer.step()
+                kl = out["kl_approx"].detach()
+                self.scheduler.step(kl=kl.abs())
+                sums["loss_policy"] += float(out["loss_objective"].detach())
+                sums["loss_value"] += float(out["loss_critic"].detach())
+                sums["entropy"] += float(out["entropy"].detach())
+                sums["kl"] += float(kl)
+                sums["clip_fraction"] += float(out["clip_fraction"].detach())
+                sums["sym"] += float(sym.detach()) if sym is not None else 0.0
+                count += 1
+        avg = {k: v / count for k, v in sums.items()}
+        return UpdateStats(
+            loss_policy=avg["loss_policy"], loss_value=avg["loss_value"], entropy=avg["entropy"], kl=avg["kl"],
+            clip_fraction=avg["clip_fraction"], lr=self.optimizer.param_groups[0]["lr"],
+            symmetry_loss=avg["sym"] if cfg.symmetry == "loss" else None,
+        )
+
+    def state_dict(self) -> dict:
+        return {"optimizer": self.optimizer.state_dict(), "scheduler": self.scheduler.state_dict()}
+
+    def load_state_dict(self, d: dict) -> None:
+        self.optimizer.load_state_dict(d["optimizer"])
+        self.scheduler.load_state_dict(d["scheduler"])
+
+
+AUGMENT_KEYS = ("observation", "action", "loc", "scale", "action_log_prob", "advantage", "value_target", "state_value")
+
+
+def mirror_minibatch(mb: TensorDictBase) -> TensorDictBase:
+    """The mirror image of a minibatch (keys AUGMENT_KEYS): mirrored observations, actions and
+    action statistics; the same advantages and value targets (a reflected state is worth the
+    same) and, as in rsl_rl's augmentation, the same behaviour log-probabilities."""
+    return TensorDict(
+        {
+            "observation": OBS_MIRROR(mb.get("observation")),
+            "action": ACTION_MIRROR(mb.get("action")),
+            "loc": ACTION_MIRROR(mb.get("loc")),
+            "scale": ACTION_MIRROR(mb.get("scale")).abs(),
+            **{k: mb.get(k) for k in ("action_log_prob", "advantage", "value_target", "state_value")},
+        },
+        batch_size=mb.batch_size,
+    )
+
+
+def symmetry_loss(actor_net, obs: torch.Tensor) -> torch.Tensor:
+    """Mean squared equivariance error of the policy mean: ||pi(M s) - M_a pi(s)||^2."""
+    return ((actor_net.act(OBS_MIRROR(obs)) - ACTION_MIRROR(actor_net.act(obs))) ** 2).sum(-1).mean()

@@ -1,0 +1,283 @@
+"""The on-policy training loop: collect with TorchRL's `Collector`, update with PPO, log, checkpoint.
+
+One epoch, top to bottom:
+  1. collect `steps_per_env` steps in every environment (Collector over `AgileEnv`)
+  2. PPO update on the batch (`rl.ppo`), then update the observation normalizer
+  3. record: metrics.jsonl line, MCAP messages (episodes and epoch), flushed to disk
+  4. checkpoint (atomic) with weights, optimizer, schedules, normalizer, env state and
+     every RNG state, so `--resume` continues bit-identically
+  5. terrain curriculum: move to the next terrain once the reward has stayed above the
+     threshold for the patience window
+The loop stops after `cfg.epochs` epochs, or cleanly after the current checkpoint on Ctrl-C.
+"""
+
+from __future__ import annotations
+
+import random
+import signal
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torchrl.collectors import Collector
+
+from agile_cli.env.core import REWARD_TERMS, SIDE_NAMES
+from agile_cli.env.observation import ACTION_SIZE, OBS_SIZE
+from agile_cli.env.torchrl_env import AgileEnv
+from agile_cli.rl.actor_critic import build_actor_critic
+from agile_cli.rl.checkpoint import (
+    checkpoint_path, latest_checkpoint, load_checkpoint, prune_checkpoints, restore_rng_state,
+    rng_state_dict, save_checkpoint,
+)
+from agile_cli.rl.config import TrainConfig
+from agile_cli.rl.ppo import PPO
+from agile_cli.tracking.manifest import MetricsLog
+from agile_cli.tracking.mcap_log import ROLLOUT_LOG_NAME, McapLogWriter, next_segment_path
+
+Reporter = Callable[[dict[str, Any]], None]
+
+
+def to_checkpointable(obj: Any) -> Any:
+    """numpy arrays -> tensors, recursively (checkpoints load with weights_only=True)."""
+    if isinstance(obj, np.ndarray):
+        return torch.from_numpy(obj.copy())
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, dict):
+        return {k: to_checkpointable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [to_checkpointable(v) for v in obj]
+    return obj
+
+
+def from_checkpointable(obj: Any) -> Any:
+    if isinstance(obj, torch.Tensor):
+        return obj.numpy()
+    if isinstance(obj, dict):
+        return {k: from_checkpointable(v) for k, v in obj.items()}
+    return obj
+
+
+def seed_everything(seed: int, torch_threads: int) -> None:
+    torch.set_num_threads(torch_threads)
+    torch.manual_seed(seed)
+    np.random.seed(seed % 2**32)
+    random.seed(seed)
+
+
+class CurriculumState:
+    """Fig. 5C schedule: index into the terrain list and the run of good epochs."""
+
+    def __init__(self, terrains: tuple[str, ...], threshold: float, patience: int):
+        self.terrains, self.threshold, self.patience = terrains, threshold, patience
+        self.index, self.streak = 0, 0
+
+    @property
+    def terrain(self) -> str:
+        return self.terrains[self.index]
+
+    def observe(self, mean_reward: float) -> str | None:
+        """Feed one epoch's reward; returns the next terrain when it is time to move on."""
+        self.streak = self.streak + 1 if mean_reward >= self.threshold else 0
+        if self.streak >= self.patience and self.index + 1 < len(self.terrains):
+            self.index += 1
+            self.streak = 0
+            return self.terrain
+        return None
+
+    def state_dict(self) -> dict:
+        return {"index": self.index, "streak": self.streak}
+
+    def load_state_dict(self, d: dict) -> None:
+        self.index, self.streak = int(d["index"]), int(d["streak"])
+
+
+class Trainer:
+    """Trains (or continues) one policy in `out_dir`; see the module docstring."""
+
+    def __init__(
+        self,
+        cfg: TrainConfig,
+        out_dir: Path,
+        *,
+        terrains: tuple[str, ...] | None = None,
+        init_weights: dict | None = None,
+        resume: bool = False,
+        reporter: Reporter | None = None,
+    ):
+        self.cfg = cfg
+        self.out_dir = Path(out_dir)
+        self.ckpt_dir = self.out_dir / "checkpoints"
+        self.reporter = reporter or (lambda record: None)
+        seed_everything(cfg.seed, cfg.torch_threads)
+        schedule = terrains or (cfg.env.terrain,)
+        self.curriculum = CurriculumState(schedule, cfg.curriculum.reward_threshold, cfg.curriculum.patience_epochs)
+        self.actor, self.critic, self.actor_net, self.critic_net = build_actor_critic(
+            OBS_SIZE, ACTION_SIZE, cfg.network.hidden, cfg.ppo.init_noise_std
+        )
+        if init_weights is not None:
+            self.actor_net.load_state_dict(init_weights["actor"])
+            self.critic_net.load_state_dict(init_weights["critic"])
+        self.ppo = PPO(cfg, self.actor, self.critic, self.actor_net)
+        self.start_epoch = 0
+        sim_state = None
+        if resume:
+            sim_state = self._load_latest()
+        self.env = self._make_env(self.curriculum.terrain, sim_state)
+        self.collector = self._make_collector()
+        self._stop_requested = False
+
+    # ------------------------------------------------------------------ construction
+    def _make_env(self, terrain: str, sim_state: dict | None = None) -> AgileEnv:
+        env_cfg = self.cfg.env.model_copy(update={"terrain": terrain})
+        env = AgileEnv(env_cfg, seed=self.cfg.seed)
+        if sim_state is not None:
+            env.restore(sim_state)
+        return env
+
+    def _make_collector(self) -> Collector:
+        return Collector(
+            self.env, self.actor, frames_per_batch=self.cfg.samples_per_epoch, total_frames=-1,
+            trust_policy=True, auto_register_policy_transforms=False,
+        )
+
+    def _load_latest(self) -> dict:
+        path = latest_checkpoint(self.ckpt_dir)
+        if path is None:
+            raise FileNotFoundError(f"{self.ckpt_dir}: no checkpoint to resume from")
+        ckpt = load_checkpoint(path)
+        self.actor_net.load_state_dict(ckpt["actor"])
+        self.critic_net.load_state_dict(ckpt["critic"])
+        self.ppo.load_state_dict(ckpt["ppo"])
+        self.curriculum.load_state_dict(ckpt["curriculum"])
+        restore_rng_state(ckpt["rng"])
+        self.start_epoch = int(ckpt["epoch"]) + 1
+        MetricsLog.truncate_after(self.out_dir / "metrics.jsonl", int(ckpt["epoch"]))
+        return from_checkpointable(ckpt["env"])
+
+    def _checkpoint(self, epoch: int) -> Path:
+        payload = {
+            "epoch": epoch,
+            "actor": self.actor_net.state_dict(),
+            "critic": self.critic_net.state_dict(),
+            "ppo": self.ppo.state_dict(),
+            "curriculum": self.curriculum.state_dict(),
+            "terrain": self.curriculum.terrain,
+            "env": to_checkpointable(self.env.sim.state_dict()),
+            "rng": rng_state_dict(),
+            "config": self.cfg.model_dump(mode="json"),
+        }
+        path = checkpoint_path(self.ckpt_dir, epoch)
+        save_checkpoint(path, payload)
+        prune_checkpoints(self.ckpt_dir, self.cfg.log.keep_checkpoints)
+        return path
+
+    # ------------------------------------------------------------------ loop
+    def _request_stop(self, signum, frame) -> None:
+        if self._stop_requested:  # second Ctrl-C: stop now (checkpoints are atomic)
+            raise KeyboardInterrupt
+        self._stop_requested = True
+
+    def train(self) -> dict[str, Any]:
+        """Run the remaining epochs; returns the last epoch's record (or {} if none ran)."""
+        cfg = self.cfg
+        self.out_dir.mkdir(parents=True, exist_ok=True)
+        metrics = MetricsLog(self.out_dir / "metrics.jsonl")
+        mcap = McapLogWriter(next_segment_path(self.out_dir / ROLLOUT_LOG_NAME), chunk_size=cfg.log.mcap_chunk_bytes)
+        previous_handler = signal.signal(signal.SIGINT, self._request_stop)
+        record: dict[str, Any] = {}
+        try:
+            if self.start_epoch > 0:
+                mcap.write("/event", {"kind": "resume", "epoch": self.start_epoch})
+            iterator = iter(self.collector)
+            epoch = self.start_epoch
+            while epoch < cfg.epochs and not self._stop_requested:
+                t0 = time.perf_counter()
+                batch = next(iterator)
+                t1 = time.perf_counter()
+                stats = self.ppo.update(batch, epoch)
+                self.actor_net.normalizer.update(batch.get("observation"))
+                t2 = time.perf_counter()
+                record = self._record(epoch, batch, stats, t1 - t0, t2 - t1)
+                self._log_mcap(mcap, epoch, record)
+                metrics.append(record)
+                next_terrain = self.curriculum.observe(record["mean_reward"])
+                if next_terrain is not None:
+                    mcap.write("/curriculum", {"epoch": epoch, "from_terrain": record["terrain"], "to_terrain": next_terrain,
+                                               "reason": f"reward >= {cfg.curriculum.reward_threshold} for {cfg.curriculum.patience_epochs} epochs"})
+                    record["curriculum_transition"] = next_terrain
+                    self._switch_terrain(next_terrain)
+                    iterator = iter(self.collector)
+                mcap.flush()
+                if (epoch + 1) % cfg.log.checkpoint_every == 0 or epoch + 1 == cfg.epochs or self._stop_requested:
+                    self._checkpoint(epoch)
+                self.reporter(record)
+                epoch += 1
+        finally:
+            signal.signal(signal.SIGINT, previous_handler)
+            mcap.close()
+        return record
+
+    def _switch_terrain(self, terrain: str) -> None:
+        self.collector.shutdown()
+        self.env.close()
+        self.env = self._make_env(terrain)
+        self.collector = self._make_collector()
+
+    def _record(self, epoch: int, batch, stats, t_collect: float, t_update: float) -> dict[str, Any]:
+        sim = self.env.sim
+        episodes = sim.drain_finished()
+        self._episodes = episodes
+        sides = sim.drain_side_steps()
+        step_stats = sim.drain_step_stats()
+        falls = {name: int((episodes.fell & (episodes.side == code)).sum()) for code, name in SIDE_NAMES.items()}
+        n = self.cfg.samples_per_epoch
+        return {
+            "epoch": epoch,
+            "terrain": self.curriculum.terrain,
+            "samples": n,
+            "mean_reward": float(batch.get(("next", "reward")).mean()),
+            "episodes": int(len(episodes.env)),
+            "mean_episode_return": float(episodes.ret.mean()) if len(episodes.env) else None,
+            "mean_episode_length": float(episodes.length.mean()) if len(episodes.env) else None,
+            "falls": int(episodes.fell.sum()),
+            "fall_rate": float(episodes.fell.mean()) if len(episodes.env) else None,
+            "samples_left": sides["left"], "samples_right": sides["right"], "samples_none": sides["none"],
+            "left_right_ratio": sides["left"] / sides["right"] if sides["right"] else None,
+            "falls_left": falls["left"], "falls_right": falls["right"], "falls_none": falls["none"],
+            **step_stats,
+            "lr": stats.lr, "kl": stats.kl, "loss_policy": stats.loss_policy, "loss_value": stats.loss_value,
+            "entropy": stats.entropy, "clip_fraction": stats.clip_fraction, "symmetry_loss": stats.symmetry_loss,
+            "noise_std": float(self.actor_net.log_std.detach().exp().mean()),
+            "time_collect": t_collect, "time_update": t_update,
+            "steps_per_s": n / max(t_collect + t_update, 1e-9),
+            "collect_steps_per_s": n / max(t_collect, 1e-9),
+            "diverged_total": sim.diverged_total,
+        }
+
+    def _log_mcap(self, mcap: McapLogWriter, epoch: int, record: dict[str, Any]) -> None:
+        e = self._episodes
+        for i in range(len(e.env)):  # one message per finished episode (logging, not the step path)
+            mcap.write("/episode", {
+                "epoch": epoch, "env": int(e.env[i]),
+                "command": {"vx": float(e.command[i, 0]), "vy": float(e.command[i, 1]), "wz": float(e.command[i, 2])},
+                "side": SIDE_NAMES[int(e.side[i])], "length": int(e.length[i]), "fell": bool(e.fell[i]),
+                "timed_out": bool(e.timed_out[i]), "return": float(e.ret[i]),
+                "reward_terms": {k: float(e.terms[k][i]) for k in REWARD_TERMS}, "terrain": record["terrain"],
+            })
+        mcap.write("/epoch", {
+            **{k: record[k] for k in ("epoch", "samples_left", "samples_right", "samples_none", "left_right_ratio",
+                                      "falls_left", "falls_right", "falls_none", "episodes", "mean_reward", "lr", "kl",
+                                      "loss_policy", "loss_value", "entropy", "clip_fraction", "steps_per_s", "terrain")},
+            "reward_terms": {k: record[f"term_{k}"] for k in REWARD_TERMS},
+        })
+
+    def policy_weights(self) -> dict:
+        return {"actor": self.actor_net.state_dict(), "critic": self.critic_net.state_dict()}
+
+    def close(self) -> None:
+        self.collector.shutdown()
+        self.env.close()
