@@ -186,6 +186,14 @@ class A1Batch:
             self.obs[idx] = self._observe(idx)
         return self.obs
 
+    def set_command(self, command: np.ndarray, mask: np.ndarray | None = None) -> np.ndarray:
+        """Override the commands (evaluation, impact tests); returns the updated observations."""
+        sel = slice(None) if mask is None else np.asarray(mask)
+        self.command[sel] = command
+        self.episode_side[sel] = core.command_side(self.command[sel], self.cfg.commands.side_deadband)
+        self.obs[sel, OBS_LAYOUT.slice("command")] = self.command[sel]
+        return self.obs
+
     def _draw_commands(self, k: int) -> np.ndarray:
         c = self.cfg.commands
         lo = np.array([c.vx[0], c.vy[0], c.wz[0]])

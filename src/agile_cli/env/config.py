@@ -63,6 +63,11 @@ class RewardConfig(Strict):
     collision: float = 0.25
     action_rate: float = 0.1
     tracking_sigma: PositiveFloat = 3.0  # the 3 in exp(-3 ...)
+    # Clip the total per-step reward at 0 (legged_gym's `only_positive_rewards`, the default of
+    # the Isaac Gym code base the paper trained with). Without it the paper's penalties outweigh
+    # the tracking terms early in training and falling early becomes the best policy: PPO learns
+    # to terminate (measured: episode length collapsed to 15 steps by epoch 45). Terms are logged unclipped.
+    only_positive: bool = True
 
 
 class RandomItem(Strict):

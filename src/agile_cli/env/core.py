@@ -104,8 +104,9 @@ def reward_terms(
 
 
 def total_reward(terms: dict[str, np.ndarray], weights: RewardConfig) -> np.ndarray:
-    """r = sum_k w_k r_k with the weights of paper S2."""
-    return sum(getattr(weights, name) * terms[name] for name in REWARD_TERMS)
+    """r = sum_k w_k r_k with the weights of paper S2 (clipped at 0 if weights.only_positive)."""
+    total = sum(getattr(weights, name) * terms[name] for name in REWARD_TERMS)
+    return np.maximum(total, 0.0) if weights.only_positive else total
 
 
 def tilted_over(gravity_body: np.ndarray, max_tilt_deg: float) -> np.ndarray:

@@ -181,9 +181,11 @@ class Trainer:
             raise KeyboardInterrupt
         self._stop_requested = True
 
-    def train(self) -> dict[str, Any]:
-        """Run the remaining epochs; returns the last epoch's record (or {} if none ran)."""
+    def train(self, time_budget_s: float | None = None) -> dict[str, Any]:
+        """Run the remaining epochs (or until `time_budget_s` of wall-clock has passed, then
+        checkpoint and stop); returns the last epoch's record (or {} if none ran)."""
         cfg = self.cfg
+        started = time.perf_counter()
         self.out_dir.mkdir(parents=True, exist_ok=True)
         metrics = MetricsLog(self.out_dir / "metrics.jsonl")
         mcap = McapLogWriter(next_segment_path(self.out_dir / ROLLOUT_LOG_NAME), chunk_size=cfg.log.mcap_chunk_bytes)
@@ -212,6 +214,8 @@ class Trainer:
                     self._switch_terrain(next_terrain)
                     iterator = iter(self.collector)
                 mcap.flush()
+                if time_budget_s is not None and time.perf_counter() - started >= time_budget_s:
+                    self._stop_requested = True
                 if (epoch + 1) % cfg.log.checkpoint_every == 0 or epoch + 1 == cfg.epochs or self._stop_requested:
                     self._checkpoint(epoch)
                 self.reporter(record)

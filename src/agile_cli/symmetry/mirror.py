@@ -17,6 +17,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import torch
 
 from agile_cli.env.observation import OBS_LAYOUT, ObservationLayout
 from agile_cli.robot.layout import JOINT_NAMES, LEG_JOINTS, LEGS, MIRROR_LEG, NUM_JOINTS, joint_index
@@ -35,9 +36,9 @@ class SignedPermutation:
     sign: np.ndarray
 
     def __call__(self, x):
-        if hasattr(x, "new_tensor"):  # torch.Tensor
-            perm = x.new_tensor(self.perm, dtype=None).long()
-            return x[..., perm] * x.new_tensor(self.sign)
+        if isinstance(x, torch.Tensor):
+            perm = torch.as_tensor(self.perm, device=x.device)
+            return x[..., perm] * torch.as_tensor(self.sign, dtype=x.dtype, device=x.device)
         return np.asarray(x)[..., self.perm] * self.sign
 
     def matrix(self) -> np.ndarray:

@@ -1,0 +1,1 @@
+"""Benchmarks (`agile bench ...`, `make bench-*`): measured, not asserted in tests."""

@@ -1,0 +1,272 @@
+"""`agile`: train, continue, evaluate and inspect quadruped locomotion runs.
+
+Every command that takes RUN accepts a run directory (e.g. runs/small-s3-20261212-101500)
+or a run name under runs/.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+from rich.console import Console
+from rich.table import Table
+
+app = typer.Typer(
+    name="agile",
+    help="Learn fast, agile quadruped locomotion (Unitree A1) in MuJoCo with PPO, reproducibly.",
+    no_args_is_help=True,
+    pretty_exceptions_show_locals=False,
+)
+runs_app = typer.Typer(help="List and inspect runs.", no_args_is_help=True)
+bench_app = typer.Typer(help="Benchmarks: environment throughput, physics settings, training speed.", no_args_is_help=True)
+app.add_typer(runs_app, name="runs")
+app.add_typer(bench_app, name="bench")
+console = Console()
+err_console = Console(stderr=True)
+
+RUNS_ROOT = Path("runs")
+
+
+def fail(message: str, code: int = 2) -> None:
+    err_console.print(f"[bold red]error:[/] {message}", highlight=False)
+    raise typer.Exit(code)
+
+
+def resolve_run(run: str) -> Path:
+    path = Path(run)
+    if not path.exists() and (RUNS_ROOT / run).exists():
+        path = RUNS_ROOT / run
+    if not (path / "config.toml").exists():
+        fail(f"{run}: not a run directory (expected {path}/config.toml)")
+    return path
+
+
+# ------------------------------------------------------------------------------- train
+@app.command()
+def train(
+    seed: Annotated[int, typer.Option(help="Seed of every random number generator of the run.")] = 0,
+    preset: Annotated[str, typer.Option(help="Scale: smoke (seconds), small (laptop default), paper (4096 envs x 24 steps).")] = "small",
+    config: Annotated[Optional[Path], typer.Option("--config", help="TOML file applied on top of the preset.")] = None,
+    set_: Annotated[list[str], typer.Option("--set", help="Override one field, e.g. --set ppo.learning_rate=1e-4 (repeatable).")] = [],
+    run_dir: Annotated[Optional[Path], typer.Option(help="Where to write the run (default runs/<preset>-s<seed>-<time>).")] = None,
+    resume: Annotated[Optional[str], typer.Option(help="Continue RUN from its last checkpoint (exact).")] = None,
+    symmetry: Annotated[Optional[str], typer.Option(help="Train-time symmetry: none, augment (mirror data) or loss (mirror loss).")] = None,
+    force: Annotated[bool, typer.Option(help="Redo a finished run / resume despite a config or code change.")] = False,
+    quiet: Annotated[bool, typer.Option(help="Plain log lines instead of the live table.")] = False,
+) -> None:
+    """Train a PPO locomotion policy on flat ground (the train stage of a run)."""
+    from agile_cli.cli.display import TrainDisplay
+    from agile_cli.pipeline import runs
+    from agile_cli.rl.checkpoint import CheckpointError
+    from agile_cli.rl.config import ConfigError, resolve_config
+    from agile_cli.tracking.manifest import RunFileError
+
+    try:
+        if resume:
+            path = resolve_run(resume)
+            cfg = runs.read_run_config(path)
+            done = _last_epoch(path) + 1
+            with TrainDisplay(cfg.epochs, done, quiet) as display:
+                result = runs.resume_training(path, force=force, reporter=display)
+        else:
+            overrides = list(set_) + ([f"symmetry={symmetry!r}".replace("'", '"')] if symmetry else [])
+            cfg = resolve_config(preset, config, overrides, seed=seed)
+            path = run_dir or RUNS_ROOT / runs.default_run_name(cfg)
+            console.print(f"run [bold]{path}[/]: preset {cfg.preset}, seed {cfg.seed}, {cfg.env.num_envs} envs x "
+                          f"{cfg.steps_per_env} steps = {cfg.samples_per_epoch:,} samples/epoch, {cfg.epochs} epochs")
+            with TrainDisplay(cfg.epochs, 0, quiet) as display:
+                result = runs.start_training(cfg, path, force=force, reporter=display)
+    except (ConfigError, runs.RunError, RunFileError, CheckpointError) as e:
+        fail(str(e))
+    if result.get("skipped"):
+        console.print(f"{path}: train stage already complete with the same inputs; skipped (use --force to redo)")
+    else:
+        console.print(f"{path}: {result['status']}")
+
+
+def _last_epoch(run_dir: Path) -> int:
+    from agile_cli.tracking.manifest import MetricsLog
+
+    p = run_dir / "metrics.jsonl"
+    recs = MetricsLog.read(p) if p.exists() else []
+    return recs[-1]["epoch"] if recs else -1
+
+
+@app.command()
+def curriculum(
+    run: Annotated[str, typer.Argument(help="A run whose train stage is complete.")],
+    epochs: Annotated[Optional[int], typer.Option(help="Total epochs of the stage (default: per-terrain budget x terrains).")] = None,
+    force: Annotated[bool, typer.Option(help="Redo the stage from the trained flat policy.")] = False,
+    quiet: Annotated[bool, typer.Option(help="Plain log lines.")] = False,
+) -> None:
+    """Continue a trained flat-ground policy through slopes and then steps (Fig. 5C)."""
+    from agile_cli.cli.display import TrainDisplay
+    from agile_cli.pipeline import runs
+    from agile_cli.pipeline.stages import StageError
+
+    path = resolve_run(run)
+    cfg = runs.read_run_config(path)
+    total = epochs or cfg.curriculum.epochs_per_terrain * max(len([t for t in cfg.curriculum.terrains if t != "flat"]), 1)
+    try:
+        with TrainDisplay(total, 0, quiet) as display:
+            result = runs.run_curriculum(path, force=force, reporter=display, epochs=epochs)
+    except (StageError, runs.RunError) as e:
+        fail(str(e))
+    console.print("curriculum stage " + ("skipped (already complete)" if result.get("skipped") else "done"))
+
+
+# ------------------------------------------------------------------------------- runs
+@runs_app.command("list")
+def runs_list(root: Annotated[Path, typer.Argument(help="Folder holding runs.")] = RUNS_ROOT) -> None:
+    """One line per run: status, preset, seed, epochs done, last reward."""
+    from agile_cli.tracking.manifest import MetricsLog, RunManifest
+
+    table = Table(header_style="bold cyan")
+    for col in ("run", "status", "preset", "seed", "epochs", "reward/step", "|vx err|", "stages"):
+        table.add_column(col)
+    for manifest_path in sorted(root.glob("**/manifest.json")):
+        run_dir = manifest_path.parent
+        try:
+            m = RunManifest.load(manifest_path)
+        except Exception as e:  # noqa: BLE001
+            table.add_row(str(run_dir), f"[red]unreadable: {e}[/]", "", "", "", "", "", "")
+            continue
+        recs = MetricsLog.read(run_dir / "metrics.jsonl") if (run_dir / "metrics.jsonl").exists() else []
+        last = recs[-1] if recs else {}
+        stages = ",".join(s for s in ("train", "curriculum", "impact-test", "mirror", "evaluate", "export")
+                          if (run_dir / s / "COMPLETE.json").exists())
+        table.add_row(str(run_dir), m.status, str(m.config.get("preset")), str(m.seed),
+                      f"{len(recs)}/{m.config.get('epochs')}", f"{last.get('mean_reward', float('nan')):.3f}" if last else "-",
+                      f"{last.get('err_vx', float('nan')):.3f}" if last else "-", stages or "-")
+    console.print(table)
+
+
+@runs_app.command("show")
+def runs_show(run: Annotated[str, typer.Argument(help="Run directory or name.")]) -> None:
+    """Manifest summary and the last epochs of a run."""
+    from agile_cli.tracking.manifest import MetricsLog, RunManifest
+
+    path = resolve_run(run)
+    m = RunManifest.load(path / "manifest.json")
+    info = Table(show_header=False)
+    for key, value in [("run", m.run_id), ("status", m.status), ("seed", m.seed), ("config hash", m.config_hash),
+                       ("code", m.code_version), ("git", f"{m.git.get('commit')} dirty={m.git.get('dirty')}"),
+                       ("host", f"{m.host.get('hostname')} ({m.host.get('cpu_count')} cpus)"), ("threads", m.threads),
+                       ("started", m.start_time), ("ended", m.end_time), ("torch", m.versions.get("torch")),
+                       ("mujoco", m.versions.get("mujoco"))]:
+        info.add_row(key, str(value))
+    console.print(info)
+    recs = MetricsLog.read(path / "metrics.jsonl") if (path / "metrics.jsonl").exists() else []
+    from agile_cli.cli.display import COLUMNS, _fmt
+
+    table = Table(header_style="bold cyan", title="last epochs")
+    for _, title, _ in COLUMNS:
+        table.add_column(title, justify="right")
+    for rec in recs[-10:]:
+        table.add_row(*(_fmt(rec, key, fmt) for key, _, fmt in COLUMNS))
+    console.print(table)
+
+
+# ------------------------------------------------------------------------------- evaluate
+@app.command()
+def evaluate(
+    run: Annotated[str, typer.Argument(help="Run directory or name.")],
+    quick: Annotated[bool, typer.Option(help="Forward-speed tracking and falls on flat ground only.")] = False,
+    as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
+    envs_per_command: Annotated[int, typer.Option(help="Robots per command.")] = 32,
+) -> None:
+    """Evaluate a trained controller in simulation (`--quick`: tracking at 0.5/1.0/1.5 m/s)."""
+    from agile_cli.evaluation.quick import quick_evaluate
+    from agile_cli.pipeline import runs
+
+    path = resolve_run(run)
+    try:
+        actor, cfg, source = runs.load_policy(path)
+    except runs.RunError as e:
+        fail(str(e))
+    if not quick:
+        fail("the full evaluation suite is not available yet; use --quick")
+    result = quick_evaluate(actor, cfg.env, envs_per_command=envs_per_command)
+    if as_json:
+        print(json.dumps(result))
+        return
+    table = Table(title=f"quick evaluation of {source}", header_style="bold cyan")
+    for col in ("command vx (m/s)", "mean |vx err| (m/s)", "fall rate"):
+        table.add_column(col, justify="right")
+    for speed, r in result.items():
+        table.add_row(speed, "-" if r["abs_vx_err"] is None else f"{r['abs_vx_err']:.3f}", f"{r['fall_rate']:.0%}")
+    console.print(table)
+
+
+# ------------------------------------------------------------------------------- bench
+@bench_app.command("env")
+def bench_env_cmd(
+    envs: Annotated[int, typer.Option("--envs", help="Number of parallel environments.")] = 2048,
+    steps: Annotated[int, typer.Option(help="Control steps timed.")] = 50,
+    threads: Annotated[Optional[int], typer.Option(help="MuJoCo threads (default: all CPUs).")] = None,
+    as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
+) -> None:
+    """Env steps/s vs the raw MuJoCo limit of the same model, same run, same threads."""
+    from agile_cli.bench.env_bench import bench_env
+
+    if envs <= 0 or steps <= 0:
+        fail("--envs and --steps must be positive")
+    r = bench_env(envs, steps, threads)
+    if as_json:
+        print(json.dumps(r))
+        return
+    table = Table(title=f"A1 env throughput, {r['envs']} envs, {r['threads']} threads", header_style="bold cyan")
+    table.add_column("what")
+    table.add_column("env steps/s", justify="right")
+    table.add_row("agile env (A1Batch.step)", f"{r['env_steps_per_s']:,.0f}")
+    table.add_row("raw MuJoCo rollout (same models)", f"{r['raw_env_steps_per_s']:,.0f}")
+    table.add_row("naive Python loop (1 thread)", f"{r['naive_env_steps_per_s']:,.0f}")
+    console.print(table)
+    console.print(f"ratio env/raw = [bold]{r['ratio']:.1%}[/]  (physics steps/s raw: {r['physics_steps_per_s_raw']:,.0f})")
+
+
+@bench_app.command("physics")
+def bench_physics_cmd(
+    envs: Annotated[int, typer.Option("--envs")] = 512,
+    as_json: Annotated[bool, typer.Option("--json")] = False,
+) -> None:
+    """Compare contact/solver settings: speed and stability (how the defaults were chosen)."""
+    from agile_cli.bench.physics_bench import bench_physics
+
+    rows = bench_physics(envs)
+    if as_json:
+        print(json.dumps(rows))
+        return
+    table = Table(title="contact and solver settings", header_style="bold cyan")
+    for col in rows[0]:
+        table.add_column(col, justify="right")
+    for row in rows:
+        table.add_row(*(f"{v:,.4g}" if isinstance(v, float) else str(v) for v in row.values()))
+    console.print(table)
+
+
+@bench_app.command("train")
+def bench_train_cmd(
+    budget_s: Annotated[float, typer.Option(help="Wall-clock training budget in seconds.")] = 900.0,
+    preset: Annotated[str, typer.Option(help="Preset to train.")] = "small",
+    seed: Annotated[int, typer.Option()] = 0,
+    run_dir: Annotated[Optional[Path], typer.Option()] = None,
+    as_json: Annotated[bool, typer.Option("--json")] = False,
+) -> None:
+    """Train for a fixed wall-clock budget, then report epoch timing and 1 m/s tracking."""
+    from agile_cli.bench.train_bench import bench_train
+
+    r = bench_train(preset, seed, budget_s, run_dir or RUNS_ROOT / f"bench-train-{preset}-s{seed}")
+    print(json.dumps(r, indent=None if as_json else 2))
+
+
+def main() -> None:  # pragma: no cover - console script entry
+    app()
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(app())

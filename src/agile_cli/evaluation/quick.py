@@ -1,0 +1,66 @@
+"""`agile evaluate RUN --quick`: forward-speed tracking and falls on flat ground.
+
+All commands run at once in one batch (`envs_per_command` robots each) on the nominal
+model: no domain randomization, no pushes, no observation noise, deterministic actions.
+A robot that falls is counted and its later samples are ignored (no reset).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from agile_cli.env.batched import A1Batch
+from agile_cli.env.config import EnvConfig
+
+QUICK_SPEEDS = (0.5, 1.0, 1.5)
+
+
+def evaluation_env_config(base: EnvConfig, num_envs: int, terrain: str = "flat", duration_s: float = 10.0) -> EnvConfig:
+    """The training env config with randomization off and a long episode."""
+    cfg = base.model_copy(deep=True)
+    cfg.num_envs = num_envs
+    cfg.terrain = terrain
+    cfg.episode_length_s = duration_s + 1.0
+    cfg.randomization.enabled = False
+    cfg.commands.resample_interval_s = None
+    return cfg
+
+
+@torch.no_grad()
+def policy_actions(actor, obs: np.ndarray) -> np.ndarray:
+    return actor.act(torch.as_tensor(obs, dtype=torch.float32)).numpy().astype(np.float64)
+
+
+@torch.no_grad()
+def quick_evaluate(actor, env_cfg: EnvConfig, *, speeds=QUICK_SPEEDS, envs_per_command: int = 32,
+                   duration_s: float = 8.0, settle_s: float = 2.0, seed: int = 12345) -> dict[str, dict[str, float]]:
+    n = len(speeds) * envs_per_command
+    cfg = evaluation_env_config(env_cfg, n, duration_s=duration_s)
+    sim = A1Batch(cfg, seed)
+    command = np.zeros((n, 3))
+    command[:, 0] = np.repeat(np.asarray(speeds, dtype=float), envs_per_command)
+    obs = sim.set_command(command)
+    steps = int(round(duration_s / cfg.control_dt))
+    settle = int(round(settle_s / cfg.control_dt))
+    alive = np.ones(n, dtype=bool)
+    err_sum = np.zeros(n)
+    err_count = np.zeros(n)
+    for t in range(steps):
+        r = sim.step(policy_actions(actor, obs))
+        obs = r.obs
+        alive &= ~r.terminated
+        if t >= settle:
+            vx = r.obs[:, 0]  # no observation noise here: the true body-frame vx
+            err_sum += np.where(alive, np.abs(vx - command[:, 0]), 0.0)
+            err_count += alive
+    sim.close()
+    out = {}
+    for i, speed in enumerate(speeds):
+        sl = slice(i * envs_per_command, (i + 1) * envs_per_command)
+        count = err_count[sl].sum()
+        out[f"{speed:.1f}"] = {
+            "abs_vx_err": float(err_sum[sl].sum() / count) if count else None,
+            "fall_rate": float(1.0 - alive[sl].mean()),
+        }
+    return out

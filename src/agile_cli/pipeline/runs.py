@@ -1,0 +1,204 @@
+"""Run directories: create, resume and continue training runs, and load their policies.
+
+Layout of `runs/<run>/`:
+  manifest.json      how the run was produced (config, hash, seed, git, versions, host, threads)
+  config.toml        the fully resolved configuration
+  checkpoints/       train-stage checkpoints (atomic), `latest` pointer
+  metrics.jsonl      one line per epoch
+  rollouts*.mcap     episode and epoch messages (one segment per start/resume)
+  train/             stage marker COMPLETE.json and the final `policy.pt`
+  curriculum/        the curriculum stage: its own checkpoints, metrics, MCAP and policy.pt
+"""
+
+from __future__ import annotations
+
+import sys
+import tomllib
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Any
+
+import tomli_w
+import torch
+
+from agile_cli.env.observation import ACTION_SIZE, OBS_SIZE
+from agile_cli.pipeline.stages import clear_stage, inputs_hash, mark_complete, stage_dir, stage_status
+from agile_cli.rl.actor_critic import ActorMean, Critic
+from agile_cli.rl.checkpoint import load_checkpoint, save_checkpoint
+from agile_cli.rl.config import ConfigError, TrainConfig
+from agile_cli.rl.runner import Reporter, Trainer
+from agile_cli.tracking.manifest import RunManifest, code_version, config_hash
+
+POLICY_FILE = "policy.pt"
+
+
+class RunError(Exception):
+    """A run cannot be started, resumed or read; the message says why."""
+
+
+def default_run_name(cfg: TrainConfig) -> str:
+    stamp = datetime.now(timezone.utc).strftime("%Y%m%d-%H%M%S")
+    return f"{cfg.preset}-s{cfg.seed}-{stamp}"
+
+
+def resolved_dict(cfg: TrainConfig) -> dict[str, Any]:
+    return cfg.model_dump(mode="json")
+
+
+def write_config_toml(path: Path, cfg: TrainConfig) -> None:
+    data = _drop_none(resolved_dict(cfg))
+    tmp = path.with_suffix(".toml.tmp")
+    tmp.write_text(tomli_w.dumps(data))
+    tmp.replace(path)
+
+
+def _drop_none(d: Any) -> Any:
+    if isinstance(d, dict):
+        return {k: _drop_none(v) for k, v in d.items() if v is not None}
+    return d
+
+
+def read_run_config(run_dir: Path) -> TrainConfig:
+    path = Path(run_dir) / "config.toml"
+    try:
+        return TrainConfig.model_validate(tomllib.loads(path.read_text()))
+    except FileNotFoundError:
+        raise RunError(f"{path}: not a run directory (no config.toml)") from None
+    except Exception as e:  # noqa: BLE001 - report any parse/validation problem with the file name
+        raise RunError(f"{path}: unreadable run config: {e}") from None
+
+
+def _threads(cfg: TrainConfig) -> dict[str, int]:
+    return {"torch_intra_op": torch.get_num_threads(), "torch_config": cfg.torch_threads, "mujoco": cfg.env.threads}
+
+
+def train_inputs_hash(cfg: TrainConfig) -> str:
+    return inputs_hash(resolved_dict(cfg), code_version())
+
+
+def start_training(cfg: TrainConfig, run_dir: Path, *, force: bool = False, reporter: Reporter | None = None) -> dict:
+    """The train stage of a new run (or a skip if `run_dir` already finished it identically)."""
+    run_dir = Path(run_dir)
+    h = train_inputs_hash(cfg)
+    status = stage_status(run_dir, "train", h) if run_dir.exists() else "missing"
+    if status == "complete" and not force:
+        return {"skipped": True, "run_dir": str(run_dir)}
+    if (run_dir / "manifest.json").exists() and not force:
+        raise RunError(f"{run_dir}: a run already exists here; use --resume {run_dir} to continue it or --force to start over")
+    if force and run_dir.exists():
+        clear_stage(run_dir, "train")
+        for old in list((run_dir / "checkpoints").glob("*")) + list(run_dir.glob("rollouts*.mcap")) + [run_dir / "metrics.jsonl"]:
+            old.unlink(missing_ok=True)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    manifest = RunManifest.create(run_dir.name, sys.argv, resolved_dict(cfg), cfg.seed, _threads(cfg))
+    manifest.save(run_dir / "manifest.json")
+    write_config_toml(run_dir / "config.toml", cfg)
+    return _run_train_stage(cfg, run_dir, manifest, resume=False, reporter=reporter)
+
+
+def resume_training(run_dir: Path, *, force: bool = False, reporter: Reporter | None = None) -> dict:
+    """Continue a killed or interrupted run from its last checkpoint, bit-identically."""
+    run_dir = Path(run_dir)
+    manifest = RunManifest.load(run_dir / "manifest.json")
+    cfg = read_run_config(run_dir)
+    if config_hash(resolved_dict(cfg)) != manifest.config_hash and not force:
+        raise RunError(f"{run_dir}/config.toml differs from the config the run started with "
+                       f"(hash {manifest.config_hash}); refusing to resume (use --force to override)")
+    now = code_version()
+    if now != manifest.code_version and not force:
+        raise RunError(f"{run_dir}: the run was started with code version {manifest.code_version}, "
+                       f"this is {now}; resuming would not be exact (use --force to override)")
+    if stage_status(run_dir, "train", train_inputs_hash(cfg)) == "complete":
+        return {"skipped": True, "run_dir": str(run_dir)}
+    manifest.status = "running"
+    manifest.save(run_dir / "manifest.json")
+    return _run_train_stage(cfg, run_dir, manifest, resume=True, reporter=reporter)
+
+
+def _run_train_stage(cfg: TrainConfig, run_dir: Path, manifest: RunManifest, *, resume: bool, reporter) -> dict:
+    trainer = Trainer(cfg, run_dir, resume=resume, reporter=reporter)
+    status = "failed"
+    try:
+        record = trainer.train()
+        finished = trainer.start_epoch >= cfg.epochs or record.get("epoch") == cfg.epochs - 1
+        status = "finished" if finished else "interrupted"
+        if finished:
+            out = stage_dir(run_dir, "train")
+            out.mkdir(parents=True, exist_ok=True)
+            save_policy(out / POLICY_FILE, trainer, cfg)
+            marker = mark_complete(run_dir, "train", train_inputs_hash(cfg), manifest.config_hash,
+                                   [out / POLICY_FILE, run_dir / "metrics.jsonl"])
+            manifest.stages["train"] = marker
+        return {"skipped": False, "run_dir": str(run_dir), "status": status, "last": record}
+    except KeyboardInterrupt:
+        status = "interrupted"
+        raise
+    finally:
+        trainer.close()
+        manifest.finish(status)  # type: ignore[arg-type]
+        manifest.save(run_dir / "manifest.json")
+
+
+def save_policy(path: Path, trainer: Trainer, cfg: TrainConfig) -> None:
+    save_checkpoint(path, {**trainer.policy_weights(), "config": resolved_dict(cfg), "terrain": trainer.curriculum.terrain})
+
+
+def run_curriculum(run_dir: Path, *, force: bool = False, reporter: Reporter | None = None, epochs: int | None = None) -> dict:
+    """Continue a trained flat-ground policy through slopes and steps (Fig. 5C) as its own stage."""
+    run_dir = Path(run_dir)
+    from agile_cli.pipeline.stages import require_complete  # local: keeps import order obvious
+
+    require_complete(run_dir, "train")
+    cfg = read_run_config(run_dir)
+    policy_file = stage_dir(run_dir, "train") / POLICY_FILE
+    terrains = tuple(t for t in cfg.curriculum.terrains if t != "flat") or cfg.curriculum.terrains
+    total = epochs or cfg.curriculum.epochs_per_terrain * len(terrains)
+    stage_cfg = cfg.model_copy(update={"epochs": total})
+    h = inputs_hash(resolved_dict(stage_cfg), policy_file, code_version(), list(terrains))
+    if stage_status(run_dir, "curriculum", h) == "complete" and not force:
+        return {"skipped": True}
+    out = stage_dir(run_dir, "curriculum")
+    resume = (out / "checkpoints" / "latest").exists() and not force
+    if force:
+        clear_stage(run_dir, "curriculum")
+    weights = load_checkpoint(policy_file)
+    trainer = Trainer(stage_cfg, out, terrains=terrains, init_weights=weights, resume=resume, reporter=reporter)
+    try:
+        record = trainer.train()
+        if record.get("epoch") == total - 1 or trainer.start_epoch >= total:
+            save_policy(out / POLICY_FILE, trainer, stage_cfg)
+            mark_complete(run_dir, "curriculum", h, config_hash(resolved_dict(stage_cfg)), [out / POLICY_FILE, out / "metrics.jsonl"])
+        return {"skipped": False, "last": record}
+    finally:
+        trainer.close()
+
+
+def load_policy(run_dir: Path, stage: str | None = None) -> tuple[ActorMean, TrainConfig, str]:
+    """The trained actor of a run (curriculum's if finished, else train's, else the latest
+    checkpoint), its config and the source it came from."""
+    run_dir = Path(run_dir)
+    cfg = read_run_config(run_dir)
+    candidates = [stage] if stage else ["curriculum", "train"]
+    path = None
+    for name in candidates:
+        p = stage_dir(run_dir, name) / POLICY_FILE
+        if p.exists():
+            path = p
+            break
+    if path is None:
+        from agile_cli.rl.checkpoint import latest_checkpoint
+
+        path = latest_checkpoint(run_dir / "checkpoints")
+    if path is None:
+        raise RunError(f"{run_dir}: no trained policy (no train/policy.pt and no checkpoint)")
+    weights = load_checkpoint(path)
+    actor = ActorMean(OBS_SIZE, ACTION_SIZE, cfg.network.hidden, cfg.ppo.init_noise_std)
+    actor.load_state_dict(weights["actor"])
+    actor.eval()
+    return actor, cfg, str(path)
+
+
+__all__ = [
+    "ConfigError", "RunError", "start_training", "resume_training", "run_curriculum", "load_policy",
+    "read_run_config", "default_run_name", "Critic",
+]
