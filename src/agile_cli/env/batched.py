@@ -136,6 +136,7 @@ class A1Batch:
         self.resample_every = int(round(interval / cfg.control_dt)) if interval else 0
 
         # batch state
+        self.command_scale = cfg.commands.curriculum_start if cfg.commands.curriculum else 1.0
         self.state = np.zeros((n, STATE_SIZE))
         self.command = np.zeros((n, 3))
         self.last_action = np.zeros((n, NUM_JOINTS))
@@ -198,12 +199,28 @@ class A1Batch:
         c = self.cfg.commands
         lo = np.array([c.vx[0], c.vy[0], c.wz[0]])
         hi = np.array([c.vx[1], c.vy[1], c.wz[1]])
-        return self.rng.uniform(lo, hi, size=(k, 3))
+        return self.rng.uniform(lo, hi, size=(k, 3)) * self.command_scale
+
+    def update_command_curriculum(self, lin_vel_tracking: float) -> float:
+        """Grow the command ranges after a well-tracked epoch (see CommandConfig); returns the scale."""
+        c = self.cfg.commands
+        if c.curriculum and lin_vel_tracking >= c.curriculum_threshold:
+            self.command_scale = min(1.0, self.command_scale + c.curriculum_step)
+        return self.command_scale
 
     # ------------------------------------------------------------------ step
-    def step(self, action: np.ndarray) -> StepResult:
+    def step(self, action: np.ndarray, policy_output: np.ndarray | None = None) -> StepResult:
+        """Advance every environment by one control step.
+
+        action: what drives the robot (the policy's sampled action during training).
+        policy_output: the network's output (the Gaussian's mean); the paper's "last action"
+        observation and its smoothness penalty r_ar use the network output, not the
+        exploration noise added to it. Defaults to `action` (deterministic control).
+        """
         cfg = self.cfg
-        action = np.clip(np.asarray(action, dtype=float), -cfg.control.action_clip, cfg.control.action_clip)
+        clip = cfg.control.action_clip
+        action = np.clip(np.asarray(action, dtype=float), -clip, clip)
+        output = action if policy_output is None else np.clip(np.asarray(policy_output, dtype=float), -clip, clip)
         applied = action
         if cfg.randomization.enabled and cfg.randomization.action_noise > 0:
             applied = action + self.rng.normal(0.0, cfg.randomization.action_noise, size=action.shape)
@@ -231,7 +248,7 @@ class A1Batch:
         body = core.body_frame_quantities(qpos, qvel)
         torques = np.abs(sensors[:, :, S["torque"]]).mean(axis=1)  # mean |tau| over the control step
         knee = (sensors[:, :, S["thigh_contact"]].max(axis=(1, 2)) > 0) | (sensors[:, :, S["calf_contact"]].max(axis=(1, 2)) > 0)
-        terms = core.reward_terms(body, self.command, torques, knee, action, self.last_action, cfg.reward.tracking_sigma)
+        terms = core.reward_terms(body, self.command, torques, knee, output, self.last_action, cfg.reward.tracking_sigma)
         reward = core.total_reward(terms, cfg.reward)
 
         fell = core.tilted_over(body["gravity"], cfg.termination.max_tilt_deg)
@@ -253,7 +270,7 @@ class A1Batch:
         ).mean(axis=0)
         self._stat_steps += 1
         self.episode_terms += np.stack([terms[k] for k in REWARD_TERMS], axis=1)
-        self.last_action = action
+        self.last_action = output
 
         # periodic terrain: wrap horizontal positions (invisible to the observation)
         xy = self.state[:, 1:3]
@@ -339,7 +356,7 @@ class A1Batch:
             "xy_offset": self.xy_offset.copy(), "obs": self.obs.copy(), "side_steps": self.side_steps.copy(),
             "diverged_total": self.diverged_total, "rng": self.rng.bit_generator.state,
             "term_sums": self._term_sums.copy(), "tracking_error_sums": self._tracking_error_sums.copy(),
-            "stat_steps": self._stat_steps,
+            "stat_steps": self._stat_steps, "command_scale": self.command_scale,
         }
 
     def load_state_dict(self, d: dict) -> None:
@@ -350,6 +367,7 @@ class A1Batch:
         self._term_sums[:] = np.asarray(d["term_sums"])
         self._tracking_error_sums[:] = np.asarray(d["tracking_error_sums"])
         self._stat_steps = int(d["stat_steps"])
+        self.command_scale = float(d["command_scale"])
         self.rng.bit_generator.state = d["rng"]
 
     def close(self) -> None:

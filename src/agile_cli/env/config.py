@@ -37,6 +37,14 @@ class CommandConfig(Strict):
     wz: Range = (-3.14, 3.14)
     resample_interval_s: PositiveFloat | None = None  # None: only at reset, as in the paper
     side_deadband: Annotated[float, Field(ge=0.0)] = 0.0  # |vy| <= deadband counts as side "none"
+    # Command curriculum (legged_gym's): commands are drawn from the ranges scaled by a factor
+    # that starts at `curriculum_start` and grows by `curriculum_step` after every epoch whose
+    # mean linear-velocity tracking term reaches `curriculum_threshold`. Off = the paper's
+    # protocol (full ranges from the start); the laptop preset turns it on to learn in minutes.
+    curriculum: bool = False
+    curriculum_start: Annotated[float, Field(gt=0.0, le=1.0)] = 0.2
+    curriculum_step: Annotated[float, Field(gt=0.0, le=1.0)] = 0.1
+    curriculum_threshold: Annotated[float, Field(gt=0.0, le=1.0)] = 0.5
 
     _ranges = field_validator("vx", "vy", "wz")(_check_range)
 

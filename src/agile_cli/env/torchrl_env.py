@@ -68,7 +68,9 @@ class AgileEnv(EnvBase):
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         action = tensordict.get("action").detach().cpu().numpy().astype(np.float64)
-        r = self.sim.step(action)
+        loc = tensordict.get("loc", None)  # the policy network's output (mean), when a policy wrote it
+        policy_output = None if loc is None else loc.detach().cpu().numpy().astype(np.float64)
+        r = self.sim.step(action, policy_output)
         self.last_terms = r.terms
         term = torch.from_numpy(r.terminated).unsqueeze(-1)
         trunc = torch.from_numpy(r.truncated).unsqueeze(-1)

@@ -87,8 +87,8 @@ PRESETS: dict[str, dict[str, Any]] = {
     },
     "small": {
         "epochs": 150, "steps_per_env": 24,
-        "env": {"num_envs": 1024},
-        "ppo": {"epochs": 5, "minibatches": 4},
+        "env": {"num_envs": 1024, "commands": {"curriculum": True}},
+        "ppo": {"epochs": 5, "minibatches": 4, "init_noise_std": 0.5},
     },
     "paper": {
         "epochs": 1500, "steps_per_env": 24,

@@ -204,6 +204,8 @@ class Trainer:
                 self.actor_net.normalizer.update(batch.get("observation"))
                 t2 = time.perf_counter()
                 record = self._record(epoch, batch, stats, t1 - t0, t2 - t1)
+                record["command_scale"] = self.env.sim.command_scale
+                self.env.sim.update_command_curriculum(record["term_lin_vel"])
                 self._log_mcap(mcap, epoch, record)
                 metrics.append(record)
                 next_terrain = self.curriculum.observe(record["mean_reward"])

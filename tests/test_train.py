@@ -1,0 +1,165 @@
+"""Training: determinism, exact resume after SIGKILL, stage skipping, config errors, learning."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import torch
+
+from agile_cli.pipeline import runs
+from agile_cli.pipeline.stages import StageError, require_complete
+from agile_cli.rl.checkpoint import load_checkpoint
+from agile_cli.rl.config import ConfigError, resolve_config
+from agile_cli.tracking.manifest import MetricsLog, RunManifest
+from agile_cli.tracking.mcap_log import read_run_log
+
+SMOKE = ["env.threads=2", "torch_threads=1"]
+
+
+def smoke(epochs=4, extra=()):
+    return resolve_config("smoke", overrides=[*SMOKE, f"epochs={epochs}", *extra], seed=3)
+
+
+def weights(run_dir: Path) -> dict:
+    return load_checkpoint(run_dir / "train" / "policy.pt")
+
+
+def assert_same_weights(a: dict, b: dict) -> None:
+    for part in ("actor", "critic"):
+        assert a[part].keys() == b[part].keys()
+        for k in a[part]:
+            assert torch.equal(a[part][k], b[part][k]), f"{part}.{k} differs"
+
+
+def test_same_seed_gives_identical_metrics_and_weights(tmp_path):
+    runs.start_training(smoke(), tmp_path / "a")
+    runs.start_training(smoke(), tmp_path / "b")
+    ma = MetricsLog.read(tmp_path / "a" / "metrics.jsonl")
+    mb = MetricsLog.read(tmp_path / "b" / "metrics.jsonl")
+    strip = lambda recs: [{k: v for k, v in r.items() if not k.startswith("time") and "per_s" not in k} for r in recs]
+    assert strip(ma) == strip(mb) and len(ma) == 4
+    assert_same_weights(weights(tmp_path / "a"), weights(tmp_path / "b"))
+
+
+def test_run_directory_contents(tmp_path):
+    run = tmp_path / "r"
+    runs.start_training(smoke(epochs=2, extra=["env.episode_length_s=0.1"]), run)
+    m = RunManifest.load(run / "manifest.json")
+    assert m.status == "finished" and m.seed == 3 and m.config["env"]["num_envs"] == 32
+    assert m.threads["torch_config"] == 1 and m.versions["torch"].startswith("2.13.0")
+    assert (run / "config.toml").exists() and (run / "checkpoints" / "latest").exists()
+    topics = [msg.topic for msg in read_run_log(run)]
+    assert topics.count("/epoch") == 2
+    assert topics.count("/episode") == 32 * 3  # 5-step episodes, 16 steps: 3 ends per env
+    epoch_msgs = [msg.data for msg in read_run_log(run, topics=["/epoch"])]
+    assert all(e["samples_left"] + e["samples_right"] + e["samples_none"] == 32 * 8 for e in epoch_msgs)
+    assert require_complete(run, "train")["stage"] == "train"
+
+
+def test_finished_stage_is_skipped_and_force_redoes_it(tmp_path):
+    cfg = smoke(epochs=1)
+    assert runs.start_training(cfg, tmp_path / "r")["skipped"] is False
+    assert runs.start_training(cfg, tmp_path / "r")["skipped"] is True
+    assert runs.start_training(cfg, tmp_path / "r", force=True)["skipped"] is False
+    with pytest.raises(runs.RunError, match="already exists"):
+        runs.start_training(smoke(epochs=2), tmp_path / "r")  # different config, same dir
+
+
+def test_later_stage_refuses_an_unfinished_run(tmp_path):
+    with pytest.raises(StageError, match="train"):
+        runs.run_curriculum(tmp_path)
+
+
+@pytest.mark.parametrize("args, message", [
+    (dict(preset="huge"), "--preset: unknown preset 'huge'"),
+    (dict(overrides=["ppo.lr=1"]), "ppo.lr"),
+    (dict(overrides=["env.num_envs=-4"]), "env.num_envs"),
+    (dict(overrides=["env.terrain=lava"]), "env.terrain"),
+    (dict(overrides=["novalue"]), "section.key=value"),
+])
+def test_config_errors_name_the_field(args, message):
+    with pytest.raises(ConfigError, match=message.replace("(", r"\(").replace("[", r"\[")):
+        resolve_config(**args)
+
+
+def test_config_file_errors_name_the_file(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[ppo]\nclip = -1\n")
+    with pytest.raises(ConfigError, match="bad.toml") as err:
+        resolve_config("smoke", bad)
+    assert "ppo.clip" in str(err.value)
+    with pytest.raises(ConfigError, match="not found"):
+        resolve_config("smoke", tmp_path / "missing.toml")
+
+
+def _agile(*args, **kw):
+    return subprocess.Popen([sys.executable, "-m", "agile_cli.cli.main", *args], stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True, **kw)
+
+
+def test_resume_after_sigkill_is_bit_identical(tmp_path):
+    common = ["train", "--preset", "smoke", "--seed", "5", "--quiet", "--set", "epochs=7", "--set", "env.threads=2",
+              "--set", "torch_threads=1"]
+    ref = _agile(*common, "--run-dir", str(tmp_path / "ref"))
+    killed = _agile(*common, "--run-dir", str(tmp_path / "killed"))
+    latest = tmp_path / "killed" / "checkpoints" / "latest"
+    deadline = time.time() + 120
+    while time.time() < deadline:  # kill once at least two epochs are checkpointed, mid-epoch
+        if latest.exists() and int(latest.read_text().strip()[5:11]) >= 2:
+            break
+        time.sleep(0.02)
+    os.kill(killed.pid, signal.SIGKILL)
+    killed.wait()
+    assert ref.wait() == 0, ref.stdout.read()
+    assert not (tmp_path / "killed" / "train" / "COMPLETE.json").exists()
+    resumed = _agile("train", "--resume", str(tmp_path / "killed"), "--quiet")
+    out = resumed.communicate()[0]
+    assert resumed.returncode == 0, out
+    assert_same_weights(weights(tmp_path / "ref"), weights(tmp_path / "killed"))
+    ref_m = MetricsLog.read(tmp_path / "ref" / "metrics.jsonl")
+    res_m = MetricsLog.read(tmp_path / "killed" / "metrics.jsonl")
+    assert [r["epoch"] for r in res_m] == list(range(7))
+    assert [r["mean_reward"] for r in res_m] == [r["mean_reward"] for r in ref_m]
+
+
+def test_resume_refuses_a_changed_config(tmp_path):
+    run = tmp_path / "r"
+    runs.start_training(smoke(epochs=1), run)
+    text = (run / "config.toml").read_text().replace("epochs = 1", "epochs = 3", 1)
+    (run / "config.toml").write_text(text)
+    with pytest.raises(runs.RunError, match="differs"):
+        runs.resume_training(run)
+
+
+def test_truncated_checkpoint_is_a_clear_error(tmp_path):
+    from agile_cli.rl.checkpoint import CheckpointError
+
+    run = tmp_path / "r"
+    runs.start_training(smoke(epochs=1), run)
+    policy = run / "train" / "policy.pt"
+    policy.write_bytes(policy.read_bytes()[: policy.stat().st_size // 2])
+    with pytest.raises(CheckpointError, match="policy.pt"):
+        runs.load_policy(run)
+
+
+def test_smoke_training_improves_reward_on_a_tiny_task(tmp_path):
+    """Balance under exploration noise (zero command, no randomization): the same run with a
+    vanishing learning rate is the no-learning control, so the gain is learning, not the
+    spawn transient settling."""
+    def last_rewards(name, lr):
+        cfg = resolve_config("smoke", overrides=[
+            *SMOKE, "epochs=15", "env.num_envs=64", "steps_per_env=16", "env.episode_length_s=15",
+            "env.commands.vx=[0,0]", "env.commands.vy=[0,0]", "env.commands.wz=[0,0]",
+            "env.randomization.enabled=false", "ppo.init_noise_std=0.6", f"ppo.learning_rate={lr}",
+            "ppo.min_learning_rate=1e-10"], seed=0)
+        runs.start_training(cfg, tmp_path / name)
+        rewards = [r["mean_reward"] for r in MetricsLog.read(tmp_path / name / "metrics.jsonl")]
+        return sum(rewards[-3:]) / 3
+
+    learned, control = last_rewards("learn", 1e-3), last_rewards("control", 1e-9)
+    assert learned > control + 0.05, (learned, control)
