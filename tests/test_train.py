@@ -163,3 +163,20 @@ def test_smoke_training_improves_reward_on_a_tiny_task(tmp_path):
 
     learned, control = last_rewards("learn", 1e-3), last_rewards("control", 1e-9)
     assert learned > control + 0.05, (learned, control)
+
+
+def test_curriculum_stage_moves_through_terrains_and_records_transitions(tmp_path):
+    run = tmp_path / "r"
+    cfg = smoke(epochs=1, extra=["curriculum.reward_threshold=-1.0", "curriculum.patience_epochs=2",
+                                 "curriculum.epochs_per_terrain=3"])
+    runs.start_training(cfg, run)
+    assert runs.run_curriculum(run)["skipped"] is False
+    recs = MetricsLog.read(run / "curriculum" / "metrics.jsonl")
+    assert [r["terrain"] for r in recs] == ["slopes", "slopes", "steps", "steps", "steps", "steps"]
+    assert recs[1]["curriculum_transition"] == "steps"
+    moves = [m.data for m in read_run_log(run / "curriculum", topics=["/curriculum"])]
+    assert [(m["from_terrain"], m["to_terrain"], m["epoch"]) for m in moves] == [("slopes", "steps", 1)]
+    assert require_complete(run, "curriculum")["stage"] == "curriculum"
+    assert runs.run_curriculum(run)["skipped"] is True
+    _, _, source = runs.load_policy(run)
+    assert source.endswith("curriculum/policy.pt")

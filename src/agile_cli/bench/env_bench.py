@@ -34,7 +34,7 @@ def bench_env(num_envs: int = 2048, steps: int = 50, threads: int | None = None,
         r = sim.step(a)
         sim.reset(r.terminated | r.truncated)
     start_state = sim.state.copy()
-    controls = np.empty((num_envs, steps * sim.substeps, sim.model.nu))
+    controls = np.empty((num_envs, steps * sim.substeps, sim._ctrl.shape[2]))
 
     t0 = time.perf_counter()
     for t in range(steps):

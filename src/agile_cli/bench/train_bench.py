@@ -54,3 +54,20 @@ def bench_train(preset: str, seed: int, budget_s: float, run_dir: Path, epochs: 
         "machine": {"cpus": os.cpu_count(), "processor": platform.processor() or platform.machine()},
         "run_dir": str(run_dir),
     }
+
+
+def bench_update(num_envs: int = 4096, steps: int = 24, repeats: int = 2, seed: int = 0) -> dict:
+    """Time one PPO update (all epochs and minibatches) on a paper-size batch (Table S3)."""
+    import torch
+
+    cfg = resolve_config("paper", seed=seed, overrides=[f"env.num_envs={num_envs}", f"steps_per_env={steps}"])
+    trainer = Trainer(cfg, Path("/tmp") / f"agile-bench-update-{os.getpid()}")
+    batch = next(iter(trainer.collector))
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        trainer.ppo.update(batch.clone(), epoch=0)
+        times.append(time.perf_counter() - t0)
+    trainer.close()
+    return {"samples": int(batch.numel()), "epochs": cfg.ppo.epochs, "minibatches": cfg.ppo.minibatches,
+            "update_s": min(times), "torch_threads": torch.get_num_threads(), "cpus": os.cpu_count()}

@@ -264,6 +264,31 @@ def bench_train_cmd(
     print(json.dumps(r, indent=None if as_json else 2))
 
 
+@app.command()
+def play(
+    run: Annotated[str, typer.Argument(help="Run directory or name.")],
+    terrain: Annotated[str, typer.Option(help="Ground to play on.")] = "flat",
+) -> None:
+    """Drive the controller in the MuJoCo viewer with the keyboard (needs a display)."""
+    from agile_cli.cli.play import has_display, play as play_viewer
+
+    path = resolve_run(run)
+    if not has_display():
+        fail(f"no display found (DISPLAY/WAYLAND_DISPLAY unset); render clips instead: agile evaluate {run} --video")
+    play_viewer(path, terrain)
+
+
+@bench_app.command("update")
+def bench_update_cmd(
+    envs: Annotated[int, typer.Option("--envs")] = 4096,
+    steps: Annotated[int, typer.Option()] = 24,
+) -> None:
+    """Time one PPO update on a paper-size batch (4096 x 24 = 98,304 samples, 5 epochs)."""
+    from agile_cli.bench.train_bench import bench_update
+
+    print(json.dumps(bench_update(envs, steps)))
+
+
 def main() -> None:  # pragma: no cover - console script entry
     app()
 

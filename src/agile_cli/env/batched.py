@@ -114,7 +114,9 @@ def randomized_models(base: mujoco.MjModel, cfg: EnvConfig, rng: np.random.Gener
 class A1Batch:
     """The batched A1 environment in numpy. See the module docstring."""
 
-    def __init__(self, cfg: EnvConfig, seed: int = 0):
+    def __init__(self, cfg: EnvConfig, seed: int = 0, *, external_forces: bool = False):
+        """external_forces=True lets evaluations push or pull the trunk: `self.trunk_force`
+        (N, 3, world frame, newtons) is applied at the trunk COM during every physics step."""
         self.cfg = cfg
         self.num_envs = n = cfg.num_envs
         self.ground = make_ground(cfg.terrain, cfg.terrain_seed)
@@ -154,7 +156,14 @@ class A1Batch:
         self._stat_steps = 0
         self._finished: list[FinishedEpisodes] = []
         # preallocated rollout buffers
-        self._ctrl = np.zeros((n, self.substeps, self.model.nu))  # held over the substeps
+        self._control_spec = mujoco.mjtState.mjSTATE_CTRL.value
+        ncontrol = self.model.nu
+        self.trunk_force = np.zeros((n, 3))
+        if external_forces:
+            self._control_spec |= mujoco.mjtState.mjSTATE_XFRC_APPLIED.value
+            ncontrol += 6 * self.model.nbody
+        self._ctrl = np.zeros((n, self.substeps, ncontrol))  # held over the substeps
+        self._trunk_xfrc = slice(self.model.nu + 6 * 1, self.model.nu + 6 * 1 + 3)  # body 1 = trunk, force part
         self._out_state = np.zeros((n, self.substeps, STATE_SIZE))
         self._out_sensor = np.zeros((n, self.substeps, self.model.nsensordata))
         self._warmstart = np.zeros((n, self.model.nv))
@@ -224,13 +233,16 @@ class A1Batch:
         applied = action
         if cfg.randomization.enabled and cfg.randomization.action_noise > 0:
             applied = action + self.rng.normal(0.0, cfg.randomization.action_noise, size=action.shape)
-        self._ctrl[:] = (self.default_joint_pos + cfg.control.action_scale * applied)[:, None, :]
+        nu = self.model.nu
+        self._ctrl[:, :, :nu] = (self.default_joint_pos + cfg.control.action_scale * applied)[:, None, :]
+        if self._control_spec & mujoco.mjtState.mjSTATE_XFRC_APPLIED.value:
+            self._ctrl[:, :, self._trunk_xfrc] = self.trunk_force[:, None, :]
         self._apply_pushes()
         t_before = self.state[:, 0].copy()
 
         self.pool.rollout(
             self.models, self.datas, self.state, self._ctrl,
-            nstep=self.substeps, initial_warmstart=self._warmstart,
+            nstep=self.substeps, control_spec=self._control_spec, initial_warmstart=self._warmstart,
             state=self._out_state, sensordata=self._out_sensor, skip_checks=True,
         )
         final = self._out_state[:, -1]

@@ -206,13 +206,14 @@ class Trainer:
                 record = self._record(epoch, batch, stats, t1 - t0, t2 - t1)
                 record["command_scale"] = self.env.sim.command_scale
                 self.env.sim.update_command_curriculum(record["term_lin_vel"])
-                self._log_mcap(mcap, epoch, record)
-                metrics.append(record)
                 next_terrain = self.curriculum.observe(record["mean_reward"])
                 if next_terrain is not None:
+                    record["curriculum_transition"] = next_terrain
                     mcap.write("/curriculum", {"epoch": epoch, "from_terrain": record["terrain"], "to_terrain": next_terrain,
                                                "reason": f"reward >= {cfg.curriculum.reward_threshold} for {cfg.curriculum.patience_epochs} epochs"})
-                    record["curriculum_transition"] = next_terrain
+                self._log_mcap(mcap, epoch, record)
+                metrics.append(record)
+                if next_terrain is not None:
                     self._switch_terrain(next_terrain)
                     iterator = iter(self.collector)
                 mcap.flush()
