@@ -289,6 +289,16 @@ def bench_update_cmd(
     print(json.dumps(bench_update(envs, steps)))
 
 
+def _register_plugins() -> None:
+    """Commands defined beside their subsystems (symmetry, export, ...)."""
+    from agile_cli.cli import symmetry_stage_cmds
+
+    symmetry_stage_cmds.register(app)
+
+
+_register_plugins()
+
+
 def main() -> None:  # pragma: no cover - console script entry
     app()
 

@@ -310,6 +310,11 @@ class A1Batch:
             k = int(due.sum())
             self.state[due, STATE_QVEL.start : STATE_QVEL.start + 2] += self.rng.uniform(-push.max_velocity, push.max_velocity, size=(k, 2))
 
+    def refresh_observation(self) -> np.ndarray:
+        """Recompute every observation after the state was edited from outside (pushes, lifts)."""
+        self.obs = self._observe(None)
+        return self.obs
+
     def _observe(self, idx: np.ndarray | None, body: dict[str, np.ndarray] | None = None) -> np.ndarray:
         sel = slice(None) if idx is None else idx
         qpos, qvel = self.state[sel, STATE_QPOS], self.state[sel, STATE_QVEL]

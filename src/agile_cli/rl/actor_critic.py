@@ -22,7 +22,7 @@ class EmpiricalNormalization(nn.Module):
     the data seen, stored in buffers (checkpointed and exported with the actor).
     """
 
-    def __init__(self, size: int, eps: float = 1e-8, clip: float = 10.0):
+    def __init__(self, size: int, eps: float = 1e-2, clip: float = 10.0):
         super().__init__()
         self.eps, self.clip = eps, clip
         self.register_buffer("mean", torch.zeros(size))
@@ -43,7 +43,9 @@ class EmpiricalNormalization(nn.Module):
         self.count.copy_(total)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return ((x - self.mean) / torch.sqrt(self.var + self.eps)).clamp(-self.clip, self.clip)
+        # eps is added to the std (as rsl_rl does): an almost constant input (gravity while
+        # standing) is not blown up into +-clip by its tiny variance
+        return ((x - self.mean) / (torch.sqrt(self.var) + self.eps)).clamp(-self.clip, self.clip)
 
 
 def mlp(sizes: list[int]) -> nn.Sequential:
