@@ -119,6 +119,29 @@ def curriculum(
     console.print("curriculum stage " + ("skipped (already complete)" if result.get("skipped") else "done"))
 
 
+@app.command()
+def pipeline(
+    file: Annotated[Path, typer.Argument(help="Pipeline TOML: a training config plus a [pipeline] table.")],
+    force: Annotated[bool, typer.Option(help="Redo every stage even if complete.")] = False,
+    quiet: Annotated[bool, typer.Option(help="Plain log lines.")] = False,
+) -> None:
+    """Run every stage of a run in order: train, curriculum, impact-test, mirror, evaluate, export."""
+    from agile_cli.cli.display import TrainDisplay
+    from agile_cli.pipeline.pipeline import load_pipeline, run_pipeline
+    from agile_cli.pipeline.stages import StageError
+    from agile_cli.rl.config import ConfigError
+
+    try:
+        _, cfg = load_pipeline(file)
+        with TrainDisplay(cfg.epochs, 0, quiet=True) as display:
+            summary = run_pipeline(file, force=force, reporter=display if quiet else None, log=console.print)
+    except (ConfigError, StageError) as e:
+        fail(str(e))
+    for stage, result in summary.items():
+        skipped = isinstance(result, dict) and result.get("skipped")
+        console.print(f"{stage}: {'skipped (complete)' if skipped else 'done'}")
+
+
 # ------------------------------------------------------------------------------- runs
 @runs_app.command("list")
 def runs_list(root: Annotated[Path, typer.Argument(help="Folder holding runs.")] = RUNS_ROOT) -> None:

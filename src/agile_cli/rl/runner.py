@@ -24,6 +24,7 @@ import numpy as np
 import torch
 from torchrl.collectors import Collector
 
+from agile_cli.env.batched import FinishedEpisodes
 from agile_cli.env.core import REWARD_TERMS, SIDE_NAMES
 from agile_cli.env.observation import ACTION_SIZE, OBS_SIZE
 from agile_cli.env.torchrl_env import AgileEnv
@@ -203,7 +204,7 @@ class Trainer:
                 stats = self.ppo.update(batch, epoch)
                 self.actor_net.normalizer.update(batch.get("observation"))
                 t2 = time.perf_counter()
-                record = self._record(epoch, batch, stats, t1 - t0, t2 - t1)
+                record, episodes = self._record(epoch, batch, stats, t1 - t0, t2 - t1)
                 record["command_scale"] = self.env.sim.command_scale
                 self.env.sim.update_command_curriculum(record["term_lin_vel"])
                 next_terrain = self.curriculum.observe(record["mean_reward"])
@@ -211,7 +212,7 @@ class Trainer:
                     record["curriculum_transition"] = next_terrain
                     mcap.write("/curriculum", {"epoch": epoch, "from_terrain": record["terrain"], "to_terrain": next_terrain,
                                                "reason": f"reward >= {cfg.curriculum.reward_threshold} for {cfg.curriculum.patience_epochs} epochs"})
-                self._log_mcap(mcap, epoch, record)
+                self._log_mcap(mcap, epoch, record, episodes)
                 metrics.append(record)
                 if next_terrain is not None:
                     self._switch_terrain(next_terrain)
@@ -234,10 +235,10 @@ class Trainer:
         self.env = self._make_env(terrain)
         self.collector = self._make_collector()
 
-    def _record(self, epoch: int, batch, stats, t_collect: float, t_update: float) -> dict[str, Any]:
+    def _record(self, epoch: int, batch, stats, t_collect: float, t_update: float) -> tuple[dict[str, Any], FinishedEpisodes]:
+        """The epoch's metrics record, and the episodes that finished during it."""
         sim = self.env.sim
         episodes = sim.drain_finished()
-        self._episodes = episodes
         sides = sim.drain_side_steps()
         step_stats = sim.drain_step_stats()
         falls = {name: int((episodes.fell & (episodes.side == code)).sum()) for code, name in SIDE_NAMES.items()}
@@ -263,10 +264,9 @@ class Trainer:
             "steps_per_s": n / max(t_collect + t_update, 1e-9),
             "collect_steps_per_s": n / max(t_collect, 1e-9),
             "diverged_total": sim.diverged_total,
-        }
+        }, episodes
 
-    def _log_mcap(self, mcap: McapLogWriter, epoch: int, record: dict[str, Any]) -> None:
-        e = self._episodes
+    def _log_mcap(self, mcap: McapLogWriter, epoch: int, record: dict[str, Any], e: FinishedEpisodes) -> None:
         for i in range(len(e.env)):  # one message per finished episode (logging, not the step path)
             mcap.write("/episode", {
                 "epoch": epoch, "env": int(e.env[i]),
