@@ -98,7 +98,7 @@ def run_pipeline(path: Path, *, force: bool = False, log: Callable[[str], None] 
 
             summary[stage] = evaluate_stage(run_dir, pipe.evaluate_controller, force=force, log=log)
         elif stage == "export":
-            from agile_cli.export.controller import export_stage
+            from agile_cli.export.controller import export_controller
 
-            summary[stage] = export_stage(run_dir, pipe.export_format, force=force, log=log)
+            summary[stage] = export_controller(run_dir, pipe.export_format, force=force, log=log)
     return summary

@@ -1,0 +1,80 @@
+"""CLI command of the export stage: `agile export-controller`.
+
+    agile export-controller RUN [--format onnx|torchscript] [--force] [--json]
+
+Exports the run's deployable controller (composite if the mirror stage is complete,
+else the plain policy) into RUN/export/, checks the export against the PyTorch
+controller on a pushed simulation and times it at batch 1, writes the check to
+RUN/export/parity.json and exits with status 1 if the parity check fails.
+`register(app)` adds the command to the `agile` Typer app; the work is done by
+`export.controller`.
+"""
+
+from __future__ import annotations
+
+import json
+from typing import Annotated, Any
+
+import typer
+from rich.console import Console
+from rich.table import Table
+
+console = Console()
+
+
+def register(app: typer.Typer) -> None:
+    """Add `export-controller` to `app`."""
+    app.command("export-controller")(export_controller_cmd)
+
+
+def export_controller_cmd(
+    run: Annotated[str, typer.Argument(help="A run whose train stage is complete (mirror stage optional).")],
+    fmt: Annotated[str, typer.Option("--format", help="Model format: onnx or torchscript.")] = "onnx",
+    force: Annotated[bool, typer.Option(help="Redo the export even if it is complete.")] = False,
+    as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
+) -> None:
+    """Export the deployable controller (normalizer + policy + mirror network + selector) and check it."""
+    from agile_cli.cli.main import fail, resolve_run
+    from agile_cli.export.controller import PARITY_FILE, ExportError, export_controller, verify_export
+    from agile_cli.pipeline.runs import RunError
+    from agile_cli.pipeline.stages import StageError, stage_dir
+    from agile_cli.tracking.manifest import RunFileError, write_json_atomic
+
+    path = resolve_run(run)
+    log = (lambda _msg: None) if as_json else console.print
+    try:
+        export = export_controller(path, fmt, force=force, log=log)
+        if not as_json:
+            console.print(f"{export['controller']} controller -> {export['model']} (+ {export['metadata']}); "
+                          "checking parity and latency ...", highlight=False)
+        report = verify_export(path)
+    except (ExportError, RunError, StageError, RunFileError) as e:
+        fail(str(e))
+    parity_path = stage_dir(path, "export") / PARITY_FILE
+    write_json_atomic(parity_path, report)
+    if as_json:
+        print(json.dumps({"export": export, "parity": report}))
+    else:
+        console.print(_table(report))
+        verdict = "[bold green]passed[/]" if report["passed"] else "[bold red]FAILED[/]"
+        console.print(f"parity {verdict} -> {parity_path}")
+    if not report["passed"]:
+        raise typer.Exit(1)
+
+
+def _table(report: dict[str, Any]) -> Table:
+    exported, eager = report["latency"]["exported"], report["latency"]["pytorch_eager"]
+    table = Table(title=f"{report['format']} export of the {report['controller']} controller", header_style="bold cyan",
+                  show_header=False)
+    table.add_column("what")
+    table.add_column("value", justify="right")
+    table.add_row("recorded sequence", f"{report['steps']} steps x {report['robots']} robots, lateral pushes")
+    table.add_row("max |action diff| vs PyTorch", f"{report['max_abs_diff']:.2e} (tolerance {report['tolerance']:.0e})")
+    table.add_row("selector state mismatches", str(report["state_mismatches"]))
+    table.add_row("selector switches seen", str(report["switches"]))
+    target = report["latency_target_ms"]
+    table.add_row(f"latency {report['format']}, batch 1",
+                  f"median {exported['median_ms']:.3f} ms, p99 {exported['p99_ms']:.3f} ms (target < {target} ms)")
+    table.add_row("latency PyTorch eager, batch 1", f"median {eager['median_ms']:.3f} ms, p99 {eager['p99_ms']:.3f} ms")
+    table.add_row("calls timed, threads", f"{exported['calls']}, {report['torch_threads']}")
+    return table

@@ -1,0 +1,1 @@
+"""Export of the deployable controller (ONNX, TorchScript) with its metadata and parity check."""

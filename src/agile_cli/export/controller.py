@@ -1,0 +1,490 @@
+"""Export the deployable controller of a run as one model file, and check the export.
+
+What a robot runs (paper Fig. 5E) is more than the policy network: observation
+normalization, the trained MLP, the mirror-world network and the roll-angle selector
+with its hysteresis state. `export_controller` writes all of it as ONE model
+
+    (obs [B, 48] float32, mirror_active [B] float32) -> (action [B, 12], mirror_active_next [B] float32)
+
+in ONNX (`RUN/export/controller.onnx`) or TorchScript (`RUN/export/controller.ts`).
+The selector state is an explicit input and output: the model itself is stateless and
+deployment code carries `mirror_active` from one call to the next (0 at start and after
+a reset, 1 while the mirror-world network acts). The state is float rather than bool
+because not every inference runtime accepts bool tensors; the model reads any nonzero
+value as "mirror-world network active". A run without a mirror stage exports its plain
+policy behind the same interface (mirror_active_next is always 0), so deployment code
+does not change when a composite controller replaces it.
+
+Next to the model, `controller.json` says everything a deployment needs and nothing in
+the model file says: the observation layout, the joint order, theta0, the drive gains
+and action scale, torque limit, control rate, the selector's advantage side, band and
+roll convention, the tensor names, and the run it came from (manifest and config hash).
+
+The export is the run's `export` stage (marker `RUN/export/COMPLETE.json`): rerunning it
+with the same inputs (format, policy, composite controller, manifest, code) is skipped.
+
+`verify_export` is the parity check: it drives the trained policy in the simulator with
+lateral pushes to the left and right (so that the selector really switches), replays the
+recorded observations step by step through the PyTorch controller and the exported
+model, each carrying its own selector state, and compares actions and states. It also
+times the exported model at batch 1 on the CPU (the target is below 1 ms per call).
+
+Exporter paths with torch 2.13: ONNX uses the TorchScript-based exporter
+(`torch.onnx.export(..., dynamo=False)`), since the torch.export-based default needs
+onnxscript, which is not a dependency; TorchScript uses `torch.jit.script`, which keeps
+the selector's tensor logic as written instead of a trace of one example.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+import statistics
+import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
+from importlib import metadata
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+import torch
+from torch import nn
+
+from agile_cli.env.batched import A1Batch
+from agile_cli.env.config import EnvConfig
+from agile_cli.env.observation import ACTION_SIZE, OBS_LAYOUT, OBS_SIZE
+from agile_cli.evaluation.quick import evaluation_env_config, policy_actions
+from agile_cli.pipeline.runs import load_policy
+from agile_cli.pipeline.stages import inputs_hash, marker_path, require_complete, run_stage, stage_dir
+from agile_cli.rl.actor_critic import ActorMean
+from agile_cli.rl.config import TrainConfig
+from agile_cli.robot import a1
+from agile_cli.robot.layout import JOINT_NAMES
+from agile_cli.symmetry.impact_test import set_lateral_velocity
+from agile_cli.symmetry.mirror_world import (
+    COMPOSITE_FILE,
+    SIDE_SIGN,
+    CompositeController,
+    deterministic_policy,
+    load_composite,
+)
+from agile_cli.tracking.manifest import (
+    RunManifest,
+    atomic_write_bytes,
+    code_version,
+    config_hash,
+    host_info,
+    utc_now_iso,
+    write_json_atomic,
+)
+
+Format = Literal["onnx", "torchscript"]
+ControllerKind = Literal["policy", "composite"]
+
+FORMATS: tuple[str, ...] = ("onnx", "torchscript")
+MODEL_FILES: dict[str, str] = {"onnx": "controller.onnx", "torchscript": "controller.ts"}
+METADATA_FILE = "controller.json"
+PARITY_FILE = "parity.json"
+MANIFEST_FILE = "manifest.json"
+ONNX_OPSET = 17  # the lowest opset the brief allows: the widest runtime support
+
+INPUT_NAMES = ("obs", "mirror_active")
+OUTPUT_NAMES = ("action", "mirror_active_next")
+STATE_DTYPE = np.float32  # of mirror_active in and out (see the module docstring)
+
+PARITY_TOLERANCE = 1e-5  # max |action difference| allowed between PyTorch and the export
+LATENCY_TARGET_MS = 1.0  # per call at batch 1: far below the 20 ms of a 50 Hz control step
+
+# The recorded sequence of the parity check: robots walk with their training commands
+# and are pushed sideways, even robots first to the left, odd ones first to the right,
+# every robot alternating sides from push to push.
+PARITY_ENVS = 4
+PARITY_DURATION_S = 4.0
+PUSH_INTERVAL_S = 1.0
+PUSH_SPEED = 1.0  # m/s lateral trunk velocity: tilts the trunk far beyond the band
+LATENCY_CALLS = 1000
+LATENCY_WARMUP_CALLS = 100  # TorchScript's profiling executor optimizes after the first calls
+
+ROLL_CONVENTION = (
+    "roll = atan2(-g_y, -g_z) of the observation's body-frame gravity block; "
+    "roll > 0: right side down, roll < 0: left side down"
+)
+SELECTOR_RULE = (
+    "lean = -roll * s with s = +1 for a left, -1 for a right advantage; "
+    "mirror_active_next = lean < -band or (mirror_active and not lean > band)"
+)
+DRIVE_LAW = "tau = kp * (theta0 + action_scale * action - theta) - kd * theta_dot, |tau| <= torque_limit"
+
+
+class ExportError(Exception):
+    """The controller cannot be exported or checked; the message says why."""
+
+
+# ----------------------------------------------------------------------------- the exported module
+class DeployedComposite(nn.Module):
+    """The composite controller with its selector state as explicit input and output."""
+
+    def __init__(self, composite: CompositeController):
+        super().__init__()
+        self.composite = composite
+
+    def forward(self, obs: torch.Tensor, mirror_active: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        action, active = self.composite.act_with_state(obs, mirror_active != 0)
+        return action, active.to(obs.dtype)
+
+
+class DeployedPolicy(nn.Module):
+    """The plain policy behind the composite's interface: the mirror network never acts."""
+
+    def __init__(self, policy: nn.Module):
+        super().__init__()
+        self.policy = policy
+
+    def forward(self, obs: torch.Tensor, mirror_active: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        return self.policy(obs), torch.zeros_like(mirror_active, dtype=obs.dtype)
+
+
+@dataclass
+class RunController:
+    """The controller a run deploys, and where it came from."""
+
+    kind: ControllerKind
+    module: nn.Module  # DeployedComposite or DeployedPolicy, in eval mode
+    composite: CompositeController | None
+    actor: ActorMean
+    cfg: TrainConfig
+    policy_source: Path
+    composite_source: Path | None
+
+    @property
+    def advantage(self) -> str | None:
+        if self.composite is None:
+            return None
+        return next(side for side, sign in SIDE_SIGN.items() if sign == self.composite.advantage)
+
+    @property
+    def band(self) -> float | None:
+        return None if self.composite is None else self.composite.band
+
+    @torch.no_grad()
+    def reference_step(self, obs: torch.Tensor, mirror_active: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The PyTorch controller itself (not the export wrapper): actions and next bool state."""
+        if self.composite is None:
+            return self.actor.act(obs), torch.zeros_like(mirror_active)
+        return self.composite.act_with_state(obs, mirror_active)
+
+
+def load_run_controller(run_dir: Path) -> RunController:
+    """The run's composite controller if its mirror stage is complete, else its policy.
+
+    The composite file holds its own copy of the actor; it must be the run's current
+    policy (a later curriculum or retraining makes the mirror stage out of date).
+    """
+    run_dir = Path(run_dir)
+    for required in ("config.toml", MANIFEST_FILE):
+        if not (run_dir / required).exists():
+            raise ExportError(f"{run_dir}: not a run directory (no {required}); pass the folder `agile train` wrote")
+    actor, cfg, source = load_policy(run_dir)
+    if not marker_path(run_dir, "mirror").exists():
+        return RunController("policy", DeployedPolicy(deterministic_policy(actor)).eval(), None, actor, cfg,
+                             Path(source), None)
+    require_complete(run_dir, "mirror")
+    composite_path = stage_dir(run_dir, "mirror") / COMPOSITE_FILE
+    composite, payload = load_composite(composite_path)
+    current = actor.state_dict()
+    if payload["actor"].keys() != current.keys() or not all(
+        torch.equal(payload["actor"][key], current[key]) for key in current
+    ):
+        raise ExportError(
+            f"run {run_dir.name}: the mirror stage was built from {payload['policy_source']}, which is not the run's "
+            f"current policy {source}; rerun `agile impact-test --force` and `agile mirror --force`"
+        )
+    composite.eval()
+    return RunController("composite", DeployedComposite(composite).eval(), composite, actor, cfg, Path(source),
+                         composite_path)
+
+
+# ----------------------------------------------------------------------------- writing
+def export_controller(run_dir: Path, fmt: str = "onnx", out_dir: Path | None = None, *, force: bool = False,
+                      log: Callable[[str], None] = print) -> dict[str, Any]:
+    """Export the run's controller as `fmt` ("onnx" or "torchscript") with its metadata.
+
+    Without `out_dir` this is the run's export stage (`RUN/export/`, with a stage marker;
+    skipped when already complete for the same inputs unless `force`). With `out_dir` the
+    files go there, always rewritten and without a marker (the marker records the run's
+    own folder only). Returns what was written.
+    """
+    if fmt not in FORMATS:
+        raise ExportError(f"unknown export format {fmt!r}; formats: {', '.join(FORMATS)}")
+    run_dir = Path(run_dir)
+    controller = load_run_controller(run_dir)
+
+    def build(out: Path) -> list[Path]:
+        return write_export(controller, run_dir, fmt, out)
+
+    skipped = False
+    if out_dir is None:
+        out = stage_dir(run_dir, "export")
+        sources = [controller.policy_source, run_dir / MANIFEST_FILE]
+        if controller.composite_source is not None:
+            sources.append(controller.composite_source)
+        settings = {"format": fmt, "opset": ONNX_OPSET if fmt == "onnx" else None}
+        h = inputs_hash(settings, *sources, code_version())
+        skipped = run_stage(run_dir, "export", h, config_hash(settings), build, force=force, log=log).skipped
+    else:
+        out = Path(out_dir)
+        out.mkdir(parents=True, exist_ok=True)
+        build(out)
+    return {"skipped": skipped, "format": fmt, "controller": controller.kind, "dir": str(out),
+            "model": str(out / MODEL_FILES[fmt]), "metadata": str(out / METADATA_FILE)}
+
+
+def write_export(controller: RunController, run_dir: Path, fmt: str, out: Path) -> list[Path]:
+    """Write the model and its metadata into `out`; returns the two paths."""
+    # One model per folder: a model of the other format, or a parity report of an
+    # earlier model, next to this metadata would describe something that is not there.
+    for stale in [out / name for other, name in MODEL_FILES.items() if other != fmt] + [out / PARITY_FILE]:
+        stale.unlink(missing_ok=True)
+    model_path = out / MODEL_FILES[fmt]
+    data = onnx_bytes(controller.module) if fmt == "onnx" else torchscript_bytes(controller.module)
+    atomic_write_bytes(model_path, data)
+    metadata_path = out / METADATA_FILE
+    write_json_atomic(metadata_path, controller_metadata(controller, run_dir, fmt, model_path))
+    return [model_path, metadata_path]
+
+
+def _example_inputs() -> tuple[torch.Tensor, torch.Tensor]:
+    """Inputs the exporters run the module on: batch 2, so no size is mistaken for a constant."""
+    return torch.zeros(2, OBS_SIZE), torch.tensor([0.0, 1.0])
+
+
+def onnx_bytes(module: nn.Module) -> bytes:
+    """The module as an ONNX model with a dynamic batch dimension (checked by onnx)."""
+    import onnx  # optional dependency (the `export` extra): imported only when used
+
+    batch = {0: "batch"}
+    buffer = io.BytesIO()
+    with torch.no_grad():
+        torch.onnx.export(
+            module, _example_inputs(), buffer, input_names=list(INPUT_NAMES), output_names=list(OUTPUT_NAMES),
+            dynamic_axes={name: batch for name in INPUT_NAMES + OUTPUT_NAMES}, opset_version=ONNX_OPSET,
+            dynamo=False,
+        )
+    data = buffer.getvalue()
+    onnx.checker.check_model(onnx.load_model_from_string(data))
+    return data
+
+
+def torchscript_bytes(module: nn.Module) -> bytes:
+    """The module compiled by `torch.jit.script`, as `torch.jit.save` writes it."""
+    buffer = io.BytesIO()
+    torch.jit.save(torch.jit.script(module), buffer)
+    return buffer.getvalue()
+
+
+def _sha256(path: Path) -> str:
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def _relative(path: Path, run_dir: Path) -> str:
+    """`path` relative to the run directory where it lies inside it (portable metadata)."""
+    try:
+        return Path(path).resolve().relative_to(Path(run_dir).resolve()).as_posix()
+    except ValueError:
+        return str(path)
+
+
+def controller_metadata(controller: RunController, run_dir: Path, fmt: str, model_path: Path) -> dict[str, Any]:
+    """Contents of `controller.json`: the interface and the robot-side constants of the model."""
+    manifest_path = Path(run_dir) / MANIFEST_FILE
+    manifest = RunManifest.load(manifest_path)
+    control = controller.cfg.env.control
+    batch = "batch"
+    return {
+        "format": fmt,
+        "model_file": model_path.name,
+        "model_sha256": _sha256(model_path),
+        "opset": ONNX_OPSET if fmt == "onnx" else None,
+        "controller": controller.kind,
+        "inputs": [
+            {"name": INPUT_NAMES[0], "dtype": "float32", "shape": [batch, OBS_SIZE],
+             "description": "raw observation in `observation.blocks` order; the model normalizes it"},
+            {"name": INPUT_NAMES[1], "dtype": "float32", "shape": [batch],
+             "description": "selector state returned by the previous call; 0 at start and after a reset"},
+        ],
+        "outputs": [
+            {"name": OUTPUT_NAMES[0], "dtype": "float32", "shape": [batch, ACTION_SIZE],
+             "description": "joint target offsets: theta_target = theta0 + action_scale * action"},
+            {"name": OUTPUT_NAMES[1], "dtype": "float32", "shape": [batch],
+             "description": "1 where the mirror-world network acts; pass it as mirror_active next call"},
+        ],
+        "observation": {"size": OBS_SIZE, "blocks": OBS_LAYOUT.as_dict()},
+        "joint_order": list(JOINT_NAMES),
+        "theta0": a1.standing_joint_positions().tolist(),
+        "drive": {"law": DRIVE_LAW, "kp": control.kp, "kd": control.kd, "action_scale": control.action_scale,
+                  "action_clip": control.action_clip, "torque_limit": a1.TORQUE_LIMIT},
+        "control_rate_hz": 1.0 / (a1.PHYSICS_DT * control.substeps),
+        "physics_dt": a1.PHYSICS_DT,
+        "substeps": control.substeps,
+        "selector": {"advantage": controller.advantage, "band_rad": controller.band,
+                     "roll_convention": ROLL_CONVENTION, "rule": SELECTOR_RULE if controller.composite else None},
+        "run": {"run_id": manifest.run_id, "manifest_sha256": _sha256(manifest_path),
+                "config_hash": manifest.config_hash, "policy_source": _relative(controller.policy_source, run_dir),
+                "composite_source": None if controller.composite_source is None
+                else _relative(controller.composite_source, run_dir)},
+        "agile_version": metadata.version("agile-cli"),
+        "code_version": code_version(),
+        "torch_version": torch.__version__,
+        "exported_at": utc_now_iso(),
+    }
+
+
+# ----------------------------------------------------------------------------- loading
+class ExportedController:
+    """An exported model behind one numpy call, as deployment code in Python would run it.
+
+    `controller(obs, mirror_active)` with obs (B, 48) float32 and mirror_active (B,)
+    float32 returns (action (B, 12), mirror_active_next (B,)) as numpy arrays.
+    """
+
+    def __init__(self, model_path: Path, fmt: str):
+        self.format = fmt
+        if fmt == "onnx":
+            import onnxruntime as ort  # optional dependency (the `export` extra)
+
+            options = ort.SessionOptions()
+            # One thread: a robot's control computer shares its cores with everything else.
+            options.intra_op_num_threads = 1
+            options.inter_op_num_threads = 1
+            self._session = ort.InferenceSession(str(model_path), options, providers=["CPUExecutionProvider"])
+        elif fmt == "torchscript":
+            self._module = torch.jit.load(str(model_path), map_location="cpu").eval()
+        else:
+            raise ExportError(f"unknown export format {fmt!r}; formats: {', '.join(FORMATS)}")
+
+    def __call__(self, obs: np.ndarray, mirror_active: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        if self.format == "onnx":
+            action, state = self._session.run(list(OUTPUT_NAMES), dict(zip(INPUT_NAMES, (obs, mirror_active))))
+            return action, state
+        with torch.no_grad():
+            action, state = self._module(torch.from_numpy(obs), torch.from_numpy(mirror_active))
+        return action.numpy(), state.numpy()
+
+
+def load_exported(export_dir: Path) -> tuple[ExportedController, dict[str, Any]]:
+    """The model in `export_dir` (format from its `controller.json`) and that metadata."""
+    export_dir = Path(export_dir)
+    metadata_path = export_dir / METADATA_FILE
+    if not metadata_path.exists():
+        raise ExportError(f"{metadata_path} does not exist: export the controller first (`agile export-controller`)")
+    meta = json.loads(metadata_path.read_text(encoding="utf-8"))
+    model_path = export_dir / meta["model_file"]
+    if not model_path.exists() or _sha256(model_path) != meta["model_sha256"]:
+        raise ExportError(f"{model_path} is missing or is not the model {metadata_path} describes; export again")
+    return ExportedController(model_path, meta["format"]), meta
+
+
+# ----------------------------------------------------------------------------- verification
+def record_observations(actor: ActorMean, env_cfg: EnvConfig, *, num_envs: int = PARITY_ENVS,
+                        duration_s: float = PARITY_DURATION_S, push_interval_s: float = PUSH_INTERVAL_S,
+                        push_speed: float = PUSH_SPEED, seed: int = 0) -> np.ndarray:
+    """Observations (steps, num_envs, 48) float32 of the trained policy under lateral pushes.
+
+    Nominal model, flat ground, no noise. Pushes come half an interval into each
+    interval; a robot that falls keeps lying there (no reset), which is just more data.
+    """
+    cfg = evaluation_env_config(env_cfg, num_envs, duration_s=duration_s)
+    steps = int(round(duration_s / cfg.control_dt))
+    interval = max(1, int(round(push_interval_s / cfg.control_dt)))
+    first_side = np.where(np.arange(num_envs) % 2 == 0, 1.0, -1.0)  # +1 = push to the left
+    everyone = np.ones(num_envs, dtype=bool)
+    frames = np.empty((steps, num_envs, OBS_SIZE), dtype=np.float32)
+    sim = A1Batch(cfg, seed)
+    try:
+        for t in range(steps):
+            if t % interval == interval // 2:
+                set_lateral_velocity(sim, push_speed * first_side * (-1.0) ** (t // interval), everyone)
+            frames[t] = sim.obs
+            sim.step(policy_actions(actor, sim.obs))
+    finally:
+        sim.close()
+    return frames
+
+
+@contextmanager
+def _torch_threads(count: int) -> Iterator[None]:
+    """Run torch with `count` intra-op threads, then restore the previous count (the
+    onnxruntime session has its own setting, 1 thread, from `ExportedController`)."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(count)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
+
+
+def measure_latency(call: Callable[[np.ndarray, np.ndarray], Any], obs: np.ndarray,
+                    calls: int = LATENCY_CALLS) -> dict[str, float]:
+    """Median and 99th percentile (ms) of `call(obs_row, state)` at batch 1, one torch thread."""
+    rows = obs.reshape(-1, OBS_SIZE)
+    inputs = [np.ascontiguousarray(rows[i % len(rows)][None]) for i in range(calls)]
+    state = np.zeros(1, dtype=STATE_DTYPE)
+    times_ms = []
+    with _torch_threads(1):
+        for i in range(LATENCY_WARMUP_CALLS):
+            call(inputs[i % calls], state)
+        for x in inputs:
+            start = time.perf_counter_ns()
+            call(x, state)
+            times_ms.append((time.perf_counter_ns() - start) / 1e6)
+    return {"median_ms": statistics.median(times_ms),
+            "p99_ms": statistics.quantiles(times_ms, n=100, method="inclusive")[98], "calls": calls}
+
+
+def verify_export(run_dir: Path, export_dir: Path | None = None, *, num_envs: int = PARITY_ENVS,
+                  duration_s: float = PARITY_DURATION_S, latency_calls: int = LATENCY_CALLS,
+                  seed: int = 0) -> dict[str, Any]:
+    """Parity of the exported model with the run's PyTorch controller, and its latency.
+
+    Records a pushed sequence (`record_observations`), then steps the PyTorch controller
+    and the exported model through it side by side, each carrying its own selector
+    state. Passes when every action agrees within PARITY_TOLERANCE, the states never
+    disagree and, for a composite controller, the selector switched at least once (else
+    the sequence would not have tested the mirror branch).
+    """
+    run_dir = Path(run_dir)
+    export_dir = stage_dir(run_dir, "export") if export_dir is None else Path(export_dir)
+    controller = load_run_controller(run_dir)
+    exported, meta = load_exported(export_dir)
+    frames = record_observations(controller.actor, controller.cfg.env, num_envs=num_envs, duration_s=duration_s,
+                                 seed=seed)
+
+    ref_state = torch.zeros(num_envs, dtype=torch.bool)
+    exp_state = np.zeros(num_envs, dtype=STATE_DTYPE)
+    max_diff, mismatches, switches = 0.0, 0, 0
+    for frame in frames:
+        ref_action, ref_next = controller.reference_step(torch.from_numpy(frame), ref_state)
+        action, exp_state = exported(frame, exp_state)
+        max_diff = max(max_diff, float(np.abs(action - ref_action.numpy()).max()))
+        mismatches += int(((exp_state != 0) != ref_next.numpy()).sum())
+        switches += int((ref_next != ref_state).sum())
+        ref_state = ref_next
+
+    def eager(obs: np.ndarray, state: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
+        with torch.no_grad():
+            return controller.module(torch.from_numpy(obs), torch.from_numpy(state))
+
+    latency = {"exported": measure_latency(exported, frames, latency_calls),
+               "pytorch_eager": measure_latency(eager, frames, latency_calls)}
+    passed = max_diff <= PARITY_TOLERANCE and mismatches == 0 and (controller.kind == "policy" or switches > 0)
+    return {
+        "format": meta["format"], "controller": controller.kind, "model": str(export_dir / meta["model_file"]),
+        "model_sha256": meta["model_sha256"], "steps": len(frames), "robots": num_envs,
+        "max_abs_diff": max_diff, "tolerance": PARITY_TOLERANCE, "state_mismatches": mismatches,
+        "switches": switches, "passed": passed, "latency": latency, "latency_target_ms": LATENCY_TARGET_MS,
+        "latency_ok": latency["exported"]["median_ms"] < LATENCY_TARGET_MS,
+        "host": host_info(), "torch_threads": 1, "checked_at": utc_now_iso(),
+    }
