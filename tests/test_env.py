@@ -96,10 +96,21 @@ def test_diverged_simulation_resets_only_itself_and_is_counted():
 
 
 def test_truncation_is_not_termination():
-    sim = A1Batch(small_cfg(episode_length_s=0.1, randomization={"enabled": False}), seed=0)
+    sim = A1Batch(small_cfg(episode_length_s=0.1, randomization={"enabled": False}, random_initial_episode_step=False), seed=0)
     results = [sim.step(np.zeros((16, 12))) for _ in range(5)]
     assert results[-1].truncated.all() and not results[-1].terminated.any()
     assert not any(r.truncated.any() for r in results[:-1])
+
+
+def test_first_episodes_time_out_at_spread_out_steps():
+    sim = A1Batch(small_cfg(num_envs=64, episode_length_s=0.2, randomization={"enabled": False}), seed=0)
+    first_timeout = np.full(64, -1)
+    for t in range(10):
+        r = sim.step(np.zeros((64, 12)))
+        first_timeout[(first_timeout < 0) & r.truncated] = t
+        sim.reset(r.truncated | r.terminated)
+    assert (first_timeout >= 0).all() and len(set(first_timeout.tolist())) == 10  # every step 0..9 used
+    assert (sim.episode_limit <= 10).all()
 
 
 def test_commands_and_sides():

@@ -314,8 +314,9 @@ def bench_update_cmd(
 
 def _register_plugins() -> None:
     """Commands defined beside their subsystems (symmetry, export, ...)."""
-    from agile_cli.cli import export_cmds, symmetry_stage_cmds
+    from agile_cli.cli import export_cmds, symmetry_cmds, symmetry_stage_cmds
 
+    symmetry_cmds.register(app)
     symmetry_stage_cmds.register(app)
     export_cmds.register(app)
 

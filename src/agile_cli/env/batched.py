@@ -143,6 +143,7 @@ class A1Batch:
         self.command = np.zeros((n, 3))
         self.last_action = np.zeros((n, NUM_JOINTS))
         self.episode_step = np.zeros(n, dtype=np.int64)
+        self.episode_limit = np.full(n, self.max_steps, dtype=np.int64)  # time-out step of each episode
         self.episode_return = np.zeros(n)
         self.episode_terms = np.zeros((n, len(REWARD_TERMS)))
         self.episode_side = np.zeros(n, dtype=np.int8)
@@ -168,6 +169,8 @@ class A1Batch:
         self._out_sensor = np.zeros((n, self.substeps, self.model.nsensordata))
         self._warmstart = np.zeros((n, self.model.nv))
         self.reset(np.ones(n, dtype=bool))
+        if cfg.random_initial_episode_step:  # first episodes only get a random share of the budget
+            self.episode_limit[:] = self.rng.integers(1, self.max_steps + 1, size=n)
 
     # ------------------------------------------------------------------ reset
     def reset(self, mask: np.ndarray) -> np.ndarray:
@@ -191,6 +194,7 @@ class A1Batch:
             self.episode_side[idx] = core.command_side(self.command[idx], self.cfg.commands.side_deadband)
             self.last_action[idx] = 0.0
             self.episode_step[idx] = 0
+            self.episode_limit[idx] = self.max_steps
             self.episode_return[idx] = 0.0
             self.episode_terms[idx] = 0.0
             self.obs[idx] = self._observe(idx)
@@ -273,7 +277,7 @@ class A1Batch:
             terms[name] = np.where(diverged, 0.0, terms[name])
 
         self.episode_step += 1
-        truncated = (self.episode_step >= self.max_steps) & ~terminated
+        truncated = (self.episode_step >= self.episode_limit) & ~terminated
         self.side_steps += np.bincount(core.command_side(self.command, cfg.commands.side_deadband) + 1, minlength=3)
         self.episode_return += reward
         self._term_sums += [terms[k].mean() for k in REWARD_TERMS]
@@ -368,7 +372,7 @@ class A1Batch:
         """Everything needed to continue bit-identically (physics, commands, counters, RNG)."""
         return {
             "state": self.state.copy(), "command": self.command.copy(), "last_action": self.last_action.copy(),
-            "episode_step": self.episode_step.copy(), "episode_return": self.episode_return.copy(),
+            "episode_step": self.episode_step.copy(), "episode_limit": self.episode_limit.copy(), "episode_return": self.episode_return.copy(),
             "episode_terms": self.episode_terms.copy(), "episode_side": self.episode_side.copy(),
             "xy_offset": self.xy_offset.copy(), "obs": self.obs.copy(), "side_steps": self.side_steps.copy(),
             "diverged_total": self.diverged_total, "rng": self.rng.bit_generator.state,
@@ -377,7 +381,7 @@ class A1Batch:
         }
 
     def load_state_dict(self, d: dict) -> None:
-        for key in ("state", "command", "last_action", "episode_step", "episode_return", "episode_terms",
+        for key in ("state", "command", "last_action", "episode_step", "episode_limit", "episode_return", "episode_terms",
                     "episode_side", "xy_offset", "obs", "side_steps"):
             getattr(self, key)[...] = np.asarray(d[key])
         self.diverged_total = int(d["diverged_total"])

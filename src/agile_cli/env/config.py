@@ -138,6 +138,9 @@ class EnvConfig(Strict):
     terrain: str = "flat"
     terrain_seed: int = 0
     episode_length_s: PositiveFloat = 15.0
+    # Start the first episodes at random points of their time budget (rsl_rl's
+    # init_at_random_ep_len) so time-outs are spread over epochs instead of arriving together.
+    random_initial_episode_step: bool = True
     threads: PositiveInt = Field(default_factory=lambda: os.cpu_count() or 1)
     symmetric_model: bool = False  # the exactly mirror-symmetric mass distribution
     commands: CommandConfig = CommandConfig()

@@ -1,0 +1,137 @@
+"""`agile symmetry-report` (Fig. 6: left/right data samples during training) and
+`agile sweep` (train every group x seed of an experiment file).
+
+`register(app)` adds both commands to the main `agile` app. Heavy imports happen inside
+the commands, so `agile --help` stays fast.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+from typing import Annotated, Optional
+
+import typer
+from rich.console import Console
+from rich.table import Table
+
+console = Console()
+err_console = Console(stderr=True)
+
+
+def _fail(message: str, code: int = 2) -> None:
+    err_console.print(f"[bold red]error:[/] {message}", highlight=False)
+    raise typer.Exit(code)
+
+
+def _num(value: float | None, fmt: str = "{:.3f}") -> str:
+    return "-" if value is None else fmt.format(value)
+
+
+def _p_value(p: float) -> str:
+    return f"{p:.2g}" if p >= 1e-4 else "<1e-4"
+
+
+# ------------------------------------------------------------------------------- symmetry-report
+def symmetry_report(
+    runs: Annotated[list[str], typer.Argument(help="Run directories or glob patterns, e.g. runs/fig6/*.", show_default=False)] = [],
+    group_by: Annotated[str, typer.Option(help="Dotted config field whose value defines the groups (panel columns).")] = "env.randomization.enabled",
+    out: Annotated[Path, typer.Option(help="Folder for fig6.png.")] = Path("figures"),
+    as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object instead of the table.")] = False,
+    csv_path: Annotated[Optional[Path], typer.Option("--csv", help="Also write the plotted series (group, epoch, ratio and reward with CIs) as CSV.")] = None,
+    allow_mixed: Annotated[bool, typer.Option(help="Average runs of one group even if their configs differ beyond the seed.")] = False,
+) -> None:
+    """Left/right data-sample ratio per epoch across seeds, with 95% CIs, and falls by side (Fig. 6)."""
+    from agile_cli.symmetry.fig6 import plot_fig6
+    from agile_cli.symmetry.report import CSV_COLUMNS, PERSIST_EPOCHS, ReportError, build_report
+
+    try:
+        report = build_report(runs, group_by=group_by, allow_mixed=allow_mixed)
+    except ReportError as e:
+        _fail(str(e))
+    figure = plot_fig6(report, out / "fig6.png")
+    if csv_path is not None:
+        csv_path.parent.mkdir(parents=True, exist_ok=True)
+        with open(csv_path, "w", newline="") as f:
+            writer = csv.DictWriter(f, fieldnames=CSV_COLUMNS)
+            writer.writeheader()
+            writer.writerows(report.csv_rows())
+    if as_json:
+        print(json.dumps({**report.to_dict(), "figure": str(figure), "csv": str(csv_path) if csv_path else None}))
+        return
+    table = Table(title=f"left/right data samples by {group_by}", header_style="bold cyan")
+    for col in ("group", "runs (sig.)", "epochs", "final L/R", "95% CI", "max|ln|", "1st sig.", "falls L/R", "p"):
+        table.add_column(col, justify="right", overflow="fold")  # narrow terminal: wrap numbers, never cut them
+    for g in report.groups:
+        counts = sorted({r.epochs for r in g.runs})
+        epochs = str(counts[0]) if len(counts) == 1 else f"{counts[0]}-{counts[-1]}"
+        final, interval = "-", "-"
+        if g.final_ratio is not None:
+            final = f"{g.final_ratio.mean:.3f}"
+            interval = f"[{_num(g.final_ratio.low, '{:.2f}')}, {_num(g.final_ratio.high, '{:.2f}')}]"
+        value = g.value if isinstance(g.value, str) else json.dumps(g.value)
+        table.add_row(value, f"{len(g.runs)} ({g.significant_runs})", epochs, final, interval, _num(g.max_abs_log_ratio, "{:.2f}"),
+                      _num(g.first_significant_epoch, "{}"), f"{g.falls_left} / {g.falls_right}", _p_value(g.falls_p_value))
+    console.print(table)
+    console.print(f"final L/R: mean over seeds at the last epoch all runs reached. 1st sig.: first epoch from which "
+                  f"the 95% CI excludes 1.0 on one side for {PERSIST_EPOCHS} epochs in a row (t over seeds); (sig.): "
+                  f"runs with such an epoch of their own. max|ln|: max over epochs of |ln L/R|, mean over runs. p: two-sided sign test of left vs right falls. "
+                  f"Definitions and per-run values: --json.", highlight=False)
+    console.print(f"figure: [bold]{figure}[/]" + (f", series: {csv_path}" if csv_path else ""))
+
+
+# ------------------------------------------------------------------------------- sweep
+def sweep(
+    sweep_file: Annotated[Path, typer.Argument(help="Sweep TOML file, e.g. experiments/fig6.toml.", show_default=False)],
+    ray_address: Annotated[Optional[str], typer.Option(help="Run the trainings as Ray tasks on this cluster ('auto', 'local' or host:port).")] = None,
+    parallel: Annotated[Optional[int], typer.Option(help="Local trainings at a time (default: CPUs // threads per run).")] = None,
+    dry_run: Annotated[bool, typer.Option(help="Show what each run would do, run nothing.")] = False,
+    runs_root: Annotated[Path, typer.Option(help="Folder under which the sweep's folder <name>/ goes.")] = Path("runs"),
+) -> None:
+    """Train every group x seed of a sweep file; finished runs are skipped, interrupted ones resumed."""
+    from agile_cli.pipeline.sweep import SweepError, default_parallel, load_sweep, next_action, plan_sweep, run_sweep, train_command
+
+    if parallel is not None and parallel < 1:
+        _fail("--parallel must be at least 1")
+    try:
+        spec = load_sweep(sweep_file)
+        planned = plan_sweep(spec, runs_root)
+    except SweepError as e:
+        _fail(str(e))
+    workers = parallel or default_parallel(planned)
+    where = f"as Ray tasks on {ray_address}" if ray_address else f"{workers} at a time"
+    console.print(f"sweep [bold]{spec.name}[/]: {len(spec.groups)} groups x {len(spec.seeds)} seeds = {len(planned)} runs, "
+                  f"{where}, threads per run: {max(r.threads for r in planned)}; output of each run in <run dir>.log", highlight=False)
+    if dry_run:
+        for run in planned:
+            action, detail = next_action(run)
+            console.print(f"{action:>8}  {run.run_dir}  ({detail})", highlight=False, soft_wrap=True)
+            if action not in ("skip", "conflict"):
+                console.print("          $ " + " ".join(["agile", *train_command(run, action)[3:]]), highlight=False, soft_wrap=True)
+        return
+    done = 0
+
+    def report(outcome) -> None:
+        nonlocal done
+        done += 1
+        colour = "green" if outcome.ok else "red"
+        took = f" in {outcome.seconds:,.0f} s" if outcome.returncode is not None else ""
+        console.print(f"[{done}/{len(planned)}] {outcome.run.run_dir}: {outcome.action} -> "
+                      f"[{colour}]{outcome.status}[/]{took}" + ("" if outcome.ok else f" ({outcome.detail}; see {outcome.run.log_path})"),
+                      highlight=False)
+
+    try:
+        outcomes = run_sweep(planned, parallel=workers, ray_address=ray_address, on_done=report)
+    except SweepError as e:
+        _fail(str(e))
+    failed = [o for o in outcomes if not o.ok]
+    if failed:
+        _fail(f"{len(failed)} of {len(planned)} runs did not finish: " + ", ".join(o.run.run_dir.name for o in failed), code=1)
+    console.print(f"sweep {spec.name}: all {len(planned)} runs finished")
+
+
+def register(app: typer.Typer) -> None:
+    """Add `symmetry-report` and `sweep` to the `agile` app."""
+    app.command("symmetry-report")(symmetry_report)
+    app.command("sweep")(sweep)

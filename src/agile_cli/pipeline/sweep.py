@@ -1,0 +1,293 @@
+"""Sweeps: train every (group, seed) of an experiment as its own `agile train` process.
+
+What: a sweep file names a preset, the seeds, overrides shared by every run, and groups
+that differ in a few overrides (e.g. domain randomization off / on for Fig. 6):
+
+    [sweep]
+    name = "fig6"                 # runs go to <runs root>/fig6/<group>-s<seed>
+    preset = "small"
+    seeds = [0, 1, 2, 3, 4]
+    set = ["env.commands.curriculum=false", "epochs=80"]    # every run
+    # config = "flat.toml"        # optional TOML applied on top of the preset,
+    #                             # relative to the sweep file
+
+    [[sweep.groups]]
+    name = "no-dr"
+    set = ["env.randomization.enabled=false"]
+
+    [[sweep.groups]]
+    name = "dr"
+    set = ["env.randomization.enabled=true"]
+
+Each run is `agile train --preset P --seed S --set ... --run-dir DIR --quiet` (group
+overrides after the shared ones, so a group wins), with its output in `DIR.log`.
+
+Why processes: a run is a long, memory-hungry job that owns its threads; a separate
+process per run isolates crashes and makes a killed sweep restartable. Rerunning a sweep
+does only what is left: a finished run is skipped, an interrupted (or killed) run is
+continued with `agile train --resume DIR` from its last checkpoint, and a directory
+that holds a run with another configuration is reported as a conflict, never touched.
+
+Where: locally, `parallel` processes at a time (default: usable CPUs // threads per
+run, the larger of the config's `torch_threads` and `env.threads`); or, given a Ray
+address, the same `run_one` function as Ray tasks that each reserve that many CPUs
+(Ray is optional: `pip install agile-cli[ray]`; run directories must then be on a file
+system every node sees).
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import time
+import tomllib
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor, as_completed
+from dataclasses import dataclass
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+
+from agile_cli.rl.config import ConfigError, format_validation_error, resolve_config
+from agile_cli.tracking.manifest import RunFileError, RunManifest, config_hash
+
+# Group and sweep names become directory names.
+NAME_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9_.-]*$"
+
+Action = Literal["start", "restart", "resume", "skip", "conflict"]
+
+
+class SweepError(Exception):
+    """The sweep file is invalid or the sweep cannot run; the message says why."""
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class SweepGroup(_Strict):
+    name: str = Field(pattern=NAME_PATTERN)
+    set: list[str] = []
+
+
+class SweepSpec(_Strict):
+    name: str = Field(pattern=NAME_PATTERN)
+    preset: str = "small"
+    config: Path | None = None
+    seeds: list[int] = Field(min_length=1)
+    set: list[str] = []
+    groups: list[SweepGroup] = Field(min_length=1)
+
+    @field_validator("seeds")
+    @classmethod
+    def _unique_seeds(cls, seeds: list[int]) -> list[int]:
+        if len(set(seeds)) != len(seeds):
+            raise ValueError(f"seeds repeat: {seeds}")
+        return seeds
+
+    @field_validator("groups")
+    @classmethod
+    def _unique_groups(cls, groups: list[SweepGroup]) -> list[SweepGroup]:
+        names = [g.name for g in groups]
+        if len(set(names)) != len(names):
+            raise ValueError(f"group names repeat: {names}")
+        return groups
+
+
+class SweepFile(_Strict):
+    sweep: SweepSpec
+
+
+def load_sweep(path: Path) -> SweepSpec:
+    """Parse and validate a sweep file; a relative `config` is resolved against its folder."""
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise SweepError(f"{path}: sweep file not found") from None
+    except tomllib.TOMLDecodeError as e:
+        raise SweepError(f"{path}: not valid TOML: {e}") from None
+    try:
+        spec = SweepFile.model_validate(data).sweep
+    except ValidationError as e:
+        raise SweepError(format_validation_error(e, str(path))) from None
+    if spec.config is not None and not spec.config.is_absolute():
+        spec = spec.model_copy(update={"config": (path.parent / spec.config).resolve()})
+    return spec
+
+
+@dataclass(frozen=True)
+class PlannedRun:
+    """One (group, seed) of a sweep: where it goes and how to start it."""
+
+    group: str
+    seed: int
+    run_dir: Path
+    train_args: tuple[str, ...]  # what follows `agile train` for a fresh start
+    config_hash: str  # of the resolved config, as the run's manifest records it
+    threads: int
+
+    @property
+    def log_path(self) -> Path:
+        return self.run_dir.with_name(self.run_dir.name + ".log")
+
+
+def plan_sweep(spec: SweepSpec, runs_root: Path) -> list[PlannedRun]:
+    """Every (group, seed) with its resolved config, groups in file order, then seeds.
+
+    Resolving here checks every override before any training starts; a bad one is a
+    SweepError naming the group.
+    """
+    from agile_cli.pipeline.runs import resolved_dict  # same serialization as the manifest's
+
+    sweep_dir = (Path(runs_root) / spec.name).absolute()
+    planned = []
+    for group in spec.groups:
+        overrides = [*spec.set, *group.set]
+        for seed in spec.seeds:
+            try:
+                cfg = resolve_config(spec.preset, spec.config, overrides, seed=seed)
+            except ConfigError as e:
+                raise SweepError(f"group {group.name!r}, seed {seed}: {e}") from None
+            run_dir = sweep_dir / f"{group.name}-s{seed}"
+            args = ["--preset", spec.preset, "--seed", str(seed)]
+            if spec.config is not None:
+                args += ["--config", str(spec.config)]
+            for text in overrides:
+                args += ["--set", text]
+            args += ["--run-dir", str(run_dir), "--quiet"]
+            planned.append(PlannedRun(group.name, seed, run_dir, tuple(args), config_hash(resolved_dict(cfg)),
+                                      max(cfg.torch_threads, cfg.env.threads)))
+    return planned
+
+
+def next_action(run: PlannedRun) -> tuple[Action, str]:
+    """What running `run` now means, and why, judged from its directory:
+    start (nothing there), skip (finished), resume (stopped after a checkpoint), restart
+    (stopped before its first checkpoint: nothing to resume from) or conflict (the
+    directory holds a run with another config, or an unreadable manifest)."""
+    from agile_cli.rl.checkpoint import latest_checkpoint
+
+    manifest_path = run.run_dir / "manifest.json"
+    if not manifest_path.exists():
+        return "start", "new run"
+    try:
+        manifest = RunManifest.load(manifest_path)
+    except RunFileError as e:
+        return "conflict", str(e)
+    if manifest.config_hash != run.config_hash:
+        return "conflict", (f"{run.run_dir} holds a run with another config (hash {manifest.config_hash}, "
+                            f"the sweep's is {run.config_hash}); remove it or rename the sweep")
+    if manifest.status == "finished":
+        return "skip", "already finished"
+    if latest_checkpoint(run.run_dir / "checkpoints") is None:
+        return "restart", f"{manifest.status} before its first checkpoint; starting over"
+    return "resume", f"{manifest.status}; continuing from its last checkpoint"
+
+
+def train_command(run: PlannedRun, action: Action) -> list[str]:
+    """The `agile train` command line for `action` (run through this Python, so that a
+    Ray worker uses its own environment's agile)."""
+    agile = [sys.executable, "-m", "agile_cli.cli.main", "train"]
+    if action == "resume":
+        return [*agile, "--resume", str(run.run_dir), "--quiet"]
+    if action == "restart":
+        return [*agile, *run.train_args, "--force"]
+    return [*agile, *run.train_args]
+
+
+@dataclass(frozen=True)
+class RunOutcome:
+    run: PlannedRun
+    action: Action
+    detail: str
+    status: str  # the manifest's status afterwards (finished, interrupted, failed), or "conflict"
+    returncode: int | None
+    seconds: float
+
+    @property
+    def ok(self) -> bool:
+        return self.status == "finished"
+
+
+def run_one(run: PlannedRun) -> RunOutcome:
+    """Bring one run to completion (see `next_action`); output appended to `run.log_path`."""
+    started = time.perf_counter()
+    action, detail = next_action(run)
+    if action == "skip":
+        return RunOutcome(run, action, detail, "finished", None, 0.0)
+    if action == "conflict":
+        return RunOutcome(run, action, detail, "conflict", None, 0.0)
+    command = train_command(run, action)
+    run.run_dir.parent.mkdir(parents=True, exist_ok=True)
+    with open(run.log_path, "a") as log:
+        stamp = datetime.now(timezone.utc).isoformat(timespec="seconds")
+        log.write(f"# {stamp} {action}: {' '.join(command)}\n")
+        log.flush()
+        env = {**os.environ, "PYTHONUNBUFFERED": "1"}  # the log fills epoch by epoch
+        returncode = subprocess.run(command, stdout=log, stderr=subprocess.STDOUT, env=env, check=False).returncode
+    try:
+        status = RunManifest.load(run.run_dir / "manifest.json").status
+    except RunFileError:
+        status = "failed"  # it died before writing a manifest
+    if returncode != 0 and status == "running":
+        status = "failed"  # it crashed without recording how it ended
+    return RunOutcome(run, action, detail, status, returncode, time.perf_counter() - started)
+
+
+def usable_cpus() -> int:
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+
+
+def default_parallel(runs: list[PlannedRun]) -> int:
+    """Runs at a time so that their threads fill, but do not oversubscribe, the CPUs."""
+    threads = max((r.threads for r in runs), default=1)
+    return max(1, usable_cpus() // threads)
+
+
+def run_sweep(
+    runs: list[PlannedRun],
+    *,
+    parallel: int,
+    ray_address: str | None = None,
+    on_done: Callable[[RunOutcome], None] = lambda outcome: None,
+) -> list[RunOutcome]:
+    """Run every planned run, `parallel` at a time locally or as Ray tasks; `on_done` is
+    called as each one ends. Returns the outcomes in completion order."""
+    if ray_address is not None:
+        return _run_on_ray(runs, ray_address, on_done)
+    outcomes = []
+    pool = ThreadPoolExecutor(max_workers=parallel)
+    try:
+        for future in as_completed([pool.submit(run_one, run) for run in runs]):
+            outcome = future.result()
+            on_done(outcome)
+            outcomes.append(outcome)
+    finally:
+        # On Ctrl-C the terminal has sent SIGINT to the training processes too: they
+        # stop after a checkpoint. Start no further runs, and wait for those to end.
+        pool.shutdown(wait=True, cancel_futures=True)
+    return outcomes
+
+
+def _run_on_ray(runs: list[PlannedRun], address: str, on_done: Callable[[RunOutcome], None]) -> list[RunOutcome]:
+    try:
+        import ray
+    except ImportError:
+        raise SweepError("--ray-address needs Ray, which is not installed: pip install agile-cli[ray]") from None
+    ray.init(address=address)
+    try:
+        remote = ray.remote(run_one)
+        pending = [remote.options(num_cpus=run.threads).remote(run) for run in runs]
+        outcomes = []
+        while pending:
+            done, pending = ray.wait(pending, num_returns=1)
+            outcome = ray.get(done[0])
+            on_done(outcome)
+            outcomes.append(outcome)
+        return outcomes
+    finally:
+        ray.shutdown()

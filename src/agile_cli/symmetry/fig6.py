@@ -1,0 +1,72 @@
+"""Fig. 6 of the paper ("Unbalanced data samples"): the left/right sample ratio during
+training, one column per group of runs (6A: without domain randomization, 6B: with).
+
+Top row: the mean ratio across seeds with its shaded 95% confidence band, each seed as
+a thin line, and the unit value 1.0 dashed. Bottom row: the training reward per step,
+mean and 95% band. Epochs on the x axis; the label says how many samples one epoch is
+(the paper's epoch is 98,304 env-steps; the laptop presets use fewer).
+
+Drawn with matplotlib's Agg canvas directly (no pyplot), so it works without a display
+and does not touch any global backend setting of the caller.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+from matplotlib.ticker import MaxNLocator
+
+from agile_cli.symmetry.report import GroupStats, Series, SymmetryReport
+
+RATIO_COLOR = "tab:blue"
+REWARD_COLOR = "tab:green"
+
+
+def _band(ax, series: Series, color: str) -> None:
+    """Mean line and shaded band; epochs with a single run have no band."""
+    ax.plot(series.epoch, series.mean, color=color, lw=1.8, label="mean over seeds")
+    low = [float("nan") if v is None else v for v in series.low]
+    high = [float("nan") if v is None else v for v in series.high]
+    ax.fill_between(series.epoch, low, high, color=color, alpha=0.25, lw=0, label="95% CI")
+
+
+def _epoch_label(group: GroupStats) -> str:
+    samples = " or ".join(f"{n:,}" for n in group.samples_per_epoch)
+    return f"epoch (1 epoch = {samples} env-steps)"
+
+
+def plot_fig6(report: SymmetryReport, path: Path) -> Path:
+    """Draw the report's groups as Fig. 6 and save a PNG at `path` (folders created)."""
+    columns = len(report.groups)
+    fig = Figure(figsize=(5.2 * columns, 6.4), layout="constrained")
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(2, columns, squeeze=False, sharex="col")
+    for row in axes:  # the same scales in every column, so A and B compare at a glance
+        for ax in row[1:]:
+            ax.sharey(row[0])
+    for column, group in enumerate(report.groups):
+        letter = chr(ord("A") + column)
+        ratio_ax, reward_ax = axes[0][column], axes[1][column]
+        for run in group.run_ratios:
+            ratio_ax.plot(run["epoch"], [float("nan") if r is None else r for r in run["ratio"]],
+                          color=RATIO_COLOR, lw=0.6, alpha=0.35)
+        _band(ratio_ax, group.ratio, RATIO_COLOR)
+        ratio_ax.axhline(1.0, color="black", ls="--", lw=1.0, label="1.0 (balanced)")
+        ratio_ax.set_title(f"({letter}) {group.label}\n{len(group.runs)} seeds", fontsize=10)
+        ratio_ax.set_ylabel("left / right data samples")
+        ratio_ax.set_ylim(bottom=0.0)  # a ratio is never negative; a t band over few seeds can be
+        ratio_ax.grid(alpha=0.3)
+        _band(reward_ax, group.reward, REWARD_COLOR)
+        reward_ax.set_ylabel("training reward per step")
+        reward_ax.set_xlabel(_epoch_label(group))
+        reward_ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+        reward_ax.grid(alpha=0.3)
+    axes[0][0].legend(loc="best", fontsize=8)
+    fig.suptitle("Unbalanced data samples (Fig. 6): left = commanded vy > 0, right = vy < 0; "
+                 "thin lines: seeds; shaded: 95% CI over seeds (t)", fontsize=10)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=130)
+    return path

@@ -1,0 +1,592 @@
+"""Data symmetry loss during training (paper: "Data Symmetry Loss Problem", Fig. 6).
+
+What: for a set of training runs, the ratio of left to right data samples per epoch
+(env-steps whose command points left, vy > 0, over those pointing right, vy < 0), the
+mean of that ratio across seeds with a 95% confidence band, the training reward, and
+how far and how early each run and each group of runs drifts away from a ratio of 1.0,
+plus on which side the robots fell.
+
+Why: the paper argues that a policy which happens to get better on one side survives
+longer there, so that side's commands fill more of the training batch ("the strong
+stronger"); with domain randomization the drift is smaller (Fig. 6A vs 6B). This module
+turns run directories into those numbers; `agile_cli.symmetry.fig6` draws them.
+
+Reading a run: the `/epoch` messages of the MCAP rollout log (every segment, including
+one cut short by a kill) are the primary source; `metrics.jsonl` fills in epochs the log
+lacks (the metrics line of an epoch is on disk before its MCAP chunk, so a killed run
+can have one more epoch there) and is the only source of a run without a rollout log.
+A resumed run starts a new segment with an `/event` `{"kind": "resume", "epoch": k}`:
+epochs >= k logged before it belong to the abandoned continuation and are dropped, and
+for any epoch logged twice the later message wins.
+
+Statistics (all definitions are also in the report's JSON under "definitions"):
+* per run and epoch, a 95% interval for the ratio. Within an epoch the robots are
+  independent of each other, so the left share p = L / (L + R) is a mean over n
+  independent robots of each robot's share of left-commanded steps, a number in [0, 1]
+  whose variance is at most 1/4 whatever the policy. p +- 1.96 * 0.5 / sqrt(n) is
+  therefore a conservative 95% interval for p, mapped to the ratio by p / (1 - p).
+  n is the number of robots times the share of steps with a left or right command.
+* per group and epoch, the mean ratio across seeds +- t(0.975, k - 1) * s / sqrt(k)
+  (Student t over the k seeds that reached the epoch).
+* first significant epoch: the first epoch from which the interval excludes 1.0 on
+  the same side for `PERSIST_EPOCHS` epochs in a row; a single epoch outside is not
+  enough because hundreds of epochs are tested.
+* falls by side: totals, and the exact two-sided binomial (sign) test of "a fall is
+  equally likely to be on the left as on the right" (p0 = 1/2). Commands are drawn
+  left or right with equal probability at every reset, so a symmetric policy falls
+  equally often on both sides; the exposure (samples per side) is itself an outcome
+  of the asymmetry and is deliberately not conditioned on.
+
+No scipy: the t quantile is computed from the regularized incomplete beta function.
+"""
+
+from __future__ import annotations
+
+import glob
+import json
+import math
+from collections.abc import Iterable, Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+from agile_cli.tracking.manifest import MetricsLog, RunFileError, RunManifest
+from agile_cli.tracking.mcap_log import McapLogError, read_run_log, segment_paths
+from agile_cli.tracking.schemas import EPOCH_TOPIC, EVENT_TOPIC
+
+DEFAULT_GROUP_BY = "env.randomization.enabled"
+CONFIDENCE = 0.95
+PERSIST_EPOCHS = 3
+# z for a two-sided 95% normal interval (the per-run interval).
+Z_95 = 1.959963984540054
+
+# Config fields that may differ between runs of one group: the seed is what a group
+# varies, and thread counts and logging settings change how a run executes, not what
+# it learns. A field is ignored if its dotted name equals or starts with an entry + ".".
+RUN_SPECIFIC_FIELDS = ("seed", "torch_threads", "env.threads", "log")
+
+DEFINITIONS = {
+    "ratio": "samples_left / samples_right per epoch: env-steps commanded left (vy > 0) over right (vy < 0)",
+    "run_interval": "p = L/(L+R) +- 1.96*0.5/sqrt(n), n = robots x share of left/right steps (robots are "
+                    "independent within an epoch; variance of a per-robot share <= 1/4), mapped by p/(1-p)",
+    "group_interval": "mean over seeds +- t(0.975, k-1) * sd / sqrt(k), k = seeds that reached the epoch",
+    "first_significant_epoch": f"first epoch from which the 95% interval excludes 1.0 on the same side "
+                               f"for {PERSIST_EPOCHS} consecutive epochs",
+    "final_ratio": "run: the ratio of its last epoch; group: at the last epoch every run of the group reached",
+    "max_abs_log_ratio": "run: max over epochs of |ln ratio|; group: mean of its runs' values",
+    "falls_p_value": "exact two-sided binomial test of falls_left vs falls_right with p0 = 1/2",
+}
+
+
+# Columns of `--csv`: one row per group and epoch, what Fig. 6 plots.
+CSV_COLUMNS = ["group", "epoch", "runs", "ratio_mean", "ratio_low", "ratio_high", "reward_mean", "reward_low", "reward_high"]
+
+
+class ReportError(Exception):
+    """The runs cannot be reported on as asked; the message says which run and why."""
+
+
+# ------------------------------------------------------------------------ statistics
+
+
+def _betacf(a: float, b: float, x: float) -> float:
+    """Continued fraction of the incomplete beta function (modified Lentz method, as in
+    Numerical Recipes' betacf): each iteration applies an even and an odd term."""
+    tiny = 1e-300  # keeps the Lentz denominators away from zero
+    qab, qap, qam = a + b, a + 1.0, a - 1.0
+    c, d = 1.0, 1.0 - qab * x / qap
+    d = 1.0 / (d if abs(d) > tiny else tiny)
+    h = d
+    for m in range(1, 300):
+        m2 = 2 * m
+        step = 1.0
+        for term in (m * (b - m) * x / ((qam + m2) * (a + m2)),
+                     -(a + m) * (qab + m) * x / ((a + m2) * (qap + m2))):
+            d = 1.0 + term * d
+            d = 1.0 / (d if abs(d) > tiny else tiny)
+            c = 1.0 + term / c
+            c = c if abs(c) > tiny else tiny
+            step = d * c
+            h *= step
+        if abs(step - 1.0) < 1e-15:
+            break
+    return h
+
+
+def regularized_beta(a: float, b: float, x: float) -> float:
+    """I_x(a, b), the regularized incomplete beta function, for 0 <= x <= 1."""
+    if x <= 0.0:
+        return 0.0
+    if x >= 1.0:
+        return 1.0
+    log_front = math.lgamma(a + b) - math.lgamma(a) - math.lgamma(b) + a * math.log(x) + b * math.log1p(-x)
+    # The continued fraction converges fast for x < (a + 1) / (a + b + 2); use the
+    # symmetry I_x(a, b) = 1 - I_{1-x}(b, a) on the other side.
+    if x < (a + 1.0) / (a + b + 2.0):
+        return math.exp(log_front) * _betacf(a, b, x) / a
+    return 1.0 - math.exp(log_front) * _betacf(b, a, 1.0 - x) / b
+
+
+def t_cdf(t: float, df: float) -> float:
+    """P(T <= t) for Student's t with `df` degrees of freedom."""
+    tail = 0.5 * regularized_beta(df / 2.0, 0.5, df / (df + t * t))
+    return 1.0 - tail if t > 0 else tail
+
+
+def t_quantile(p: float, df: float) -> float:
+    """The t with P(T <= t) = p (Student's t, `df` > 0 degrees of freedom), by bisection
+    on `t_cdf`; accurate to ~1e-10, far below what a confidence band needs."""
+    if not 0.0 < p < 1.0:
+        raise ValueError(f"t_quantile: p must be in (0, 1), got {p}")
+    if df <= 0:
+        raise ValueError(f"t_quantile: df must be positive, got {df}")
+    if p < 0.5:
+        return -t_quantile(1.0 - p, df)
+    low, high = 0.0, 1.0
+    while t_cdf(high, df) < p:
+        low, high = high, high * 2.0
+    for _ in range(200):
+        mid = 0.5 * (low + high)
+        if t_cdf(mid, df) < p:
+            low = mid
+        else:
+            high = mid
+        if high - low < 1e-12 * max(1.0, high):
+            break
+    return 0.5 * (low + high)
+
+
+@dataclass(frozen=True)
+class MeanCI:
+    """A sample mean with its two-sided t confidence interval (None for fewer than 2 values)."""
+
+    mean: float
+    low: float | None
+    high: float | None
+    n: int
+
+    def excludes(self, value: float) -> int:
+        """+1 if the interval lies above `value`, -1 if below, 0 if it contains it or is undefined."""
+        if self.low is not None and self.low > value:
+            return 1
+        if self.high is not None and self.high < value:
+            return -1
+        return 0
+
+
+def mean_ci(values: Sequence[float], confidence: float = CONFIDENCE) -> MeanCI:
+    """mean +- t((1 + confidence) / 2, n - 1) * sd / sqrt(n), sd with n - 1 in the denominator."""
+    n = len(values)
+    if n == 0:
+        raise ValueError("mean_ci: no values")
+    mean = sum(values) / n
+    if n < 2:
+        return MeanCI(mean, None, None, n)
+    sd = math.sqrt(sum((v - mean) ** 2 for v in values) / (n - 1))
+    half = t_quantile(0.5 + confidence / 2.0, n - 1) * sd / math.sqrt(n)
+    return MeanCI(mean, mean - half, mean + half, n)
+
+
+def binomial_sign_test(k: int, n: int) -> float:
+    """Exact two-sided p-value of k successes in n trials under p0 = 1/2 (the sign test):
+    2 * P(X <= min(k, n - k)), capped at 1. Summed in log space, so large n is fine."""
+    if not 0 <= k <= n:
+        raise ValueError(f"binomial_sign_test: need 0 <= k <= n, got k={k}, n={n}")
+    if n == 0:
+        return 1.0
+    m = min(k, n - k)
+    log_terms = [math.lgamma(n + 1) - math.lgamma(i + 1) - math.lgamma(n - i + 1) - n * math.log(2.0) for i in range(m + 1)]
+    top = max(log_terms)
+    tail = math.exp(top) * sum(math.exp(t - top) for t in log_terms)
+    return min(1.0, 2.0 * tail)
+
+
+def run_ratio_interval(left: int, right: int, none: int, num_envs: int) -> tuple[float, float] | None:
+    """Conservative 95% interval for one run's left/right ratio in one epoch (see the
+    module docstring), or None when the epoch has no left or right samples."""
+    sided = left + right
+    if sided == 0:
+        return None
+    n_eff = num_envs * sided / (sided + none)
+    p = left / sided
+    half = Z_95 * 0.5 / math.sqrt(n_eff)
+    lo, hi = max(p - half, 0.0), min(p + half, 1.0)
+    return lo / (1.0 - lo), (hi / (1.0 - hi) if hi < 1.0 else math.inf)
+
+
+def first_persistent_epoch(epochs: Sequence[int], sides: Sequence[int], persist: int = PERSIST_EPOCHS) -> int | None:
+    """The first epoch that starts `persist` consecutive epochs (by number) with the same
+    nonzero side (+1: interval above 1.0, -1: below); None if there is none."""
+    start, length, streak_side, previous = None, 0, 0, None
+    for epoch, side in zip(epochs, sides):
+        if side != 0 and side == streak_side and previous is not None and epoch == previous + 1:
+            length += 1
+        elif side != 0:
+            start, length, streak_side = epoch, 1, side
+        else:
+            length, streak_side = 0, 0
+        previous = epoch
+        if length >= persist:
+            return start
+    return None
+
+
+# ------------------------------------------------------------------------ loading runs
+
+
+@dataclass(frozen=True)
+class EpochCounts:
+    """What one epoch of one run contributes: samples and falls by side, and the reward."""
+
+    epoch: int
+    samples_left: int
+    samples_right: int
+    samples_none: int
+    falls_left: int
+    falls_right: int
+    mean_reward: float | None
+    source: str  # "mcap" or "metrics"
+
+    @property
+    def ratio(self) -> float | None:
+        return self.samples_left / self.samples_right if self.samples_right else None
+
+
+@dataclass
+class RunData:
+    path: Path
+    config: dict[str, Any]
+    seed: int
+    status: str
+    epochs: list[EpochCounts]
+
+    @property
+    def num_envs(self) -> int:
+        return int(self.config["env"]["num_envs"])
+
+    @property
+    def samples_per_epoch(self) -> int:
+        return self.num_envs * int(self.config["steps_per_env"])
+
+
+def _counts(record: dict[str, Any], source: str) -> EpochCounts:
+    return EpochCounts(
+        epoch=int(record["epoch"]),
+        samples_left=int(record["samples_left"]), samples_right=int(record["samples_right"]),
+        samples_none=int(record["samples_none"]),
+        falls_left=int(record["falls_left"]), falls_right=int(record["falls_right"]),
+        mean_reward=record.get("mean_reward"), source=source,
+    )
+
+
+def _epochs_from_mcap(run_dir: Path) -> dict[int, EpochCounts]:
+    epochs: dict[int, EpochCounts] = {}
+    try:
+        for message in read_run_log(run_dir, topics=[EPOCH_TOPIC, EVENT_TOPIC]):
+            if message.topic == EVENT_TOPIC:
+                if message.data.get("kind") == "resume":
+                    resumed_at = int(message.data["epoch"])
+                    epochs = {e: c for e, c in epochs.items() if e < resumed_at}
+                continue
+            counts = _counts(message.data, "mcap")
+            epochs[counts.epoch] = counts
+    except McapLogError as e:
+        raise ReportError(f"{run_dir}: unreadable rollout log: {e}") from None
+    return epochs
+
+
+def load_run(path: Path) -> RunData:
+    """One run directory's config and per-epoch counts (see the module docstring)."""
+    path = Path(path)
+    if not path.is_dir():
+        raise ReportError(f"{path}: no such run directory")
+    manifest_path = path / "manifest.json"
+    if not manifest_path.exists():
+        raise ReportError(f"{path}: not a run directory (no manifest.json)")
+    try:
+        manifest = RunManifest.load(manifest_path)
+    except RunFileError as e:
+        raise ReportError(str(e)) from None
+    has_mcap = bool(segment_paths(path))
+    metrics_path = path / "metrics.jsonl"
+    if not has_mcap and not metrics_path.exists():
+        raise ReportError(f"{path}: neither a rollout log (rollouts.mcap) nor metrics.jsonl: nothing to report")
+    epochs = _epochs_from_mcap(path) if has_mcap else {}
+    if metrics_path.exists():
+        try:
+            records = MetricsLog.read(metrics_path)
+        except RunFileError as e:
+            raise ReportError(str(e)) from None
+        for record in records:
+            epochs.setdefault(int(record["epoch"]), _counts(record, "metrics"))
+    return RunData(path=path, config=manifest.config, seed=manifest.seed, status=manifest.status,
+                   epochs=[epochs[e] for e in sorted(epochs)])
+
+
+def _has_glob_magic(text: str) -> bool:
+    return any(ch in text for ch in "*?[")
+
+
+def expand_run_paths(arguments: Iterable[str]) -> list[Path]:
+    """Run directories from command-line arguments.
+
+    Patterns the shell left unexpanded (it does so when nothing matches, or when they
+    are quoted) are expanded here; one that matches nothing is an error. The sweep
+    writes each run's output to `<run_dir>.log` next to it, so a file `X.log` beside a
+    run directory `X` is skipped: `runs/fig6/*` then means the runs of that sweep.
+    """
+    arguments = list(arguments)
+    if not arguments:
+        raise ReportError("no runs given: pass run directories, e.g. runs/fig6/*")
+    paths: list[Path] = []
+    for argument in arguments:
+        if not Path(argument).exists() and _has_glob_magic(argument):
+            matches = sorted(glob.glob(argument))
+            if not matches:
+                raise ReportError(f"{argument}: no run directory matches this pattern")
+            paths.extend(Path(m) for m in matches)
+        else:
+            paths.append(Path(argument))
+    selected = [p for p in paths if not (p.suffix == ".log" and p.is_file() and p.with_suffix("").is_dir())]
+    if not selected:
+        raise ReportError(f"no run directories among {' '.join(arguments)}")
+    return list(dict.fromkeys(selected))  # a run named twice counts once
+
+
+# ------------------------------------------------------------------------ grouping
+
+
+def config_field(config: dict[str, Any], dotted: str) -> Any:
+    """The value of `a.b.c` in a nested config dict; KeyError if a part is missing."""
+    node: Any = config
+    for part in dotted.split("."):
+        if not isinstance(node, dict) or part not in node:
+            raise KeyError(dotted)
+        node = node[part]
+    return node
+
+
+def flatten(config: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    """{"env": {"num_envs": 8}} -> {"env.num_envs": 8}."""
+    flat: dict[str, Any] = {}
+    for key, value in config.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, dict):
+            flat.update(flatten(value, name + "."))
+        else:
+            flat[name] = value
+    return flat
+
+
+def _run_specific(name: str) -> bool:
+    return any(name == f or name.startswith(f + ".") for f in RUN_SPECIFIC_FIELDS)
+
+
+def differing_fields(runs: Sequence[RunData]) -> dict[str, list[tuple[Path, Any]]]:
+    """Config fields (other than run-specific ones) whose value is not the same in every run."""
+    flats = [flatten(r.config) for r in runs]
+    names = sorted({name for flat in flats for name in flat if not _run_specific(name)})
+    missing = object()
+    out = {}
+    for name in names:
+        values = [flat.get(name, missing) for flat in flats]
+        if any(v != values[0] for v in values):
+            out[name] = [(r.path, "<missing>" if v is missing else v) for r, v in zip(runs, values)]
+    return out
+
+
+def _value_text(value: Any) -> str:
+    return value if isinstance(value, str) else json.dumps(value)
+
+
+@dataclass
+class RunGroup:
+    group_by: str
+    value: Any
+    runs: list[RunData]
+
+    @property
+    def label(self) -> str:
+        return f"{self.group_by}={_value_text(self.value)}"
+
+
+def group_runs(runs: Sequence[RunData], field: str = DEFAULT_GROUP_BY, allow_mixed: bool = False) -> list[RunGroup]:
+    """Runs grouped by the value of config `field`, groups in ascending order of it.
+
+    Runs of one group must share their config apart from `RUN_SPECIFIC_FIELDS`: a mean
+    over seeds of different experiments would mean nothing. ReportError names the
+    differing fields unless `allow_mixed`.
+    """
+    groups: dict[str, RunGroup] = {}
+    for run in runs:
+        try:
+            value = config_field(run.config, field)
+        except KeyError:
+            raise ReportError(f"{run.path}: its config has no field {field!r} to group by") from None
+        key = json.dumps(value, sort_keys=True)
+        groups.setdefault(key, RunGroup(field, value, [])).runs.append(run)
+    ordered = sorted(groups.values(), key=lambda g: (0, g.value, "") if isinstance(g.value, (int, float))
+                     else (1, 0, json.dumps(g.value, sort_keys=True)))
+    if not allow_mixed:
+        for group in ordered:
+            diff = differing_fields(group.runs)
+            if diff:
+                lines = [f"the runs of group {group.label} differ in config fields other than the seed:"]
+                for name, values in list(diff.items())[:10]:
+                    lines.append(f"  {name}: " + ", ".join(f"{path}={_value_text(v)}" for path, v in values))
+                if len(diff) > 10:
+                    lines.append(f"  ... and {len(diff) - 10} more fields")
+                lines.append("group by one of them (--group-by FIELD), or pass --allow-mixed to average them anyway")
+                raise ReportError("\n".join(lines))
+    for group in ordered:
+        group.runs.sort(key=lambda r: (r.seed, str(r.path)))
+    return ordered
+
+
+# ------------------------------------------------------------------------ per-run and per-group statistics
+
+
+@dataclass
+class RunStats:
+    path: str
+    seed: int
+    status: str
+    epochs: int
+    sources: dict[str, int]
+    final_epoch: int | None
+    final_ratio: float | None
+    max_abs_log_ratio: float | None
+    first_significant_epoch: int | None
+    falls_left: int
+    falls_right: int
+    falls_p_value: float
+
+
+def _side_of_one(interval: tuple[float, float] | None) -> int:
+    """+1 if the interval lies above 1.0, -1 if below, 0 if it contains 1.0 or is undefined."""
+    if interval is None:
+        return 0
+    return 1 if interval[0] > 1.0 else (-1 if interval[1] < 1.0 else 0)
+
+
+def run_stats(run: RunData) -> RunStats:
+    sides = [_side_of_one(run_ratio_interval(e.samples_left, e.samples_right, e.samples_none, run.num_envs))
+             for e in run.epochs]
+    logs = [abs(math.log(e.ratio)) for e in run.epochs if e.ratio]
+    falls_left = sum(e.falls_left for e in run.epochs)
+    falls_right = sum(e.falls_right for e in run.epochs)
+    sources: dict[str, int] = {}
+    for e in run.epochs:
+        sources[e.source] = sources.get(e.source, 0) + 1
+    last = run.epochs[-1] if run.epochs else None
+    return RunStats(
+        path=str(run.path), seed=run.seed, status=run.status, epochs=len(run.epochs), sources=sources,
+        final_epoch=last.epoch if last else None, final_ratio=last.ratio if last else None,
+        max_abs_log_ratio=max(logs) if logs else None,
+        first_significant_epoch=first_persistent_epoch([e.epoch for e in run.epochs], sides),
+        falls_left=falls_left, falls_right=falls_right,
+        falls_p_value=binomial_sign_test(falls_left, falls_left + falls_right),
+    )
+
+
+@dataclass
+class Series:
+    """Per-epoch mean across seeds with its band; lists aligned with `epoch`."""
+
+    epoch: list[int] = field(default_factory=list)
+    n: list[int] = field(default_factory=list)
+    mean: list[float] = field(default_factory=list)
+    low: list[float | None] = field(default_factory=list)
+    high: list[float | None] = field(default_factory=list)
+
+    def append(self, epoch: int, ci: MeanCI) -> None:
+        self.epoch.append(epoch)
+        self.n.append(ci.n)
+        self.mean.append(ci.mean)
+        self.low.append(ci.low)
+        self.high.append(ci.high)
+
+
+def _series(runs: Sequence[RunData], value) -> tuple[Series, dict[int, MeanCI]]:
+    by_epoch: dict[int, list[float]] = {}
+    for run in runs:
+        for e in run.epochs:
+            v = value(e)
+            if v is not None:
+                by_epoch.setdefault(e.epoch, []).append(v)
+    series, cis = Series(), {}
+    for epoch in sorted(by_epoch):
+        cis[epoch] = mean_ci(by_epoch[epoch])
+        series.append(epoch, cis[epoch])
+    return series, cis
+
+
+@dataclass
+class GroupStats:
+    label: str
+    value: Any
+    samples_per_epoch: list[int]
+    runs: list[RunStats]
+    ratio: Series
+    reward: Series
+    # every run's per-epoch ratio, for drawing the individual seeds
+    run_ratios: list[dict[str, Any]]
+    final_epoch: int | None
+    final_ratio: MeanCI | None
+    max_abs_log_ratio: float | None
+    first_significant_epoch: int | None
+    significant_runs: int
+    falls_left: int
+    falls_right: int
+    falls_p_value: float
+
+
+def group_stats(group: RunGroup) -> GroupStats:
+    runs = [run_stats(r) for r in group.runs]
+    ratio, ratio_cis = _series(group.runs, lambda e: e.ratio)
+    reward, _ = _series(group.runs, lambda e: e.mean_reward)
+    last_epochs = [r.epochs[-1].epoch for r in group.runs if r.epochs]
+    final_epoch = min(last_epochs) if last_epochs else None
+    logs = [r.max_abs_log_ratio for r in runs if r.max_abs_log_ratio is not None]
+    falls_left, falls_right = sum(r.falls_left for r in runs), sum(r.falls_right for r in runs)
+    return GroupStats(
+        label=group.label, value=group.value,
+        samples_per_epoch=sorted({r.samples_per_epoch for r in group.runs}),
+        runs=runs, ratio=ratio, reward=reward,
+        run_ratios=[{"path": str(r.path), "seed": r.seed, "epoch": [e.epoch for e in r.epochs],
+                     "ratio": [e.ratio for e in r.epochs]} for r in group.runs],
+        final_epoch=final_epoch, final_ratio=ratio_cis.get(final_epoch) if final_epoch is not None else None,
+        max_abs_log_ratio=sum(logs) / len(logs) if logs else None,
+        first_significant_epoch=first_persistent_epoch(ratio.epoch, [ratio_cis[e].excludes(1.0) for e in ratio.epoch]),
+        significant_runs=sum(r.first_significant_epoch is not None for r in runs),
+        falls_left=falls_left, falls_right=falls_right,
+        falls_p_value=binomial_sign_test(falls_left, falls_left + falls_right),
+    )
+
+
+@dataclass
+class SymmetryReport:
+    group_by: str
+    groups: list[GroupStats]
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"group_by": self.group_by, "confidence": CONFIDENCE, "persist_epochs": PERSIST_EPOCHS,
+                "definitions": DEFINITIONS, "groups": [asdict(g) for g in self.groups]}
+
+    def csv_rows(self) -> list[dict[str, Any]]:
+        """One row per group and epoch with the `CSV_COLUMNS`."""
+        rows = []
+        for g in self.groups:
+            reward = dict(zip(g.reward.epoch, zip(g.reward.mean, g.reward.low, g.reward.high)))
+            for i, epoch in enumerate(g.ratio.epoch):
+                r_mean, r_low, r_high = reward.get(epoch, (None, None, None))
+                rows.append({"group": g.label, "epoch": epoch, "runs": g.ratio.n[i], "ratio_mean": g.ratio.mean[i],
+                             "ratio_low": g.ratio.low[i], "ratio_high": g.ratio.high[i],
+                             "reward_mean": r_mean, "reward_low": r_low, "reward_high": r_high})
+        return rows
+
+
+def build_report(arguments: Iterable[str], group_by: str = DEFAULT_GROUP_BY, allow_mixed: bool = False) -> SymmetryReport:
+    """Load the runs named by `arguments` (paths or patterns), group them and compute everything."""
+    runs = [load_run(p) for p in expand_run_paths(arguments)]
+    return SymmetryReport(group_by, [group_stats(g) for g in group_runs(runs, group_by, allow_mixed)])

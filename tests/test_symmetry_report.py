@@ -1,0 +1,382 @@
+"""Fig. 6 (data symmetry loss): the statistics of `agile_cli.symmetry.report` against
+hand-computed values, reading run directories (resumed, truncated, metrics-only),
+grouping and its errors, the sweep file and runner, and one end-to-end CI-size sweep
+followed by the report and its figure."""
+
+import json
+import math
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import typer
+from typer.testing import CliRunner
+
+from agile_cli.cli.symmetry_cmds import register
+from agile_cli.pipeline.sweep import (
+    PlannedRun, SweepError, load_sweep, next_action, plan_sweep, run_sweep, train_command,
+)
+from agile_cli.rl.checkpoint import checkpoint_path, save_checkpoint
+from agile_cli.rl.config import resolve_config
+from agile_cli.symmetry.fig6 import plot_fig6
+from agile_cli.symmetry.report import (
+    ReportError, binomial_sign_test, build_report, differing_fields, expand_run_paths, first_persistent_epoch,
+    group_runs, load_run, mean_ci, run_ratio_interval, t_quantile,
+)
+from agile_cli.tracking.manifest import MetricsLog, RunManifest, config_hash
+from agile_cli.tracking.mcap_log import McapLogWriter
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def cli() -> typer.Typer:
+    app = typer.Typer()
+    register(app)
+    return app
+
+
+# ------------------------------------------------------------------------------- statistics
+
+
+@pytest.mark.parametrize("p, df, expected", [
+    # two-sided 95% values of a printed t table, and two other quantiles
+    (0.975, 1, 12.706204736), (0.975, 2, 4.302652730), (0.975, 4, 2.776445105),
+    (0.975, 9, 2.262157163), (0.975, 30, 2.042272456), (0.995, 3, 5.840909310), (0.9, 5, 1.475884049),
+])
+def test_t_quantile_matches_the_table(p, df, expected):
+    assert t_quantile(p, df) == pytest.approx(expected, abs=1e-8)
+    assert t_quantile(1 - p, df) == pytest.approx(-expected, abs=1e-8)
+
+
+def test_t_quantile_tends_to_the_normal_and_rejects_bad_arguments():
+    assert t_quantile(0.975, 1e7) == pytest.approx(1.959963985, abs=1e-5)
+    with pytest.raises(ValueError):
+        t_quantile(1.0, 3)
+    with pytest.raises(ValueError):
+        t_quantile(0.9, 0)
+
+
+def test_mean_ci_by_hand():
+    ci = mean_ci([1.0, 2.0, 3.0])  # mean 2, sd 1, half width t(0.975, 2) / sqrt(3)
+    half = 4.302652730 / math.sqrt(3)
+    assert (ci.mean, ci.n) == (2.0, 3)
+    assert ci.low == pytest.approx(2 - half) and ci.high == pytest.approx(2 + half)
+    assert ci.excludes(1.0) == 0 and mean_ci([1.5, 1.6, 1.7]).excludes(1.0) == 1 and mean_ci([0.5, 0.6, 0.7]).excludes(1.0) == -1
+    single = mean_ci([1.3])
+    assert (single.mean, single.low, single.high) == (1.3, None, None) and single.excludes(1.0) == 0
+
+
+@pytest.mark.parametrize("k, n, expected", [
+    (0, 5, 2 / 32), (5, 5, 2 / 32), (1, 10, 2 * 11 / 1024), (3, 10, 2 * (1 + 10 + 45 + 120) / 1024),
+    (5, 10, 1.0), (0, 0, 1.0),
+])
+def test_binomial_sign_test_by_hand(k, n, expected):
+    assert binomial_sign_test(k, n) == pytest.approx(expected, rel=1e-12)
+
+
+def test_binomial_sign_test_handles_many_falls():
+    assert binomial_sign_test(50_000, 100_000) == 1.0
+    assert 0 < binomial_sign_test(49_000, 100_000) < 1e-9
+
+
+def test_run_interval_is_the_conservative_binomial_bound():
+    # p = 0.6 over n = 100 independent robots: 0.6 +- 1.96 * 0.5 / 10
+    low, high = run_ratio_interval(600, 400, 0, 100)
+    z = 1.959963984540054
+    assert low == pytest.approx((0.6 - z * 0.05) / (0.4 + z * 0.05)) and high == pytest.approx((0.6 + z * 0.05) / (0.4 - z * 0.05))
+    assert low > 1.0  # significant with 100 robots ...
+    assert run_ratio_interval(60, 40, 0, 16)[0] < 1.0  # ... not with 16
+    # steps without a side shrink the effective number of robots: 200 robots, half "none"
+    assert run_ratio_interval(60, 40, 100, 200) == pytest.approx((low, high))
+    assert run_ratio_interval(0, 0, 10, 4) is None
+
+
+def test_first_persistent_epoch_needs_consecutive_epochs_on_one_side():
+    assert first_persistent_epoch([0, 1, 2, 3, 4, 5], [1, 1, 0, -1, -1, -1]) == 3
+    assert first_persistent_epoch([0, 1, 2, 3], [1, 1, -1, -1]) is None  # side switches
+    assert first_persistent_epoch([0, 1, 3, 4], [1, 1, 1, 1]) is None  # epoch 2 missing
+    assert first_persistent_epoch([5, 6, 7], [1, 1, 1]) == 5
+
+
+# ------------------------------------------------------------------------------- synthetic runs
+
+
+def config(dr: bool = False, **overrides) -> dict:
+    cfg = resolve_config("smoke", overrides=[f"env.randomization.enabled={str(dr).lower()}"]).model_dump(mode="json")
+    cfg.update(overrides)
+    return cfg
+
+
+def epoch_record(epoch: int, left: int, right: int, reward: float = 0.1, falls=(0, 0)) -> dict:
+    return {"epoch": epoch, "samples_left": left, "samples_right": right, "samples_none": 0,
+            "left_right_ratio": left / right if right else None,
+            "falls_left": falls[0], "falls_right": falls[1], "falls_none": 0, "episodes": sum(falls),
+            "mean_reward": reward, "reward_terms": {}, "lr": None, "kl": None, "loss_policy": None,
+            "loss_value": None, "entropy": None, "clip_fraction": None, "steps_per_s": None, "terrain": "flat"}
+
+
+def write_manifest(run: Path, cfg: dict, seed: int, status: str = "finished") -> None:
+    run.mkdir(parents=True, exist_ok=True)
+    cfg = {**cfg, "seed": seed}
+    RunManifest(run_id=run.name, command_line=["agile", "train"], config=cfg, config_hash=config_hash(cfg), seed=seed,
+                git={}, code_version="test", versions={}, host={}, threads={}, start_time="2026-01-01T00:00:00+00:00",
+                status=status).save(run / "manifest.json")
+
+
+def write_segment(path: Path, records: list[dict], resume_at: int | None = None) -> None:
+    with McapLogWriter(path) as log:
+        if resume_at is not None:
+            log.write("/event", {"kind": "resume", "epoch": resume_at})
+        for record in records:
+            log.write("/epoch", record)
+            log.flush()
+
+
+def make_run(run: Path, seed: int, ratios: list[float], cfg: dict | None = None, falls=(0, 0)) -> Path:
+    """A finished run whose epoch e has left/right samples in the ratio ratios[e]."""
+    write_manifest(run, cfg or config(), seed)
+    total = 32 * 8
+    records = [epoch_record(e, round(total * r / (1 + r)), total - round(total * r / (1 + r)), 0.01 * e, falls)
+               for e, r in enumerate(ratios)]
+    write_segment(run / "rollouts.mcap", records)
+    return run
+
+
+def test_resumed_and_truncated_run_is_read_like_one_clean_run(tmp_path):
+    run = tmp_path / "run"
+    write_manifest(run, config(), seed=3, status="running")
+    # segment 0: epochs 0-5, then killed; the resume continued from the checkpoint of epoch 2
+    write_segment(run / "rollouts.mcap", [epoch_record(e, 100, 100, falls=(1, 0)) for e in range(6)])
+    # segment 1: epochs 3-5 again (other counts), killed while epoch 5's chunk was written
+    seg1 = run / "rollouts.001.mcap"
+    with McapLogWriter(seg1) as log:
+        log.write("/event", {"kind": "resume", "epoch": 3})
+        for e in (3, 4, 5):
+            log.write("/epoch", epoch_record(e, 150, 100, falls=(0, 2)))
+            log.flush()
+            if e == 4:
+                through_epoch_4 = seg1.stat().st_size
+    with open(seg1, "r+b") as f:
+        f.truncate(through_epoch_4 + 10)
+    # metrics.jsonl (truncated to epoch 2 on resume, then appended): one epoch further than the MCAP
+    metrics = MetricsLog(run / "metrics.jsonl")
+    for e in range(3):
+        metrics.append(epoch_record(e, 100, 100, falls=(1, 0)))
+    for e in (3, 4, 5, 6):
+        metrics.append(epoch_record(e, 150, 100, reward=0.5, falls=(0, 2)))
+
+    data = load_run(run)
+    assert [e.epoch for e in data.epochs] == list(range(7))
+    by_epoch = {e.epoch: e for e in data.epochs}
+    assert [by_epoch[e].ratio for e in range(3)] == [1.0] * 3
+    assert all(by_epoch[e].ratio == 1.5 for e in (3, 4, 5, 6))  # segment 0's stale 3-5 are gone
+    sources = {e.epoch: e.source for e in data.epochs}
+    assert sources[3] == "mcap" and sources[6] == "metrics"
+    assert (data.seed, data.status) == (3, "running")
+
+
+def test_truncated_segment_keeps_every_complete_epoch(tmp_path):
+    run = tmp_path / "run"
+    write_manifest(run, config(), seed=0, status="running")
+    log_path = run / "rollouts.mcap"
+    with McapLogWriter(log_path) as log:
+        for e in range(4):
+            log.write("/epoch", epoch_record(e, 100 + e, 100))
+            log.flush()
+            if e == 1:
+                through_epoch_1 = log_path.stat().st_size
+    with open(log_path, "r+b") as f:
+        f.truncate(through_epoch_1 + 10)  # no footer, no index, a torn chunk
+    assert [(e.epoch, e.samples_left) for e in load_run(run).epochs] == [(0, 100), (1, 101)]
+
+
+def test_metrics_only_run_and_run_without_data(tmp_path):
+    run = tmp_path / "metrics-only"
+    write_manifest(run, config(), seed=1)
+    log = MetricsLog(run / "metrics.jsonl")
+    log.append(epoch_record(0, 120, 80))
+    assert [(e.ratio, e.source) for e in load_run(run).epochs] == [(1.5, "metrics")]
+
+    empty = tmp_path / "empty"
+    write_manifest(empty, config(), seed=1)
+    with pytest.raises(ReportError, match="neither a rollout log .* nor metrics.jsonl"):
+        load_run(empty)
+
+
+def test_path_errors(tmp_path):
+    with pytest.raises(ReportError, match="no runs given"):
+        expand_run_paths([])
+    with pytest.raises(ReportError, match="no run directory matches"):
+        expand_run_paths([str(tmp_path / "nothing" / "*")])
+    (tmp_path / "plain").mkdir()
+    with pytest.raises(ReportError, match="not a run directory"):
+        load_run(tmp_path / "plain")
+    with pytest.raises(ReportError, match="no such run directory"):
+        load_run(tmp_path / "missing")
+
+
+def test_glob_skips_the_sweep_logs_next_to_runs(tmp_path):
+    make_run(tmp_path / "a-s0", 0, [1.0])
+    (tmp_path / "a-s0.log").write_text("log")
+    (tmp_path / "notes.log").write_text("not a sweep log")
+    assert expand_run_paths([str(tmp_path / "a-s*")]) == [tmp_path / "a-s0"]
+    assert tmp_path / "notes.log" in expand_run_paths([str(tmp_path / "*")])  # and load_run will reject it
+
+
+# ------------------------------------------------------------------------------- grouping
+
+
+def test_grouping_by_a_config_field_ignores_seeds_and_threads(tmp_path):
+    runs = [
+        load_run(make_run(tmp_path / "dr-s0", 0, [1.0], config(dr=True))),
+        load_run(make_run(tmp_path / "no-s1", 1, [1.0], config(dr=False, torch_threads=2))),
+        load_run(make_run(tmp_path / "no-s0", 0, [1.0], config(dr=False))),
+    ]
+    groups = group_runs(runs)
+    assert [g.label for g in groups] == ["env.randomization.enabled=false", "env.randomization.enabled=true"]
+    assert [r.seed for r in groups[0].runs] == [0, 1]
+    with pytest.raises(ReportError, match="no field 'env.nope'"):
+        group_runs(runs, "env.nope")
+
+
+def test_mixed_configs_in_a_group_are_an_error_naming_the_fields(tmp_path):
+    runs = [load_run(make_run(tmp_path / "a", 0, [1.0], config(epochs=3))),
+            load_run(make_run(tmp_path / "b", 1, [1.0], config(epochs=5)))]
+    assert list(differing_fields(runs)) == ["epochs"]
+    with pytest.raises(ReportError, match=r"(?s)differ in config fields.*epochs: .*a=3, .*b=5.*--allow-mixed"):
+        group_runs(runs)
+    assert len(group_runs(runs, allow_mixed=True)[0].runs) == 2
+    assert [g.label for g in group_runs(runs, "epochs")] == ["epochs=3", "epochs=5"]
+
+
+def test_group_statistics_and_figure(tmp_path):
+    # 4 seeds drifting to the left (ratio up), 4 seeds staying near 1
+    for seed in range(4):
+        make_run(tmp_path / f"no-dr-s{seed}", seed, [1.0 + 0.08 * e * (1 + 0.1 * seed) for e in range(30)],
+                 config(dr=False), falls=(3, 1))
+        make_run(tmp_path / f"dr-s{seed}", seed, [1.0 + 0.01 * (-1) ** (e + seed) for e in range(25 + seed)],
+                 config(dr=True), falls=(1, 1))
+    report = build_report([str(tmp_path / "*")])
+    no_dr, dr = report.groups
+    assert no_dr.label.endswith("false") and len(no_dr.runs) == 4
+    # epoch 0: every ratio is 1 -> no spread; later the band lies above 1 for good
+    assert no_dr.ratio.mean[0] == pytest.approx(1.0)
+    assert no_dr.first_significant_epoch is not None and 0 < no_dr.first_significant_epoch < 10
+    assert dr.first_significant_epoch is None
+    assert dr.final_epoch == 24  # the shortest run of the group ends there
+    assert no_dr.final_ratio.mean == pytest.approx(sum(r.final_ratio for r in no_dr.runs) / 4)
+    assert (no_dr.falls_left, no_dr.falls_right) == (4 * 30 * 3, 4 * 30)
+    assert no_dr.falls_p_value < 1e-10 and dr.falls_p_value == 1.0
+    assert no_dr.significant_runs == 4  # 32 robots: per-run drift beyond +-1.96*0.5/sqrt(32)
+    json.dumps(report.to_dict())  # JSON-able throughout
+    png = plot_fig6(report, tmp_path / "fig" / "fig6.png")
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+# ------------------------------------------------------------------------------- sweeps
+
+
+def write_sweep(tmp_path: Path, body: str) -> Path:
+    path = tmp_path / "sweep.toml"
+    path.write_text(body)
+    return path
+
+
+SWEEP = """
+[sweep]
+name = "t"
+preset = "smoke"
+seeds = [0, 1]
+set = ["epochs=1"]
+[[sweep.groups]]
+name = "a"
+set = ["env.randomization.enabled=false"]
+[[sweep.groups]]
+name = "b"
+set = ["env.randomization.enabled=true"]
+"""
+
+
+@pytest.mark.parametrize("body, message", [
+    (SWEEP.replace("seeds = [0, 1]", "seeds = [0, 0]"), "seeds repeat"),
+    (SWEEP.replace('name = "b"', 'name = "a"'), "group names repeat"),
+    (SWEEP.replace('name = "a"', 'name = "a/b"'), "sweep.groups.0.name"),
+    (SWEEP.replace("preset =", "presets ="), "sweep.presets"),
+    (SWEEP + "\n[other]\n", "other"),
+    ("[sweep\n", "not valid TOML"),
+])
+def test_sweep_file_errors_name_the_field(tmp_path, body, message):
+    with pytest.raises(SweepError, match=message):
+        load_sweep(write_sweep(tmp_path, body))
+
+
+def test_sweep_plan_and_actions(tmp_path):
+    spec = load_sweep(write_sweep(tmp_path, SWEEP))
+    planned = plan_sweep(spec, tmp_path / "runs")
+    assert [(r.group, r.seed, r.run_dir.name) for r in planned] == [("a", 0, "a-s0"), ("a", 1, "a-s1"),
+                                                                     ("b", 0, "b-s0"), ("b", 1, "b-s1")]
+    run = planned[0]
+    assert run.log_path == run.run_dir.parent / "a-s0.log"
+    start = train_command(run, "start")
+    assert start[1:4] == ["-m", "agile_cli.cli.main", "train"] and start[-3:] == ["--run-dir", str(run.run_dir), "--quiet"]
+    assert start[start.index("--set", start.index("epochs=1")) + 1] == "env.randomization.enabled=false"
+    assert next_action(run)[0] == "start"
+    cfg = resolve_config("smoke", overrides=["epochs=1", "env.randomization.enabled=false"], seed=0).model_dump(mode="json")
+    write_manifest(run.run_dir, cfg, seed=0, status="interrupted")
+    assert next_action(run)[0] == "restart"  # no checkpoint to resume from
+    assert "--force" in train_command(run, "restart")
+    save_checkpoint(checkpoint_path(run.run_dir / "checkpoints", 0), {"epoch": 0})
+    assert next_action(run)[0] == "resume"
+    assert train_command(run, "resume")[-3:] == ["--resume", str(run.run_dir), "--quiet"]
+    (run.run_dir / "manifest.json").write_text(
+        (run.run_dir / "manifest.json").read_text().replace('"interrupted"', '"finished"'))
+    assert next_action(run)[0] == "skip"
+    write_manifest(planned[1].run_dir, {**cfg, "epochs": 7}, seed=1)
+    action, detail = next_action(planned[1])
+    assert action == "conflict" and "another config" in detail
+    with pytest.raises(SweepError, match="group 'b', seed 0: .*ppo.nope"):
+        plan_sweep(load_sweep(write_sweep(tmp_path, SWEEP.replace('"env.randomization.enabled=true"', '"ppo.nope=1"'))),
+                   tmp_path / "runs")
+
+
+def test_ray_missing_is_a_clear_message(tmp_path, monkeypatch):
+    monkeypatch.setitem(sys.modules, "ray", None)  # makes `import ray` fail
+    run = PlannedRun("a", 0, tmp_path / "a-s0", (), "hash", 1)
+    with pytest.raises(SweepError, match=r"pip install agile-cli\[ray\]"):
+        run_sweep([run], parallel=1, ray_address="auto")
+
+
+def test_ci_sweep_then_report_end_to_end(tmp_path):
+    """experiments/fig6-ci.toml: 2 groups x 2 seeds of the smoke preset, then the report."""
+    runner = CliRunner()
+    started = time.perf_counter()
+    result = runner.invoke(cli(), ["sweep", str(REPO / "experiments" / "fig6-ci.toml"), "--runs-root", str(tmp_path)])
+    took = time.perf_counter() - started
+    assert result.exit_code == 0, result.output
+    assert "all 4 runs finished" in result.output
+    sweep_dir = tmp_path / "fig6-ci"
+    assert sorted(p.name for p in sweep_dir.iterdir()) == sorted(
+        f"{g}-s{s}{ext}" for g in ("no-dr", "dr") for s in (0, 1) for ext in ("", ".log"))
+    print(f"CI sweep: {took:.1f} s")
+
+    again = runner.invoke(cli(), ["sweep", str(REPO / "experiments" / "fig6-ci.toml"), "--runs-root", str(tmp_path)])
+    assert again.exit_code == 0 and again.output.count("skip -> finished") == 4
+
+    figures = tmp_path / "figures"
+    report = runner.invoke(cli(), ["symmetry-report", str(sweep_dir / "*"), "--out", str(figures), "--json",
+                                   "--csv", str(figures / "fig6.csv")])
+    assert report.exit_code == 0, report.output
+    data = json.loads(report.stdout)
+    assert [g["value"] for g in data["groups"]] == [False, True]
+    for group in data["groups"]:
+        assert [r["epochs"] for r in group["runs"]] == [3, 3] and group["ratio"]["n"] == [2, 2, 2]
+        assert all(r["sources"] == {"mcap": 3} for r in group["runs"])
+        assert group["samples_per_epoch"] == [32 * 8]
+    assert (figures / "fig6.png").read_bytes()[:4] == b"\x89PNG"
+    assert len((figures / "fig6.csv").read_text().splitlines()) == 1 + 2 * 3
+
+    table = runner.invoke(cli(), ["symmetry-report", str(sweep_dir / "*"), "--out", str(figures)])
+    assert table.exit_code == 0 and "false" in table.output and "fig6.png" in table.output
+    empty = runner.invoke(cli(), ["symmetry-report", str(tmp_path / "nope" / "*")])
+    assert empty.exit_code == 2 and "no run directory matches" in " ".join(empty.output.split())
