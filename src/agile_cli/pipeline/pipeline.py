@@ -18,7 +18,6 @@ The file is a training config (preset, [env], [ppo], ...) plus a `[pipeline]` ta
 
 from __future__ import annotations
 
-import tomllib
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any, Literal
@@ -27,7 +26,7 @@ from pydantic import Field, ValidationError
 
 from agile_cli.env.config import Strict
 from agile_cli.pipeline.stages import STAGES
-from agile_cli.rl.config import ConfigError, format_validation_error, resolve_config
+from agile_cli.rl.config import ConfigError, format_validation_error, read_toml, resolve_config
 
 
 class PipelineConfig(Strict):
@@ -42,12 +41,7 @@ class PipelineConfig(Strict):
 
 def load_pipeline(path: Path) -> tuple[PipelineConfig, Any]:
     path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise ConfigError(f"{path}: pipeline file not found") from None
-    except tomllib.TOMLDecodeError as e:
-        raise ConfigError(f"{path}: not valid TOML: {e}") from None
+    data = read_toml(path, "pipeline file")
     if "pipeline" not in data:
         raise ConfigError(f"{path}: no [pipeline] table (needs at least pipeline.run_dir)")
     try:

@@ -41,7 +41,6 @@ import os
 import subprocess
 import sys
 import time
-import tomllib
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor, as_completed
 from dataclasses import dataclass
@@ -51,7 +50,7 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
-from agile_cli.rl.config import ConfigError, format_validation_error, resolve_config
+from agile_cli.rl.config import ConfigError, format_validation_error, read_toml, resolve_config
 from agile_cli.tracking.manifest import RunFileError, RunManifest, config_hash
 
 # Group and sweep names become directory names.
@@ -104,12 +103,7 @@ class SweepFile(_Strict):
 def load_sweep(path: Path) -> SweepSpec:
     """Parse and validate a sweep file; a relative `config` is resolved against its folder."""
     path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise SweepError(f"{path}: sweep file not found") from None
-    except tomllib.TOMLDecodeError as e:
-        raise SweepError(f"{path}: not valid TOML: {e}") from None
+    data = read_toml(path, "sweep file", SweepError)
     try:
         spec = SweepFile.model_validate(data).sweep
     except ValidationError as e:

@@ -102,6 +102,19 @@ class ConfigError(ValueError):
     """A configuration problem, with a message naming the field or file."""
 
 
+def read_toml(path: Path, what: str = "config file", error: type[Exception] | None = None) -> dict:
+    """Parse a TOML file; a missing or malformed file raises `error` (default ConfigError)
+    with a message naming the file."""
+    error = error or ConfigError
+    path = Path(path)
+    try:
+        return tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise error(f"{path}: {what} not found") from None
+    except tomllib.TOMLDecodeError as e:
+        raise error(f"{path}: not valid TOML: {e}") from None
+
+
 def deep_merge(base: dict, update: dict) -> dict:
     out = dict(base)
     for key, value in update.items():
@@ -152,17 +165,12 @@ def resolve_config(
     source = f"preset {preset}"
     if config_file is not None:
         path = Path(config_file)
-        try:
-            file_data = tomllib.loads(path.read_text())
-        except FileNotFoundError:
-            raise ConfigError(f"{path}: config file not found") from None
-        except tomllib.TOMLDecodeError as e:
-            raise ConfigError(f"{path}: not valid TOML: {e}") from None
+        file_data = read_toml(path)
         file_data.pop("pipeline", None)  # pipeline files may carry a [pipeline] table
-        if "preset" in file_data:
+        if "preset" in file_data:  # the file's preset replaces the command line's
             if file_data["preset"] not in PRESETS:
                 raise ConfigError(f"{path}: preset: unknown preset {file_data['preset']!r}")
-            data = deep_merge(deep_merge({"preset": file_data["preset"]}, PRESETS[file_data["preset"]]), {})
+            data = deep_merge({"preset": file_data["preset"]}, PRESETS[file_data["preset"]])
         data = deep_merge(data, file_data)
         source = str(path)
     for text in overrides:
