@@ -57,17 +57,26 @@ def mlp(sizes: list[int]) -> nn.Sequential:
     return nn.Sequential(*layers)
 
 
+def run_mlp(net: nn.Module, x: torch.Tensor, bf16: bool) -> torch.Tensor:
+    """net(x) in float32, or with bfloat16 matmuls (fp32 accumulation) when bf16."""
+    if not bf16:
+        return net(x)
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        return net(x).float()
+
+
 class ActorMean(nn.Module):
     """obs -> (loc, scale) of the Gaussian policy."""
 
-    def __init__(self, obs_size: int, action_size: int, hidden: tuple[int, ...], init_std: float):
+    def __init__(self, obs_size: int, action_size: int, hidden: tuple[int, ...], init_std: float, bf16: bool = False):
         super().__init__()
+        self.bf16 = bf16  # training-time precision of forward(); act() is always float32
         self.normalizer = EmpiricalNormalization(obs_size)
         self.net = mlp([obs_size, *hidden, action_size])
         self.log_std = nn.Parameter(torch.full((action_size,), float(torch.log(torch.tensor(init_std)))))
 
     def forward(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        loc = self.net(self.normalizer(obs))
+        loc = run_mlp(self.net, self.normalizer(obs), self.bf16)
         return loc, self.log_std.exp().expand_as(loc)
 
     def act(self, obs: torch.Tensor) -> torch.Tensor:
@@ -76,13 +85,14 @@ class ActorMean(nn.Module):
 
 
 class Critic(nn.Module):
-    def __init__(self, obs_size: int, hidden: tuple[int, ...], normalizer: EmpiricalNormalization):
+    def __init__(self, obs_size: int, hidden: tuple[int, ...], normalizer: EmpiricalNormalization, bf16: bool = False):
         super().__init__()
+        self.bf16 = bf16
         self.normalizer = normalizer  # shared with the actor (same observations)
         self.net = mlp([obs_size, *hidden, 1])
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        return self.net(self.normalizer(obs))
+        return run_mlp(self.net, self.normalizer(obs), self.bf16)
 
 
 class IndependentNormal(Independent):
@@ -96,11 +106,11 @@ class IndependentNormal(Independent):
         return self.mean
 
 
-def build_actor_critic(obs_size: int, action_size: int, hidden: tuple[int, ...], init_std: float):
+def build_actor_critic(obs_size: int, action_size: int, hidden: tuple[int, ...], init_std: float, bf16: bool = False):
     """TorchRL modules: a ProbabilisticActor writing "action"/"action_log_prob" and a value
     module writing "state_value"; plus the raw torch modules for export and checkpoints."""
-    actor_net = ActorMean(obs_size, action_size, hidden, init_std)
-    critic_net = Critic(obs_size, hidden, actor_net.normalizer)
+    actor_net = ActorMean(obs_size, action_size, hidden, init_std, bf16)
+    critic_net = Critic(obs_size, hidden, actor_net.normalizer, bf16)
     actor = ProbabilisticActor(
         TensorDictModule(actor_net, in_keys=["observation"], out_keys=["loc", "scale"]),
         in_keys=["loc", "scale"],

@@ -117,7 +117,7 @@ class Trainer:
         schedule = terrains or (cfg.env.terrain,)
         self.curriculum = CurriculumState(schedule, cfg.curriculum.reward_threshold, cfg.curriculum.patience_epochs)
         self.actor, self.critic, self.actor_net, self.critic_net = build_actor_critic(
-            OBS_SIZE, ACTION_SIZE, cfg.network.hidden, cfg.ppo.init_noise_std
+            OBS_SIZE, ACTION_SIZE, cfg.network.hidden, cfg.ppo.init_noise_std, cfg.network.bf16 is True
         )
         if init_weights is not None:
             self.actor_net.load_state_dict(init_weights["actor"])
