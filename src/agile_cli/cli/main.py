@@ -198,31 +198,48 @@ def runs_show(run: Annotated[str, typer.Argument(help="Run directory or name.")]
 @app.command()
 def evaluate(
     run: Annotated[str, typer.Argument(help="Run directory or name.")],
-    quick: Annotated[bool, typer.Option(help="Forward-speed tracking and falls on flat ground only.")] = False,
+    controller: Annotated[str, typer.Option(help="policy (the trained network) or composite (with the mirror-world network).")] = "policy",
+    only: Annotated[list[str], typer.Option("--only", help="Run only these experiments (repeatable): linear_speed, angular_speed, foot_trajectories, disturbance, terrains, energy, rope.")] = [],
+    video: Annotated[bool, typer.Option(help="Render GIF clips offscreen (EGL, else OSMesa).")] = False,
+    quick: Annotated[bool, typer.Option(help="Only forward-speed tracking and falls on flat ground (0.5/1.0/1.5 m/s).")] = False,
     as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
-    envs_per_command: Annotated[int, typer.Option(help="Robots per command.")] = 32,
+    envs_per_command: Annotated[int, typer.Option(help="--quick: robots per command.")] = 32,
 ) -> None:
-    """Evaluate a trained controller in simulation (`--quick`: tracking at 0.5/1.0/1.5 m/s)."""
-    from agile_cli.evaluation.quick import quick_evaluate
+    """Replay the paper's experiments in simulation; writes RUN/evaluate/report.md, plots, metrics.json, episodes.mcap."""
     from agile_cli.pipeline import runs
 
     path = resolve_run(run)
-    try:
-        actor, cfg, source = runs.load_policy(path)
-    except runs.RunError as e:
-        fail(str(e))
-    if not quick:
-        fail("the full evaluation suite is not available yet; use --quick")
-    result = quick_evaluate(actor, cfg.env, envs_per_command=envs_per_command)
-    if as_json:
-        print(json.dumps(result))
+    if quick:
+        from agile_cli.evaluation.quick import quick_evaluate
+
+        try:
+            actor, cfg, source = runs.load_policy(path)
+        except runs.RunError as e:
+            fail(str(e))
+        result = quick_evaluate(actor, cfg.env, envs_per_command=envs_per_command)
+        if as_json:
+            print(json.dumps(result))
+            return
+        table = Table(title=f"quick evaluation of {source}", header_style="bold cyan")
+        for col in ("command vx (m/s)", "mean |vx err| (m/s)", "fall rate"):
+            table.add_column(col, justify="right")
+        for speed, r in result.items():
+            table.add_row(speed, "-" if r["abs_vx_err"] is None else f"{r['abs_vx_err']:.3f}", f"{r['fall_rate']:.0%}")
+        console.print(table)
         return
-    table = Table(title=f"quick evaluation of {source}", header_style="bold cyan")
-    for col in ("command vx (m/s)", "mean |vx err| (m/s)", "fall rate"):
-        table.add_column(col, justify="right")
-    for speed, r in result.items():
-        table.add_row(speed, "-" if r["abs_vx_err"] is None else f"{r['abs_vx_err']:.3f}", f"{r['fall_rate']:.0%}")
-    console.print(table)
+    from agile_cli.evaluation.controllers import ControllerError
+    from agile_cli.evaluation.suite import SuiteError, run_suite
+
+    if controller not in ("policy", "composite"):
+        fail(f"--controller: unknown controller {controller!r}; choose policy or composite")
+    try:
+        out = run_suite(path, controller, only or None, video, None, log=(lambda m: None) if as_json else console.print)
+    except (SuiteError, ControllerError, runs.RunError) as e:
+        fail(str(e))
+    if as_json:
+        print(json.dumps(out["metrics"]))
+    else:
+        console.print(f"report: {out['report']}")
 
 
 # ------------------------------------------------------------------------------- bench

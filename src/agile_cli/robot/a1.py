@@ -263,7 +263,7 @@ def _sensor_rows() -> list[tuple[str, str, int]]:
     for n in JOINT_NAMES:
         rows.append((f"{n}_torque", f'<actuatorfrc name="{n}_torque" actuator="{n}"/>', 1))
     for leg in LEGS:
-        rows.append((f"{leg}_foot_pos", f'<framepos name="{leg}_foot_pos" objtype="site" objname="{leg}_foot" reftype="body" refname="trunk"/>', 3))
+        rows.append((f"{leg}_foot_pos", f'<framepos name="{leg}_foot_pos" objtype="site" objname="{leg}_foot" reftype="xbody" refname="trunk"/>', 3))
     for leg in LEGS:
         rows.append((f"{leg}_foot_vel", f'<framelinvel name="{leg}_foot_vel" objtype="site" objname="{leg}_foot"/>', 3))
     return rows
@@ -287,7 +287,8 @@ def _sensor_slices() -> dict[str, slice]:
 
 
 SENSOR_SLICES: dict[str, slice] = _sensor_slices()
-"""Slices of `MjData.sensordata` (per physics step) by quantity."""
+"""Slices of `MjData.sensordata` (per physics step) by quantity. foot_pos is in the trunk
+frame (reftype "xbody"; "body" would be the trunk's inertial frame), foot_vel in the world."""
 
 
 def build_model(

@@ -1,0 +1,111 @@
+"""`agile evaluate RUN`: the full evaluation suite of a trained controller.
+
+`run_suite` loads the run's controller (`--controller policy|composite`), runs the
+experiments of `EXPERIMENTS` (all, or those named by `--only`) one after another, renders
+clips if asked (`--video`), and writes `report.md`, `metrics.json`, the figures and
+`episodes.mcap` into `RUN/evaluate/` (or `out_dir`). A complete suite written to
+`RUN/evaluate/` also gets the stage marker `RUN/evaluate/COMPLETE.json`, so `agile runs
+list` shows the stage; partial runs (`--only`) and other folders do not.
+
+Sizes: every experiment function has keyword knobs (robots per group, durations) whose
+defaults are the suite's default size; `overrides` replaces them per experiment, e.g.
+`{"terrains": {"envs_per_terrain": 2}}` (the tests run the suite tiny that way).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+from agile_cli.env.config import EnvConfig
+from agile_cli.evaluation.controllers import Controller, ControllerKind, make_controller
+from agile_cli.evaluation.experiments import (
+    ExperimentResult, angular_speed_tracking, anti_disturbance, energy_and_impacts, foot_trajectories,
+    linear_speed_tracking, rope_guidance, terrain_traversal,
+)
+from agile_cli.evaluation.report import CLIPS_DIR, write_report
+from agile_cli.evaluation.video import render_clips
+
+Experiment = Callable[..., ExperimentResult]
+
+EXPERIMENTS: dict[str, Experiment] = {
+    "linear_speed": linear_speed_tracking,  # Fig. 1A
+    "angular_speed": angular_speed_tracking,  # Fig. 1B
+    "foot_trajectories": foot_trajectories,  # Fig. 2
+    "disturbance": anti_disturbance,  # Movie S4
+    "terrains": terrain_traversal,  # Movie S5 and unseen terrains
+    "energy": energy_and_impacts,  # Movie S6
+    "rope": rope_guidance,  # Movie S3
+}
+STAGE = "evaluate"
+DEFAULT_SEED = 0
+
+
+class SuiteError(Exception):
+    """The suite cannot run as asked; the message says why."""
+
+
+def select_experiments(only: Sequence[str] | None) -> list[str]:
+    """The experiments to run, in suite order; SuiteError for unknown names."""
+    if not only:
+        return list(EXPERIMENTS)
+    unknown = [name for name in only if name not in EXPERIMENTS]
+    if unknown:
+        raise SuiteError(f"unknown experiment(s) {', '.join(unknown)}; choose from {', '.join(EXPERIMENTS)}")
+    return [name for name in EXPERIMENTS if name in only]
+
+
+def run_experiments(controller: Controller, env_cfg: EnvConfig, names: Sequence[str], *, seed: int = DEFAULT_SEED,
+                    overrides: Mapping[str, Mapping[str, Any]] | None = None,
+                    log: Callable[[str], None] = print) -> tuple[list[ExperimentResult], dict[str, float]]:
+    """Run the named experiments; returns their results and wall-clock seconds per experiment."""
+    results, seconds = [], {}
+    for name in names:
+        start = time.perf_counter()
+        results.append(EXPERIMENTS[name](controller, env_cfg, seed, **dict((overrides or {}).get(name, {}))))
+        seconds[name] = round(time.perf_counter() - start, 2)
+        log(f"evaluate: {name} done in {seconds[name]:.1f} s")
+    return results, seconds
+
+
+def run_suite(run_dir: Path, controller_kind: ControllerKind = "policy", only: Sequence[str] | None = None,
+              video: bool = False, out_dir: Path | None = None, *, seed: int = DEFAULT_SEED,
+              overrides: Mapping[str, Mapping[str, Any]] | None = None,
+              log: Callable[[str], None] = print) -> dict[str, Any]:
+    """Evaluate RUN's controller and write the report; returns the paths written and the metrics.
+
+    Raises SuiteError (unknown experiment) or controllers.ControllerError (no policy, no
+    composite controller) before any simulation starts.
+    """
+    from agile_cli.pipeline.stages import clear_stage, inputs_hash, mark_complete, stage_dir
+    from agile_cli.tracking.manifest import code_version, config_hash
+
+    run_dir = Path(run_dir)
+    names = select_experiments(only)
+    controller, env_cfg, source = make_controller(run_dir, controller_kind)
+    default_out = stage_dir(run_dir, STAGE)
+    out = Path(out_dir) if out_dir is not None else default_out
+    complete_suite = names == list(EXPERIMENTS) and out.resolve() == default_out.resolve()
+    if complete_suite:
+        clear_stage(run_dir, STAGE)  # a failed rerun must not leave the old marker standing
+    log(f"evaluate: {controller_kind} controller from {source}, experiments {', '.join(names)}")
+    results, seconds = run_experiments(controller, env_cfg, names, seed=seed, overrides=overrides, log=log)
+    videos = None
+    if video:
+        log("evaluate: rendering clips (software OpenGL: about a minute)")
+        videos = render_clips([r.episodes[0] for r in results if r.episodes], out / CLIPS_DIR)
+        log(f"evaluate: {len(videos.files)} clips with MUJOCO_GL={videos.backend}" if videos.backend
+            else f"evaluate: no video, {videos.error}")
+    context = {"run": run_dir.name, "controller": controller_kind, "source": source, "seed": seed,
+               "experiments": ", ".join(names), "simulation_s": round(sum(seconds.values()), 1),
+               "seconds_per_experiment": seconds}
+    paths = write_report(results, out, context=context, videos=videos)
+    if complete_suite:
+        settings = {"controller": controller_kind, "seed": seed, "overrides": dict(overrides or {})}
+        mark_complete(run_dir, STAGE, inputs_hash(Path(source), settings, code_version()), config_hash(settings),
+                      [paths["report"], paths["metrics"], paths["mcap"]])
+    log(f"evaluate: report {paths['report']}")
+    return {"out_dir": out, **paths, "videos": videos,
+            "metrics": {r.name: r.metrics() for r in results}, "seconds": seconds}

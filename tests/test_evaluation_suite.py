@@ -1,0 +1,345 @@
+"""The evaluation suite: signal analysis on hand-made sequences, every experiment at a tiny
+size with a scripted stand-still controller, the report and MCAP writer, controller
+loading from a run directory, and the video fallback."""
+
+import dataclasses
+import json
+import sys
+
+import mujoco
+import numpy as np
+import pytest
+import torch
+from mcap.reader import make_reader
+
+from agile_cli.env.config import EnvConfig
+from agile_cli.env.observation import ACTION_SIZE, OBS_LAYOUT, OBS_SIZE
+from agile_cli.evaluation import experiments as ex
+from agile_cli.evaluation.controllers import COMPOSITE_PATH, ControllerError, make_controller
+from agile_cli.evaluation.foxglove import SCHEMAS
+from agile_cli.evaluation.report import write_report
+from agile_cli.evaluation.signals import first_sustained, slip_speed, stepping_frequency, touchdown_speeds, touchdowns, turn_time
+from agile_cli.evaluation.suite import EXPERIMENTS, SuiteError, run_experiments, run_suite
+from agile_cli.evaluation.video import render_clips
+from agile_cli.pipeline.runs import resolved_dict, write_config_toml
+from agile_cli.rl.actor_critic import ActorMean
+from agile_cli.rl.checkpoint import save_checkpoint
+from agile_cli.rl.config import resolve_config
+from agile_cli.robot import a1
+from agile_cli.robot.layout import LEGS, joint_index
+
+PHYSICS_DT = 0.005
+SETTLE = dict(settle_s=0.5)
+TINY = {
+    "linear_speed": dict(envs=2, speeds=(1.0, 2.0), stage_s=0.5, **SETTLE),
+    "angular_speed": dict(envs_per_rate=1, rates=(-1.0, 1.0), max_turn_s=1.0, **SETTLE),
+    "foot_trajectories": dict(envs_per_speed=1, speeds=(0.5, 2.0), duration_s=1.0, measure_s=0.5, **SETTLE),
+    "disturbance": dict(envs_per_case=2, push_speeds=(0.3,), force_s=0.5, lift_s=0.5, observe_s=2.0, **SETTLE),
+    "terrains": dict(envs_per_terrain=2, terrains=("flat", "slippery"), duration_s=1.0, accelerate_s=0.5, **SETTLE),
+    "energy": dict(envs_per_speed=1, speeds=(0.0, 1.0), ramp_s=1.0, hold_s=0.5, measure_s=0.5, window_s=0.5, **SETTLE),
+    "rope": dict(envs_per_turn=1, straight_s=2.0, turn_s=1.0, rest_s=1.0, **SETTLE),
+}
+
+
+class StandStill:
+    """Zero actions: the drive holds the standing pose, whatever the command."""
+
+    def __init__(self):
+        self.resets: list[int] = []
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        return np.zeros((obs.shape[0], ACTION_SIZE))
+
+    def reset(self, mask: np.ndarray) -> None:
+        self.resets.append(len(mask))
+
+
+@pytest.fixture(scope="module")
+def results() -> dict[str, ex.ExperimentResult]:
+    out, _ = run_experiments(StandStill(), EnvConfig(threads=2), list(EXPERIMENTS), overrides=TINY, log=lambda _: None)
+    return {r.name: r for r in out}
+
+
+def make_run(root):
+    """A run directory with a smoke config and an untrained policy."""
+    cfg = resolve_config("smoke", None, [], seed=0)
+    run = root / "run"
+    (run / "train").mkdir(parents=True)
+    write_config_toml(run / "config.toml", cfg)
+    torch.manual_seed(0)
+    actor = ActorMean(OBS_SIZE, ACTION_SIZE, tuple(cfg.network.hidden), cfg.ppo.init_noise_std)
+    save_checkpoint(run / "train" / "policy.pt", {"actor": actor.state_dict()})
+    return run, cfg, actor
+
+
+# ------------------------------------------------------------------ signals
+def test_touchdowns_and_stepping_frequency_of_a_hand_made_gait():
+    steps = int(2.0 / PHYSICS_DT)
+    k = np.arange(steps)  # physics steps of 5 ms
+    contact = np.ones((steps, 1, 4), dtype=bool)
+    contact[:, 0, 0] = (k % 80) < 40  # trot-like: 0.2 s stance, 0.2 s swing
+    contact[:, 0, 1] = ((k + 40) % 80) < 40  # the diagonal partner, half a period later
+    contact[100:102, 0, 2] = False  # 10 ms of chatter: not a step
+    contact[200:210, 0, 3] = False  # exactly MIN_AIR_S (50 ms) in the air: a step
+    events = touchdowns(contact, PHYSICS_DT)
+    np.testing.assert_array_equal(np.flatnonzero(events[:, 0, 0]), [80, 160, 240, 320])  # none at t = 0
+    np.testing.assert_array_equal(np.flatnonzero(events[:, 0, 1]), [40, 120, 200, 280, 360])
+    assert not events[:, 0, 2].any()
+    np.testing.assert_array_equal(np.flatnonzero(events[:, 0, 3]), [210])
+    # two feet at 2.5 Hz (from first to last touchdown), one never steps, one steps once in 2 s
+    np.testing.assert_allclose(stepping_frequency(contact, PHYSICS_DT), [(2.5 + 2.5 + 0.0 + 0.5) / 4])
+    assert stepping_frequency(np.ones((50, 3, 4), bool), PHYSICS_DT).tolist() == [0.0, 0.0, 0.0]
+
+
+def test_touchdown_and_slip_speeds():
+    contact = np.zeros((20, 2, 1), dtype=bool)
+    contact[12:, 0, 0] = True  # robot 0 lands at sample 12 (after 60 ms in the air); robot 1 never does
+    vz = np.zeros((20, 2, 1))
+    vz[:12, 0, 0] = -0.8  # falling at 0.8 m/s until the landing
+    np.testing.assert_allclose(touchdown_speeds(contact, vz, PHYSICS_DT), [0.8, np.nan])
+    vxy = np.zeros((20, 2, 1, 2))
+    vxy[12:, 0, 0] = [0.3, 0.4]  # sliding at 0.5 m/s while in contact
+    np.testing.assert_allclose(slip_speed(contact, vxy), [0.5, np.nan])
+
+
+def test_first_sustained_and_turn_time():
+    ok = np.array([[0, 1, 1], [1, 1, 0], [1, 1, 1], [1, 0, 1]], dtype=bool)
+    assert first_sustained(ok, 2).tolist() == [1, 0, 2]
+    assert first_sustained(ok, 5).tolist() == [-1, -1, -1]
+    dt = 0.02
+    time = np.arange(500) * dt
+    yaw = np.angle(np.exp(1j * np.stack([1.0 * time, -2.0 * time, 0.1 * time], 1)))  # wrapped like a real heading
+    np.testing.assert_allclose(turn_time(yaw, dt), [2 * np.pi, np.pi, np.nan], atol=dt)
+
+
+def test_foot_sensors_measure_in_the_trunk_frame():
+    model = a1.build_model()
+    data = mujoco.MjData(model)
+    data.qpos[:] = a1.standing_qpos(model)
+    data.qpos[3:7] = np.array([0.95, 0.1, 0.05, 0.3]) / np.linalg.norm([0.95, 0.1, 0.05, 0.3])  # tilted and turned
+    data.qpos[7:] += 0.2
+    mujoco.mj_forward(model, data)
+    converted = data.sensordata[a1.SENSOR_SLICES["foot_pos"]].reshape(4, 3)
+    trunk = data.xmat[1].reshape(3, 3)
+    sites = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, f"{leg}_foot") for leg in LEGS]
+    np.testing.assert_allclose(converted, (data.site_xpos[sites] - data.xpos[1]) @ trunk, atol=1e-12)
+
+
+# ------------------------------------------------------------------ experiments
+def test_linear_speed_of_a_standing_robot(results):
+    r = results["linear_speed"]
+    assert np.abs(r.series["stage_mean_mps"]).max() < 0.1  # it does not move ...
+    assert r.summary["highest_tracked_command_median_mps"] == 0.0  # ... so no stage is tracked
+    assert r.summary["fallen"] == 0.0 and r.summary["leg_collision"] == 0.0
+    assert [g["command_mps"] for g in r.groups] == [1.0, 2.0] and all(g["tracked"] == 0.0 for g in r.groups)
+    steps = r.series["time_s"].shape[0]
+    assert steps == 1 + 2 * 25 and r.series["command_mps"][-1] == 2.0 and r.series["command_mps"][0] == 0.0
+    assert r.series["stage_mean_mps"].shape == (2, 2)
+
+
+class OpenLoopTrot:
+    """Scripted diagonal-pair trot: each leg's thigh and knee flex on a half sine, pairs half a period apart."""
+
+    def __init__(self, hz: float, dt: float = 0.02):
+        self.hz, self.dt, self.step = hz, dt, 0
+
+    def reset(self, mask: np.ndarray) -> None:
+        self.step = 0
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        phase = 2 * np.pi * self.hz * self.step * self.dt
+        self.step += 1
+        action = np.zeros((obs.shape[0], ACTION_SIZE))
+        for leg, offset in (("FR", 0.0), ("RL", 0.0), ("FL", np.pi), ("RR", np.pi)):
+            lift = max(0.0, np.sin(phase + offset))
+            action[:, joint_index(leg, "thigh")] = lift
+            action[:, joint_index(leg, "calf")] = -2.0 * lift
+        return action
+
+
+def test_stepping_frequency_of_a_scripted_trot_in_simulation():
+    r = ex.foot_trajectories(OpenLoopTrot(2.5), EnvConfig(threads=2), envs_per_speed=1, speeds=(0.5, 2.0),
+                             duration_s=3.0, measure_s=2.0, settle_s=0.5)
+    for g in r.groups:
+        assert g["fallen"] == 0.0 and abs(g["stepping_frequency_hz"] - 2.5) < 0.15
+    assert r.summary["low_step_height_m"] > 0.02  # the feet leave the ground
+
+
+def test_angular_speed_of_a_standing_robot(results):
+    r = results["angular_speed"]
+    assert r.summary["completed"] == 0.0 and np.isnan(r.summary["ratio_to_command_median"])
+    assert all(np.isnan(g["turn_time_s"]) for g in r.groups)
+    assert r.series["paths_m"].shape == (2, 51, 2) and np.abs(r.series["paths_m"]).max() < 0.1
+    assert [e.label for e in r.episodes] == ["angular_speed/left_turn", "angular_speed/right_turn"]
+
+
+def test_foot_trajectories_of_a_standing_robot(results):
+    r = results["foot_trajectories"]
+    assert [g["stepping_frequency_hz"] for g in r.groups] == [0.0, 0.0]
+    feet = r.series["feet_low_m"]
+    assert feet.shape == (25 * 4, 4, 3)  # 0.5 s of physics steps, 4 feet, xyz
+    x, z = feet[..., 0].mean(axis=0), feet[..., 2].mean(axis=0)
+    assert (x[:2] > 0.1).all() and (x[2:] < -0.1).all()  # FR, FL in front; RR, RL behind
+    assert ((z > -0.35) & (z < -0.15)).all()  # below the trunk at standing height
+    assert r.summary["low_step_length_m"] < 0.02
+    with pytest.raises(ValueError, match="not among"):
+        ex.foot_trajectories(StandStill(), EnvConfig(threads=2), speeds=(1.0,), trajectory_speeds=(3.0,))
+
+
+def test_disturbance_push_recovery_and_lift_drop(results):
+    r = results["disturbance"]
+    push, force, lift = r.groups
+    assert push["case"] == "push 0.3 m/s" and push["survived"] == 1.0 and push["recovered"] == 1.0
+    assert r.summary["feet_touching_ground_while_held"] == 0.0
+    height = r.series["lift_height_m"]
+    assert height.shape[1] == 2 and np.allclose(height[1:20], 0.7, atol=0.01)  # held at 0.7 m
+    recovery, survived = r.series["recovery_s"][2], r.series["survived"][2]
+    fall_time = np.sqrt(2 * (0.7 - 0.35) / 9.81)  # until the feet (~35 cm below the trunk) land
+    # each robot either fell (and has no recovery time) or recovered, after it had landed
+    assert np.isnan(recovery[~survived]).all() and np.isfinite(recovery[survived]).all()
+    assert (recovery[survived] > fall_time).all()
+    assert lift["survived"] == survived.mean()
+    episode = next(e for e in r.episodes if e.label.startswith("disturbance/lift"))
+    held = int(round(0.5 / episode.dt))
+    settle = 25
+    assert not episode.foot_contact[settle:settle + held].any()  # in the air while held ...
+    assert episode.foot_contact[settle + held:].any()  # ... on the ground after the drop
+    assert lift["max_joint_excursion_in_air_rad"] < 0.5
+
+
+def test_terrains_tracking_error_of_a_standing_robot(results):
+    r = results["terrains"]
+    assert [g["terrain"] for g in r.groups] == ["flat", "slippery"]
+    for g in r.groups:
+        assert g["survived"] == 1.0
+        assert abs(g["tracking_error_mps"] - 1.0) < 0.1  # commanded 1 m/s, stands still
+        assert g["stepping_frequency_hz"] == 0.0 and abs(g["distance_m"]) < 0.1
+    assert r.series["mean_vx_mps"].shape == (51, 2)
+
+
+def test_energy_of_a_standing_robot(results):
+    r = results["energy"]
+    for g in r.groups:
+        assert 5.0 < g["torque_sum_nm"] < 200.0  # holding the body up costs torque
+        assert np.isnan(g["touchdown_speed_mps"]) and g["stepping_frequency_hz"] == 0.0
+    command = r.series["ramp_command_mps"]
+    assert len(command) == 3 and command[0] > command[1] > command[2] == 0.0
+
+
+def test_rope_law_and_force():
+    c = np.array([[1.0, -0.5, 0.7]])
+    np.testing.assert_allclose(ex.rope_command(c, np.zeros((1, 2)), np.array([2.0, 2.0])), [[ex.ROPE_DECAY, -0.5 * ex.ROPE_DECAY, 0.0]])
+    follow = ex.rope_command(c, c[:, :2], np.array([2.0, 2.0]))  # body moving as commanded: the command fades
+    np.testing.assert_allclose(follow[0, :2], (ex.ROPE_DECAY + ex.ROPE_GAIN) * c[0, :2])
+    assert ex.rope_command(np.zeros((1, 3)), np.array([[50.0, 0.0]]), np.array([2.0, 1.0]))[0, 0] == 2.0
+    trunk = np.zeros((3, 2))
+    pull = np.array([[0.3, 0.0], [0.0, ex.ROPE_SLACK + 0.2], [-10.0, 0.0]])
+    force = ex.rope_force(trunk, pull)
+    np.testing.assert_allclose(force, [[0, 0, 0], [0, ex.ROPE_STIFFNESS * 0.2, 0], [-ex.ROPE_MAX_FORCE, 0, 0]])
+
+
+def test_rope_pull_drags_a_zero_action_robot_along(results):
+    r = results["rope"]
+    for g in r.groups:
+        assert g["survived"] == 1.0
+        assert 0.05 < g["follow_ratio"] < 1.0  # pulled toward the pull point, but it does not walk
+        assert g["peak_command_mps"] > 0.0  # the command followed the induced velocity
+    paths = r.series["robot_paths_m"]
+    assert paths.shape == (2, 201, 2) and paths[:, -1, 0].min() > 0.1  # moved forward along the first leg
+    assert r.episodes[0].markers["pull_point"].shape == (225, 3)
+
+
+# ------------------------------------------------------------------ report, MCAP
+def test_report_metrics_figures_and_mcap(results, tmp_path):
+    ordered = [results[name] for name in EXPERIMENTS]
+    paths = write_report(ordered, tmp_path, context={"run": "tiny", "controller": "stand-still"})
+    report = paths["report"].read_text()
+    for r in ordered:
+        assert f"## {r.title}" in report and f"]({r.name}.png)" in report
+        assert (tmp_path / f"{r.name}.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    text = paths["metrics"].read_text()
+    assert "NaN" not in text
+    metrics = json.loads(text)
+    assert list(metrics["experiments"]) == list(EXPERIMENTS)
+    assert metrics["experiments"]["angular_speed"]["summary"]["ratio_to_command_median"] is None
+
+    with paths["mcap"].open("rb") as f:
+        decoded = [(schema.name, channel.topic, message.log_time, json.loads(message.data))
+                   for schema, channel, message in make_reader(f).iter_messages()]
+    assert {name for name, *_ in decoded} == set(SCHEMAS)
+    assert {"foxglove.FrameTransform", "foxglove.PoseInFrame"} <= set(SCHEMAS)
+    episode = results["linear_speed"].episodes[0]
+    joints = [m for name, topic, _, m in decoded if topic == "/linear_speed/robot0/joints"]
+    assert len(joints) == episode.steps and len(joints[0]["positions"]) == 12
+    np.testing.assert_allclose(joints[-1]["positions"], episode.joint_pos[-1])
+    tf = next(m for name, topic, _, m in decoded if name == "foxglove.FrameTransform")
+    assert set(tf) == {"timestamp", "parent_frame_id", "child_frame_id", "translation", "rotation"}
+    assert set(tf["rotation"]) == {"x", "y", "z", "w"} and tf["parent_frame_id"] == "world"
+    rope = [m for _, topic, _, m in decoded if topic == "/rope/left_turn/pull_point"]
+    assert len(rope) == results["rope"].episodes[0].steps
+    # episodes are laid end to end: every topic's times lie after the previous episode's
+    spans = {}
+    for _, topic, t, _ in decoded:
+        label = topic.rsplit("/", 1)[0]
+        lo, hi = spans.get(label, (t, t))
+        spans[label] = (min(lo, t), max(hi, t))
+    ordered_spans = sorted(spans.values())
+    assert all(a[1] < b[0] for a, b in zip(ordered_spans, ordered_spans[1:]))
+
+
+# ------------------------------------------------------------------ controllers, suite
+def test_composite_controller_errors_and_loading(tmp_path, monkeypatch):
+    run, cfg, actor = make_run(tmp_path)
+    with pytest.raises(ControllerError, match=r"mirror/composite\.pt does not exist.*mirror stage"):
+        make_controller(run, "composite")
+    with pytest.raises(ControllerError, match="unknown controller"):
+        make_controller(run, "mpc")
+
+    from agile_cli.symmetry.mirror_world import composite_payload
+
+    (run / COMPOSITE_PATH).parent.mkdir()
+    torch.save(composite_payload(actor, "left", 0.05, resolved_dict(cfg), policy_source="test", impact_test={}),
+               run / COMPOSITE_PATH)
+    composite, _, source = make_controller(run, "composite")
+    policy, _, _ = make_controller(run, "policy")
+    assert source.endswith("mirror/composite.pt")
+    upright = np.random.default_rng(0).normal(0.0, 0.3, (3, OBS_SIZE))
+    upright[:, OBS_LAYOUT.slice("gravity")] = [0.0, 0.0, -1.0]  # no roll: the selector keeps the original network
+    for n in (3, 2):  # a reset with another batch size resizes the selector
+        composite.reset(np.ones(n, bool))
+        actions = composite.act(upright[:n])
+        assert actions.shape == (n, 12)
+        np.testing.assert_allclose(actions, policy.act(upright[:n]), atol=1e-5)
+
+    monkeypatch.setitem(sys.modules, "agile_cli.symmetry.mirror_world", None)
+    with pytest.raises(ControllerError, match="not available"):
+        make_controller(run, "composite")
+
+
+def test_run_suite_writes_the_evaluate_folder(tmp_path):
+    run, _, _ = make_run(tmp_path)
+    with pytest.raises(SuiteError, match="unknown experiment"):
+        run_suite(run, "policy", ["fig9"], log=lambda _: None)
+    out = run_suite(run, "policy", ["linear_speed", "rope"], overrides=TINY, log=lambda _: None)
+    folder = run / "evaluate"
+    assert out["out_dir"] == folder and set(out["metrics"]) == {"linear_speed", "rope"}
+    for name in ("report.md", "metrics.json", "episodes.mcap", "linear_speed.png", "rope.png"):
+        assert (folder / name).exists()
+    assert not (folder / "COMPLETE.json").exists()  # a partial suite does not complete the stage
+    assert json.loads((folder / "metrics.json").read_text())["context"]["controller"] == "policy"
+
+
+def test_video_falls_back_without_an_opengl_backend(results, tmp_path):
+    episode = results["linear_speed"].episodes[0]
+    missing = render_clips([episode], tmp_path / "none", backends=("no-such-backend",))
+    assert missing.backend is None and missing.files == [] and "no-such-backend" in missing.error
+    per_step = ("position", "quat", "joint_pos", "joint_vel", "joint_torque", "command", "lin_vel", "ang_vel",
+                "foot_pos", "foot_contact", "qpos", "xy_offset")
+    short = dataclasses.replace(episode, **{name: getattr(episode, name)[:4] for name in per_step})  # 2 frames
+    rendered = render_clips([short], tmp_path / "clips")
+    if rendered.backend is None:
+        pytest.skip(f"no offscreen OpenGL here: {rendered.error}")
+    from PIL import Image
+
+    assert [p.name for p in rendered.files] == ["linear_speed__robot0.gif"]
+    assert Image.open(rendered.files[0]).n_frames == 2

@@ -1,0 +1,58 @@
+"""`agile pipeline`: stages run in order, and a rerun skips every finished stage."""
+
+from pathlib import Path
+
+import pytest
+
+from agile_cli.pipeline.pipeline import load_pipeline, run_pipeline
+from agile_cli.pipeline.stages import require_complete
+from agile_cli.rl.config import ConfigError
+
+PIPELINE = """
+preset = "smoke"
+seed = 2
+epochs = 1
+torch_threads = 1
+[env]
+threads = 2
+[curriculum]
+epochs_per_terrain = 1
+[pipeline]
+run_dir = "{run_dir}"
+stages = ["train", "curriculum", "impact-test", "mirror", "export"]
+export_format = "torchscript"
+[pipeline.impact_test]
+replicas = 1
+pushes_per_test = 1
+settle_s = 0.2
+interval_s = 0.6
+max_rounds = 12
+"""
+
+
+def test_pipeline_runs_stages_in_order_then_skips_them(tmp_path):
+    run_dir = tmp_path / "run"
+    file = tmp_path / "pipe.toml"
+    file.write_text(PIPELINE.format(run_dir=run_dir))
+    first = run_pipeline(file, log=lambda m: None)
+    assert list(first) == ["train", "curriculum", "impact-test", "mirror", "export"]
+    for stage in first:
+        assert require_complete(run_dir, stage)["stage"] == stage
+    assert (run_dir / "export" / "controller.ts").exists()
+    second = run_pipeline(file, log=lambda m: None)
+    assert all(result["skipped"] for result in second.values()), second
+
+
+def test_pipeline_file_errors_name_the_problem(tmp_path):
+    file = tmp_path / "p.toml"
+    file.write_text('preset = "smoke"\n')
+    with pytest.raises(ConfigError, match="no \\[pipeline\\] table"):
+        load_pipeline(file)
+    file.write_text('[pipeline]\nrun_dir = "x"\nstages = ["mirror", "train"]\n')
+    with pytest.raises(ConfigError, match="order"):
+        load_pipeline(file)
+    file.write_text('[pipeline]\nrun_dir = "x"\nstages = ["fly"]\n')
+    with pytest.raises(ConfigError, match="pipeline.stages"):
+        load_pipeline(file)
+    with pytest.raises(ConfigError, match="not found"):
+        load_pipeline(tmp_path / "missing.toml")
