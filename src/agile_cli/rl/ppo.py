@@ -28,6 +28,8 @@ def linear_lr_ceiling(cfg: TrainConfig, epoch: int) -> float:
     """Table S3: linear decay from learning_rate to min_learning_rate over cfg.epochs."""
     frac = min(max(epoch / max(cfg.epochs - 1, 1), 0.0), 1.0)
     p = cfg.ppo
+    if frac >= 1.0:
+        return p.min_learning_rate
     return max(p.min_learning_rate, p.learning_rate + frac * (p.min_learning_rate - p.learning_rate))
 
 
