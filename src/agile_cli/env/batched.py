@@ -139,6 +139,7 @@ class A1Batch:
 
         # batch state
         self.command_scale = cfg.commands.curriculum_start if cfg.commands.curriculum else 1.0
+        self.steps_since_scale_change = 0
         self.state = np.zeros((n, STATE_SIZE))
         self.command = np.zeros((n, 3))
         self.last_action = np.zeros((n, NUM_JOINTS))
@@ -217,8 +218,11 @@ class A1Batch:
     def update_command_curriculum(self, lin_vel_tracking: float) -> float:
         """Grow the command ranges after a well-tracked epoch (see CommandConfig); returns the scale."""
         c = self.cfg.commands
-        if c.curriculum and lin_vel_tracking >= c.curriculum_threshold:
+        command_lifetime = self.resample_every or self.max_steps
+        if (c.curriculum and self.command_scale < 1.0 and lin_vel_tracking >= c.curriculum_threshold
+                and self.steps_since_scale_change >= command_lifetime):
             self.command_scale = min(1.0, self.command_scale + c.curriculum_step)
+            self.steps_since_scale_change = 0
         return self.command_scale
 
     # ------------------------------------------------------------------ step
@@ -277,6 +281,7 @@ class A1Batch:
             terms[name] = np.where(diverged, 0.0, terms[name])
 
         self.episode_step += 1
+        self.steps_since_scale_change += 1
         truncated = (self.episode_step >= self.episode_limit) & ~terminated
         self.side_steps += np.bincount(core.command_side(self.command, cfg.commands.side_deadband) + 1, minlength=3)
         self.episode_return += reward
@@ -378,6 +383,7 @@ class A1Batch:
             "diverged_total": self.diverged_total, "rng": self.rng.bit_generator.state,
             "term_sums": self._term_sums.copy(), "tracking_error_sums": self._tracking_error_sums.copy(),
             "stat_steps": self._stat_steps, "command_scale": self.command_scale,
+            "steps_since_scale_change": self.steps_since_scale_change,
         }
 
     def load_state_dict(self, d: dict) -> None:
@@ -389,6 +395,7 @@ class A1Batch:
         self._tracking_error_sums[:] = np.asarray(d["tracking_error_sums"])
         self._stat_steps = int(d["stat_steps"])
         self.command_scale = float(d["command_scale"])
+        self.steps_since_scale_change = int(d["steps_since_scale_change"])
         self.rng.bit_generator.state = d["rng"]
 
     def close(self) -> None:

@@ -38,9 +38,12 @@ class CommandConfig(Strict):
     resample_interval_s: PositiveFloat | None = None  # None: only at reset, as in the paper
     side_deadband: Annotated[float, Field(ge=0.0)] = 0.0  # |vy| <= deadband counts as side "none"
     # Command curriculum (legged_gym's): commands are drawn from the ranges scaled by a factor
-    # that starts at `curriculum_start` and grows by `curriculum_step` after every epoch whose
-    # mean linear-velocity tracking term reaches `curriculum_threshold`. Off = the paper's
-    # protocol (full ranges from the start); the laptop preset turns it on to learn in minutes.
+    # that starts at `curriculum_start` and grows by `curriculum_step` after an epoch whose
+    # mean linear-velocity tracking term reaches `curriculum_threshold`, at most once per
+    # command lifetime (resample interval, else episode length): robots still hold commands
+    # of the old scale until then, so earlier growth would be judged on stale commands (measured:
+    # without this wait the scale ran from 0.2 to 0.7 in 5 epochs and falls rose to 80%).
+    # Off = the paper's protocol (full ranges from the start); the laptop preset turns it on.
     curriculum: bool = False
     curriculum_start: Annotated[float, Field(gt=0.0, le=1.0)] = 0.2
     curriculum_step: Annotated[float, Field(gt=0.0, le=1.0)] = 0.1

@@ -99,9 +99,9 @@ PRESETS: dict[str, dict[str, Any]] = {
         "network": {"hidden": [64, 64]},
     },
     "small": {
-        "epochs": 150, "steps_per_env": 24,
-        "env": {"num_envs": 1024, "commands": {"curriculum": True}},
-        "ppo": {"epochs": 5, "minibatches": 4, "init_noise_std": 0.5},
+        "epochs": 350, "steps_per_env": 24,
+        "env": {"num_envs": 1024, "commands": {"curriculum": True, "resample_interval_s": 5.0}},
+        "ppo": {"epochs": 5, "minibatches": 4},
     },
     "paper": {
         "epochs": 1500, "steps_per_env": 24,
