@@ -111,6 +111,10 @@ def test_first_episodes_time_out_at_spread_out_steps():
         sim.reset(r.truncated | r.terminated)
     assert (first_timeout >= 0).all() and len(set(first_timeout.tolist())) == 10  # every step 0..9 used
     assert (sim.episode_limit <= 10).all()
+    env = AgileEnv(small_cfg(num_envs=64))  # the collector's first full reset keeps the spread
+    env.reset()
+    assert len(set(env.sim.episode_limit.tolist())) > 32
+    env.close()
 
 
 def test_commands_and_sides():

@@ -180,3 +180,22 @@ def test_curriculum_stage_moves_through_terrains_and_records_transitions(tmp_pat
     assert runs.run_curriculum(run)["skipped"] is True
     _, _, source = runs.load_policy(run)
     assert source.endswith("curriculum/policy.pt")
+
+
+def test_ctrl_c_finishes_the_checkpoint_and_exits_cleanly(tmp_path):
+    run = tmp_path / "r"
+    proc = _agile("train", "--preset", "smoke", "--seed", "1", "--quiet", "--run-dir", str(run),
+                  "--set", "epochs=400", "--set", "env.threads=2", "--set", "torch_threads=1")
+    latest = run / "checkpoints" / "latest"
+    deadline = time.time() + 120
+    while not latest.exists() and time.time() < deadline:
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGINT)
+    out = proc.communicate(timeout=120)[0]
+    assert proc.returncode == 0, out
+    assert "interrupted" in out
+    manifest = RunManifest.load(run / "manifest.json")
+    assert manifest.status == "interrupted" and manifest.end_time is not None
+    last = MetricsLog.read(run / "metrics.jsonl")[-1]["epoch"]
+    assert latest.read_text().strip() == f"iter_{last:06d}.pt"  # the last epoch logged is checkpointed
+    assert last < 399

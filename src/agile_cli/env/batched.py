@@ -170,8 +170,6 @@ class A1Batch:
         self._out_sensor = np.zeros((n, self.substeps, self.model.nsensordata))
         self._warmstart = np.zeros((n, self.model.nv))
         self.reset(np.ones(n, dtype=bool))
-        if cfg.random_initial_episode_step:  # first episodes only get a random share of the budget
-            self.episode_limit[:] = self.rng.integers(1, self.max_steps + 1, size=n)
 
     # ------------------------------------------------------------------ reset
     def reset(self, mask: np.ndarray) -> np.ndarray:
@@ -196,6 +194,10 @@ class A1Batch:
             self.last_action[idx] = 0.0
             self.episode_step[idx] = 0
             self.episode_limit[idx] = self.max_steps
+            if k == self.num_envs and self.cfg.random_initial_episode_step:
+                # a full reset (start of training): random shares of the time budget, so the
+                # first time-outs do not all arrive in the same epoch
+                self.episode_limit[:] = self.rng.integers(1, self.max_steps + 1, size=k)
             self.episode_return[idx] = 0.0
             self.episode_terms[idx] = 0.0
             self.obs[idx] = self._observe(idx)

@@ -35,7 +35,7 @@ class CommandConfig(Strict):
     vx: Range = (-2.0, 2.0)
     vy: Range = (-2.0, 2.0)
     wz: Range = (-3.14, 3.14)
-    resample_interval_s: PositiveFloat | None = None  # None: only at reset, as in the paper
+    resample_interval_s: Annotated[float, Field(ge=0.0)] = 0.0  # 0: only at reset, as in the paper
     side_deadband: Annotated[float, Field(ge=0.0)] = 0.0  # |vy| <= deadband counts as side "none"
     # Command curriculum (legged_gym's): commands are drawn from the ranges scaled by a factor
     # that starts at `curriculum_start` and grows by `curriculum_step` after an epoch whose

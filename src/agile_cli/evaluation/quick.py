@@ -24,7 +24,7 @@ def evaluation_env_config(base: EnvConfig, num_envs: int, terrain: str = "flat",
     cfg.episode_length_s = duration_s + 1.0
     cfg.randomization.enabled = False
     cfg.random_initial_episode_step = False
-    cfg.commands.resample_interval_s = None
+    cfg.commands.resample_interval_s = 0.0
     return cfg
 
 
