@@ -48,7 +48,7 @@ def test_same_seed_gives_identical_metrics_and_weights(tmp_path):
 
 def test_run_directory_contents(tmp_path):
     run = tmp_path / "r"
-    runs.start_training(smoke(epochs=2, extra=["env.episode_length_s=0.1"]), run)
+    runs.start_training(smoke(epochs=2, extra=["env.episode_length_s=0.1", "env.random_initial_episode_step=false"]), run)
     m = RunManifest.load(run / "manifest.json")
     assert m.status == "finished" and m.seed == 3 and m.config["env"]["num_envs"] == 32
     assert m.threads["torch_config"] == 1 and m.versions["torch"].startswith("2.13.0")

@@ -28,14 +28,11 @@ def bench_train(preset: str, seed: int, budget_s: float, run_dir: Path, epochs: 
     run_dir = Path(run_dir)
     if run_dir.exists():
         shutil.rmtree(run_dir)
-    run_dir.mkdir(parents=True)
-    runs.write_config_toml(run_dir / "config.toml", cfg)
     t0 = time.perf_counter()
-    trainer = Trainer(cfg, run_dir, reporter=lambda r: print(
+    # a real run (manifest, stage marker if all epochs fit): later stages can use it
+    runs.start_training(cfg, run_dir, time_budget_s=budget_s, reporter=lambda r: print(
         f"epoch {r['epoch']:4d} reward {r['mean_reward']:+.3f} |vx err| {r['err_vx']:.3f} falls "
         f"{(r['fall_rate'] or 0):.0%} collect {r['time_collect']:.2f}s update {r['time_update']:.2f}s", flush=True))
-    trainer.train(time_budget_s=budget_s)
-    trainer.close()
     wall = time.perf_counter() - t0
     recs = MetricsLog.read(run_dir / "metrics.jsonl")
     actor, _, _ = runs.load_policy(run_dir)

@@ -23,9 +23,9 @@ import torch
 
 from agile_cli.env.observation import ACTION_SIZE, OBS_SIZE
 from agile_cli.pipeline.stages import clear_stage, inputs_hash, mark_complete, stage_dir, stage_status
-from agile_cli.rl.actor_critic import ActorMean, Critic
+from agile_cli.rl.actor_critic import ActorMean
 from agile_cli.rl.checkpoint import load_checkpoint, save_checkpoint
-from agile_cli.rl.config import ConfigError, TrainConfig
+from agile_cli.rl.config import TrainConfig
 from agile_cli.rl.runner import Reporter, Trainer
 from agile_cli.tracking.manifest import RunManifest, code_version, config_hash
 
@@ -76,8 +76,10 @@ def train_inputs_hash(cfg: TrainConfig) -> str:
     return inputs_hash(resolved_dict(cfg), code_version())
 
 
-def start_training(cfg: TrainConfig, run_dir: Path, *, force: bool = False, reporter: Reporter | None = None) -> dict:
-    """The train stage of a new run (or a skip if `run_dir` already finished it identically)."""
+def start_training(cfg: TrainConfig, run_dir: Path, *, force: bool = False, reporter: Reporter | None = None,
+                   time_budget_s: float | None = None) -> dict:
+    """The train stage of a new run (or a skip if `run_dir` already finished it identically).
+    With a wall-clock budget the run stops (checkpointed, resumable) when it is spent."""
     run_dir = Path(run_dir)
     h = train_inputs_hash(cfg)
     status = stage_status(run_dir, "train", h) if run_dir.exists() else "missing"
@@ -93,7 +95,7 @@ def start_training(cfg: TrainConfig, run_dir: Path, *, force: bool = False, repo
     manifest = RunManifest.create(run_dir.name, sys.argv, resolved_dict(cfg), cfg.seed, _threads(cfg))
     manifest.save(run_dir / "manifest.json")
     write_config_toml(run_dir / "config.toml", cfg)
-    return _run_train_stage(cfg, run_dir, manifest, resume=False, reporter=reporter)
+    return _run_train_stage(cfg, run_dir, manifest, resume=False, reporter=reporter, time_budget_s=time_budget_s)
 
 
 def resume_training(run_dir: Path, *, force: bool = False, reporter: Reporter | None = None) -> dict:
@@ -115,11 +117,12 @@ def resume_training(run_dir: Path, *, force: bool = False, reporter: Reporter | 
     return _run_train_stage(cfg, run_dir, manifest, resume=True, reporter=reporter)
 
 
-def _run_train_stage(cfg: TrainConfig, run_dir: Path, manifest: RunManifest, *, resume: bool, reporter) -> dict:
+def _run_train_stage(cfg: TrainConfig, run_dir: Path, manifest: RunManifest, *, resume: bool, reporter,
+                     time_budget_s: float | None = None) -> dict:
     trainer = Trainer(cfg, run_dir, resume=resume, reporter=reporter)
     status = "failed"
     try:
-        record = trainer.train()
+        record = trainer.train(time_budget_s=time_budget_s)
         finished = trainer.start_epoch >= cfg.epochs or record.get("epoch") == cfg.epochs - 1
         status = "finished" if finished else "interrupted"
         if finished:
@@ -196,9 +199,3 @@ def load_policy(run_dir: Path, stage: str | None = None) -> tuple[ActorMean, Tra
     actor.load_state_dict(weights["actor"])
     actor.eval()
     return actor, cfg, str(path)
-
-
-__all__ = [
-    "ConfigError", "RunError", "start_training", "resume_training", "run_curriculum", "load_policy",
-    "read_run_config", "default_run_name", "Critic",
-]

@@ -49,6 +49,11 @@ CALF_COM = (0.00472659, 0.0, -0.131975)
 CALF_INERTIA = (0.00340344, 0.00339393, 3.54834e-05)
 CALF_LENGTH, CALF_RADIUS = 0.2, 0.01
 FOOT_RADIUS = 0.02
+# The calf's collision capsule stops 5 cm above the foot centre. Ending it at the foot
+# sphere (2 cm) made the shank tip touch the ground at every push-off (measured: 20% of
+# steps, contact points 1.6 cm above the foot centre), which the knee-contact penalty of
+# S2 then counted as knee collisions.
+CALF_COLLISION_LENGTH = CALF_LENGTH - 0.05
 
 JOINT_RANGE = {"hip": (-0.802851, 0.802851), "thigh": (-1.0472, 4.18879), "calf": (-2.69653, -0.916298)}
 TORQUE_LIMIT = 33.5  # N*m, every joint
@@ -137,7 +142,7 @@ def _leg_xml(leg: str, symmetric: bool) -> str:
             <inertial pos="{_vec(CALF_COM)}" mass="{CALF_MASS}" diaginertia="{_vec(CALF_INERTIA)}"/>
             <joint name="{leg}_calf" class="pitch" range="{_vec(lo['calf'])}"/>
             <geom name="{leg}_calf" class="collision" type="capsule" size="{CALF_RADIUS}"
-                  fromto="0 0 0 0 0 {-(CALF_LENGTH - FOOT_RADIUS)}"/>
+                  fromto="0 0 0 0 0 {-CALF_COLLISION_LENGTH}"/>
             <body name="{leg}_foot" pos="0 0 {-CALF_LENGTH}">
               <geom name="{leg}_foot" class="collision" type="sphere" size="{FOOT_RADIUS}"
                     friction="{FOOT_FRICTION} 0.02 0.01" mass="0"/>
