@@ -87,10 +87,9 @@ def repo(tmp_path, monkeypatch):
     return repo
 
 
-def test_git_info_and_code_version_of_clean_checkout(repo):
+def test_git_info_of_clean_checkout(repo):
     commit = git(repo, "rev-parse", "HEAD").strip()
     assert git_info(repo) == {"commit": commit, "dirty": False}
-    assert code_version(repo) == commit
 
 
 def test_untracked_files_do_not_make_checkout_dirty(repo):
@@ -99,16 +98,10 @@ def test_untracked_files_do_not_make_checkout_dirty(repo):
     assert git_info(repo)["dirty"] is False
 
 
-def test_code_version_of_dirty_checkout_tracks_the_diff(repo):
+def test_git_info_of_dirty_checkout(repo):
     commit = git(repo, "rev-parse", "HEAD").strip()
     (repo / "train.py").write_text("print('v2')\n")
     assert git_info(repo) == {"commit": commit, "dirty": True}
-    first = code_version(repo)
-    assert first.startswith(f"{commit}-dirty-")
-    assert code_version(repo) == first  # same edits, same identity
-
-    (repo / "train.py").write_text("print('v3')\n")
-    assert code_version(repo) not in (first, commit)
 
 
 def test_git_info_outside_a_repository(tmp_path):
@@ -118,22 +111,23 @@ def test_git_info_outside_a_repository(tmp_path):
 def test_git_info_without_git_installed(repo, monkeypatch):
     monkeypatch.setenv("PATH", "")  # `git` can no longer be found
     assert git_info(repo) == {"commit": None, "dirty": None}
-    assert code_version(repo).startswith("agile-cli-")
 
 
-def test_code_version_falls_back_to_source_hash(tmp_path, monkeypatch):
+def test_code_version_is_the_hash_of_the_package_sources(tmp_path, monkeypatch):
     package = tmp_path / "agile_cli"
     (package / "rl").mkdir(parents=True)
     (package / "__init__.py").write_text("")
     (package / "rl" / "ppo.py").write_text("LR = 1e-3\n")
     monkeypatch.setattr(manifest, "PACKAGE_DIR", package)
 
-    first = code_version(tmp_path)  # tmp_path is no git repository
+    first = code_version()
     assert first.startswith("agile-cli-") and "-src-" in first
-    assert code_version(tmp_path) == first
+    assert code_version() == first
+    (tmp_path / "README.md").write_text("docs change nothing")
+    assert code_version() == first
 
     (package / "rl" / "ppo.py").write_text("LR = 3e-4\n")
-    assert code_version(tmp_path) != first
+    assert code_version() != first
 
 
 def test_package_versions_reports_missing_packages(monkeypatch):

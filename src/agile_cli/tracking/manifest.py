@@ -186,27 +186,14 @@ def _package_source_hash() -> str:
     return digest.hexdigest()[:16]
 
 
-def code_version(repo_dir: Path | None = None) -> str:
-    """A string that changes whenever the code changes; resume compares it.
+def code_version() -> str:
+    """A string that changes exactly when the package's code changes; resume compares it.
 
-    * clean git checkout: the commit hash;
-    * modified checkout: ``<commit>-dirty-<hash of git diff HEAD>``, so the same
-      uncommitted edits give the same identity and different ones do not;
-    * no git (an installed wheel, a tarball): ``agile-cli-<version>-src-<hash of the
-      package's .py files>``.
-
-    ``repo_dir`` only says where to look for the git repository (default: the package's
-    source directory).
+    ``agile-cli-<version>-src-<hash of the package's .py files>``: what runs, not the git
+    state, so committing docs or editing a README does not block resuming a run, while
+    any edit of the package does. The git commit and dirty flag are recorded beside it in
+    the manifest.
     """
-    repo_dir = PACKAGE_DIR if repo_dir is None else Path(repo_dir)
-    info = git_info(repo_dir)
-    if info["commit"] is not None:
-        if not info["dirty"]:
-            return info["commit"]
-        diff = _git(repo_dir, "diff", "HEAD", "--binary", "--no-color", "--no-ext-diff")
-        if diff is not None:
-            return f"{info['commit']}-dirty-{hashlib.sha256(diff).hexdigest()[:16]}"
-    # Not a git checkout (or git failed): the source files themselves are the identity.
     version = package_versions()["agile-cli"].replace(" ", "-")
     return f"agile-cli-{version}-src-{_package_source_hash()}"
 
