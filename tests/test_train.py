@@ -199,3 +199,14 @@ def test_ctrl_c_finishes_the_checkpoint_and_exits_cleanly(tmp_path):
     last = MetricsLog.read(run / "metrics.jsonl")[-1]["epoch"]
     assert latest.read_text().strip() == f"iter_{last:06d}.pt"  # the last epoch logged is checkpointed
     assert last < 399
+
+
+def test_curriculum_threshold_defaults_to_a_share_of_the_trained_reward(tmp_path):
+    run = tmp_path / "r"
+    runs.start_training(smoke(epochs=3), run)
+    cfg = runs.read_run_config(run)
+    rewards = [r["mean_reward"] for r in MetricsLog.read(run / "metrics.jsonl")]
+    assert cfg.curriculum.reward_threshold is None
+    assert runs.curriculum_threshold(run, cfg) == pytest.approx(0.8 * sum(rewards) / 3)
+    fixed = cfg.model_copy(update={"curriculum": cfg.curriculum.model_copy(update={"reward_threshold": 0.25})})
+    assert runs.curriculum_threshold(run, fixed) == 0.25

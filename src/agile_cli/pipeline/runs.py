@@ -165,7 +165,8 @@ def run_curriculum(run_dir: Path, *, force: bool = False, reporter: Reporter | N
     if force:
         clear_stage(run_dir, "curriculum")
     weights = load_checkpoint(policy_file)
-    trainer = Trainer(stage_cfg, out, terrains=terrains, init_weights=weights, resume=resume, reporter=reporter)
+    trainer = Trainer(stage_cfg, out, terrains=terrains, init_weights=weights, resume=resume, reporter=reporter,
+                      curriculum_threshold=curriculum_threshold(run_dir, cfg))
     try:
         record = trainer.train()
         if record.get("epoch") == total - 1 or trainer.start_epoch >= total:
@@ -174,6 +175,18 @@ def run_curriculum(run_dir: Path, *, force: bool = False, reporter: Reporter | N
         return {"skipped": False, "last": record}
     finally:
         trainer.close()
+
+
+def curriculum_threshold(run_dir: Path, cfg: TrainConfig) -> float:
+    """The reward per step the curriculum asks for on each terrain (see CurriculumConfig)."""
+    if cfg.curriculum.reward_threshold is not None:
+        return cfg.curriculum.reward_threshold
+    from agile_cli.tracking.manifest import MetricsLog
+
+    recent = [r["mean_reward"] for r in MetricsLog.read(Path(run_dir) / "metrics.jsonl")[-10:]]
+    if not recent:
+        raise RunError(f"{run_dir}/metrics.jsonl: no training epochs to derive the curriculum threshold from")
+    return cfg.curriculum.relative_threshold * sum(recent) / len(recent)
 
 
 def load_policy(run_dir: Path, stage: str | None = None) -> tuple[ActorMean, TrainConfig, str]:

@@ -51,11 +51,15 @@ class NetworkConfig(Strict):
 
 
 class CurriculumConfig(Strict):
-    """Fig. 5C: flat -> slopes -> steps, moving on after the mean episode reward per step has
-    stayed above `reward_threshold` for `patience_epochs` consecutive epochs."""
+    """Fig. 5C: flat -> slopes -> steps, moving on after the mean reward per step has stayed
+    above a threshold for `patience_epochs` consecutive epochs. The threshold is
+    `reward_threshold` if set, else `relative_threshold` x the policy's mean reward over
+    the last 10 epochs of the stage before (the paper: "after the robot reaches a stable
+    reward"; an absolute number would depend on the reward scale of each preset)."""
 
     terrains: tuple[str, ...] = TRAINING_TERRAINS
-    reward_threshold: float = 0.6
+    reward_threshold: float | None = None
+    relative_threshold: float = Field(0.8, gt=0)
     patience_epochs: PositiveInt = 20
     epochs_per_terrain: PositiveInt = 300  # budget of `agile curriculum` per terrain
 

@@ -108,6 +108,7 @@ class Trainer:
         init_weights: dict | None = None,
         resume: bool = False,
         reporter: Reporter | None = None,
+        curriculum_threshold: float | None = None,
     ):
         self.cfg = cfg
         self.out_dir = Path(out_dir)
@@ -115,7 +116,9 @@ class Trainer:
         self.reporter = reporter or (lambda record: None)
         seed_everything(cfg.seed, cfg.torch_threads)
         schedule = terrains or (cfg.env.terrain,)
-        self.curriculum = CurriculumState(schedule, cfg.curriculum.reward_threshold, cfg.curriculum.patience_epochs)
+        threshold = curriculum_threshold if curriculum_threshold is not None else cfg.curriculum.reward_threshold
+        self.curriculum = CurriculumState(schedule, float("inf") if threshold is None else threshold,
+                                          cfg.curriculum.patience_epochs)
         self.actor, self.critic, self.actor_net, self.critic_net = build_actor_critic(
             OBS_SIZE, ACTION_SIZE, cfg.network.hidden, cfg.ppo.init_noise_std, cfg.network.bf16 is True
         )
@@ -211,7 +214,7 @@ class Trainer:
                 if next_terrain is not None:
                     record["curriculum_transition"] = next_terrain
                     mcap.write("/curriculum", {"epoch": epoch, "from_terrain": record["terrain"], "to_terrain": next_terrain,
-                                               "reason": f"reward >= {cfg.curriculum.reward_threshold} for {cfg.curriculum.patience_epochs} epochs"})
+                                               "reason": f"reward >= {self.curriculum.threshold:.4g} for {cfg.curriculum.patience_epochs} epochs"})
                 self._log_mcap(mcap, epoch, record, episodes)
                 metrics.append(record)
                 if next_terrain is not None:
