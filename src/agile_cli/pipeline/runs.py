@@ -165,8 +165,12 @@ def run_curriculum(run_dir: Path, *, force: bool = False, reporter: Reporter | N
     if force:
         clear_stage(run_dir, "curriculum")
     weights = load_checkpoint(policy_file)
+    from agile_cli.tracking.manifest import MetricsLog
+
+    last = MetricsLog.read(run_dir / "metrics.jsonl")[-1]
     trainer = Trainer(stage_cfg, out, terrains=terrains, init_weights=weights, resume=resume, reporter=reporter,
-                      curriculum_threshold=curriculum_threshold(run_dir, cfg))
+                      curriculum_threshold=curriculum_threshold(run_dir, cfg),
+                      initial_command_scale=last.get("command_scale"))
     try:
         record = trainer.train()
         if record.get("epoch") == total - 1 or trainer.start_epoch >= total:

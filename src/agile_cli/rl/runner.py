@@ -109,6 +109,7 @@ class Trainer:
         resume: bool = False,
         reporter: Reporter | None = None,
         curriculum_threshold: float | None = None,
+        initial_command_scale: float | None = None,
     ):
         self.cfg = cfg
         self.out_dir = Path(out_dir)
@@ -131,6 +132,8 @@ class Trainer:
         if resume:
             sim_state = self._load_latest()
         self.env = self._make_env(self.curriculum.terrain, sim_state)
+        if initial_command_scale is not None and sim_state is None:
+            self.env.sim.command_scale = initial_command_scale  # continue where the previous stage got to
         self.collector = self._make_collector()
         self._stop_requested = False
 
@@ -233,9 +236,11 @@ class Trainer:
         return record
 
     def _switch_terrain(self, terrain: str) -> None:
+        scale = self.env.sim.command_scale  # the command curriculum carries over to the new ground
         self.collector.shutdown()
         self.env.close()
         self.env = self._make_env(terrain)
+        self.env.sim.command_scale = scale
         self.collector = self._make_collector()
 
     def _record(self, epoch: int, batch, stats, t_collect: float, t_update: float) -> tuple[dict[str, Any], FinishedEpisodes]:
