@@ -254,23 +254,24 @@ def build_a1_xml(
 """
 
 
-# Sensor block layout: one name per row, in this order; SENSOR_SLICES gives the slices.
+# Sensor block layout, in this order; SENSOR_SLICES gives the slices of each group.
+CONTACT_LINKS = ("hip", "thigh", "calf", "foot")  # one "found" contact sensor per leg link
+
+
+def _contact(name: str, body: str) -> str:
+    return f'<contact name="{name}" body1="{body}" data="found" num="1"/>'
+
+
 def _sensor_rows() -> list[tuple[str, str, int]]:
-    rows: list[tuple[str, str, int]] = [("trunk_contact", '<contact name="trunk_contact" body1="trunk" data="found" num="1"/>', 1)]
-    for leg in LEGS:
-        rows.append((f"{leg}_hip_contact", f'<contact name="{leg}_hip_contact" body1="{leg}_hip" data="found" num="1"/>', 1))
-    for leg in LEGS:
-        rows.append((f"{leg}_thigh_contact", f'<contact name="{leg}_thigh_contact" body1="{leg}_thigh" data="found" num="1"/>', 1))
-    for leg in LEGS:
-        rows.append((f"{leg}_calf_contact", f'<contact name="{leg}_calf_contact" body1="{leg}_calf" data="found" num="1"/>', 1))
-    for leg in LEGS:
-        rows.append((f"{leg}_foot_contact", f'<contact name="{leg}_foot_contact" body1="{leg}_foot" data="found" num="1"/>', 1))
-    for n in JOINT_NAMES:
-        rows.append((f"{n}_torque", f'<actuatorfrc name="{n}_torque" actuator="{n}"/>', 1))
-    for leg in LEGS:
-        rows.append((f"{leg}_foot_pos", f'<framepos name="{leg}_foot_pos" objtype="site" objname="{leg}_foot" reftype="xbody" refname="trunk"/>', 3))
-    for leg in LEGS:
-        rows.append((f"{leg}_foot_vel", f'<framelinvel name="{leg}_foot_vel" objtype="site" objname="{leg}_foot"/>', 3))
+    """(name, MJCF element, width) of every sensor."""
+    rows = [("trunk_contact", _contact("trunk_contact", "trunk"), 1)]
+    rows += [(f"{leg}_{link}_contact", _contact(f"{leg}_{link}_contact", f"{leg}_{link}"), 1)
+             for link in CONTACT_LINKS for leg in LEGS]
+    rows += [(f"{n}_torque", f'<actuatorfrc name="{n}_torque" actuator="{n}"/>', 1) for n in JOINT_NAMES]
+    rows += [(f"{leg}_foot_pos", f'<framepos name="{leg}_foot_pos" objtype="site" objname="{leg}_foot" '
+              f'reftype="xbody" refname="trunk"/>', 3) for leg in LEGS]
+    rows += [(f"{leg}_foot_vel", f'<framelinvel name="{leg}_foot_vel" objtype="site" objname="{leg}_foot"/>', 3)
+             for leg in LEGS]
     return rows
 
 
