@@ -343,3 +343,11 @@ def test_video_falls_back_without_an_opengl_backend(results, tmp_path):
 
     assert [p.name for p in rendered.files] == ["linear_speed__robot0.gif"]
     assert Image.open(rendered.files[0]).n_frames == 2
+
+
+def test_complete_suite_marks_the_stage_and_is_skipped_unless_forced(tmp_path):
+    run, _, _ = make_run(tmp_path)
+    first = run_suite(run, "policy", overrides=TINY, log=lambda _: None)
+    assert first["skipped"] is False and (run / "evaluate" / "COMPLETE.json").exists()
+    assert run_suite(run, "policy", overrides=TINY, force=False, log=lambda _: None)["skipped"] is True
+    assert run_suite(run, "policy", overrides={**TINY}, seed=7, force=False, log=lambda _: None)["skipped"] is False

@@ -73,7 +73,7 @@ def train(
             with TrainDisplay(cfg.epochs, done, quiet) as display:
                 result = runs.resume_training(path, force=force, reporter=display)
         else:
-            overrides = list(set_) + ([f"symmetry={symmetry!r}".replace("'", '"')] if symmetry else [])
+            overrides = list(set_) + ([f'symmetry="{symmetry}"'] if symmetry else [])
             cfg = resolve_config(preset, config, overrides, seed=seed)
             path = run_dir or RUNS_ROOT / runs.default_run_name(cfg)
             console.print(f"run [bold]{path}[/]: preset {cfg.preset}, seed {cfg.seed}, {cfg.env.num_envs} envs x "

@@ -72,14 +72,17 @@ def run_experiments(controller: Controller, env_cfg: EnvConfig, names: Sequence[
 
 def run_suite(run_dir: Path, controller_kind: ControllerKind = "policy", only: Sequence[str] | None = None,
               video: bool = False, out_dir: Path | None = None, *, seed: int = DEFAULT_SEED,
-              overrides: Mapping[str, Mapping[str, Any]] | None = None,
+              overrides: Mapping[str, Mapping[str, Any]] | None = None, force: bool = True,
               log: Callable[[str], None] = print) -> dict[str, Any]:
     """Evaluate RUN's controller and write the report; returns the paths written and the metrics.
+
+    force=False (the pipeline) skips a complete suite whose marker carries the same inputs
+    (controller source, settings, code) and returns {"skipped": True}.
 
     Raises SuiteError (unknown experiment) or controllers.ControllerError (no policy, no
     composite controller) before any simulation starts.
     """
-    from agile_cli.pipeline.stages import clear_stage, inputs_hash, mark_complete, stage_dir
+    from agile_cli.pipeline.stages import clear_stage, inputs_hash, mark_complete, stage_dir, stage_status
     from agile_cli.tracking.manifest import code_version, config_hash
 
     run_dir = Path(run_dir)
@@ -88,6 +91,11 @@ def run_suite(run_dir: Path, controller_kind: ControllerKind = "policy", only: S
     default_out = stage_dir(run_dir, STAGE)
     out = Path(out_dir) if out_dir is not None else default_out
     complete_suite = names == list(EXPERIMENTS) and out.resolve() == default_out.resolve()
+    settings = {"controller": controller_kind, "seed": seed, "overrides": dict(overrides or {})}
+    stage_hash = inputs_hash(Path(source), settings, code_version())
+    if complete_suite and not force and stage_status(run_dir, STAGE, stage_hash) == "complete":
+        log(f"evaluate: complete with the same inputs; skipped ({default_out})")
+        return {"skipped": True, "out_dir": out}
     if complete_suite:
         clear_stage(run_dir, STAGE)  # a failed rerun must not leave the old marker standing
     log(f"evaluate: {controller_kind} controller from {source}, experiments {', '.join(names)}")
@@ -103,9 +111,8 @@ def run_suite(run_dir: Path, controller_kind: ControllerKind = "policy", only: S
                "seconds_per_experiment": seconds}
     paths = write_report(results, out, context=context, videos=videos)
     if complete_suite:
-        settings = {"controller": controller_kind, "seed": seed, "overrides": dict(overrides or {})}
-        mark_complete(run_dir, STAGE, inputs_hash(Path(source), settings, code_version()), config_hash(settings),
+        mark_complete(run_dir, STAGE, stage_hash, config_hash(settings),
                       [paths["report"], paths["metrics"], paths["mcap"]])
     log(f"evaluate: report {paths['report']}")
-    return {"out_dir": out, **paths, "videos": videos,
+    return {"skipped": False, "out_dir": out, **paths, "videos": videos,
             "metrics": {r.name: r.metrics() for r in results}, "seconds": seconds}

@@ -89,12 +89,8 @@ def run_pipeline(path: Path, *, force: bool = False, log: Callable[[str], None] 
             summary[stage] = mirror_stage(run_dir, pipe.mirror_band, force=force, log=log)
         elif stage == "evaluate":
             from agile_cli.evaluation.suite import run_suite
-            from agile_cli.pipeline.stages import marker_path
 
-            if marker_path(run_dir, "evaluate").exists() and not force:
-                summary[stage] = {"skipped": True}  # the suite's marker hashes controller + code
-            else:
-                summary[stage] = {"skipped": False, "report": str(run_suite(run_dir, pipe.evaluate_controller, log=log)["report"])}
+            summary[stage] = run_suite(run_dir, pipe.evaluate_controller, force=force, log=log)
         elif stage == "export":
             from agile_cli.export.controller import export_controller
 

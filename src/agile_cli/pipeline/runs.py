@@ -22,12 +22,12 @@ import tomli_w
 import torch
 
 from agile_cli.env.observation import ACTION_SIZE, OBS_SIZE
-from agile_cli.pipeline.stages import clear_stage, inputs_hash, mark_complete, stage_dir, stage_status
+from agile_cli.pipeline.stages import clear_stage, inputs_hash, mark_complete, require_complete, stage_dir, stage_status
 from agile_cli.rl.actor_critic import ActorMean
-from agile_cli.rl.checkpoint import load_checkpoint, save_checkpoint
+from agile_cli.rl.checkpoint import latest_checkpoint, load_checkpoint, save_checkpoint
 from agile_cli.rl.config import TrainConfig
 from agile_cli.rl.runner import Reporter, Trainer
-from agile_cli.tracking.manifest import RunManifest, code_version, config_hash
+from agile_cli.tracking.manifest import MetricsLog, RunManifest, code_version, config_hash
 
 POLICY_FILE = "policy.pt"
 
@@ -143,14 +143,13 @@ def _run_train_stage(cfg: TrainConfig, run_dir: Path, manifest: RunManifest, *, 
 
 
 def save_policy(path: Path, trainer: Trainer, cfg: TrainConfig) -> None:
-    save_checkpoint(path, {**trainer.policy_weights(), "config": resolved_dict(cfg), "terrain": trainer.curriculum.terrain})
+    save_checkpoint(path, {**trainer.policy_weights(), "config": resolved_dict(cfg), "terrain": trainer.curriculum.terrain},
+                    update_latest=False)
 
 
 def run_curriculum(run_dir: Path, *, force: bool = False, reporter: Reporter | None = None, epochs: int | None = None) -> dict:
     """Continue a trained flat-ground policy through slopes and steps (Fig. 5C) as its own stage."""
     run_dir = Path(run_dir)
-    from agile_cli.pipeline.stages import require_complete  # local: keeps import order obvious
-
     require_complete(run_dir, "train")
     cfg = read_run_config(run_dir)
     policy_file = stage_dir(run_dir, "train") / POLICY_FILE
@@ -165,8 +164,6 @@ def run_curriculum(run_dir: Path, *, force: bool = False, reporter: Reporter | N
     if force:
         clear_stage(run_dir, "curriculum")
     weights = load_checkpoint(policy_file)
-    from agile_cli.tracking.manifest import MetricsLog
-
     last = MetricsLog.read(run_dir / "metrics.jsonl")[-1]
     trainer = Trainer(stage_cfg, out, terrains=terrains, init_weights=weights, resume=resume, reporter=reporter,
                       curriculum_threshold=curriculum_threshold(run_dir, cfg),
@@ -185,8 +182,6 @@ def curriculum_threshold(run_dir: Path, cfg: TrainConfig) -> float:
     """The reward per step the curriculum asks for on each terrain (see CurriculumConfig)."""
     if cfg.curriculum.reward_threshold is not None:
         return cfg.curriculum.reward_threshold
-    from agile_cli.tracking.manifest import MetricsLog
-
     recent = [r["mean_reward"] for r in MetricsLog.read(Path(run_dir) / "metrics.jsonl")[-10:]]
     if not recent:
         raise RunError(f"{run_dir}/metrics.jsonl: no training epochs to derive the curriculum threshold from")
@@ -206,8 +201,6 @@ def load_policy(run_dir: Path, stage: str | None = None) -> tuple[ActorMean, Tra
             path = p
             break
     if path is None:
-        from agile_cli.rl.checkpoint import latest_checkpoint
-
         path = latest_checkpoint(run_dir / "checkpoints")
     if path is None:
         raise RunError(f"{run_dir}: no trained policy (no train/policy.pt and no checkpoint)")

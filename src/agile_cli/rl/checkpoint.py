@@ -50,8 +50,9 @@ def checkpoint_path(ckpt_dir: Path, iteration: int) -> Path:
     return Path(ckpt_dir) / f"iter_{iteration:06d}.pt"
 
 
-def save_checkpoint(path: Path, payload: dict[str, Any]) -> None:
-    """Write ``payload`` to ``path`` atomically, then point ``latest`` at it.
+def save_checkpoint(path: Path, payload: dict[str, Any], *, update_latest: bool = True) -> None:
+    """Write ``payload`` to ``path`` atomically, then (for training checkpoints) point
+    ``latest`` at it; a stage output such as ``train/policy.pt`` passes update_latest=False.
 
     The payload is serialized in memory and loaded back with ``weights_only=True`` first:
     one that could not be resumed from raises ``CheckpointError`` and nothing is written.
@@ -69,7 +70,8 @@ def save_checkpoint(path: Path, payload: dict[str, Any]) -> None:
         ) from exc
     path.parent.mkdir(parents=True, exist_ok=True)
     atomic_write_bytes(path, data)
-    atomic_write_bytes(path.parent / LATEST_POINTER, f"{path.name}\n".encode())
+    if update_latest:
+        atomic_write_bytes(path.parent / LATEST_POINTER, f"{path.name}\n".encode())
 
 
 def load_checkpoint(path: Path) -> dict[str, Any]:
