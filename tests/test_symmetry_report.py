@@ -7,12 +7,14 @@ import json
 import math
 import sys
 import time
+from contextlib import contextmanager
 from pathlib import Path
 
 import pytest
 import typer
 from typer.testing import CliRunner
 
+from agile_cli.cli.console import console, err_console
 from agile_cli.cli.symmetry_cmds import register
 from agile_cli.pipeline.sweep import (
     PlannedRun, SweepError, load_sweep, next_action, plan_sweep, run_sweep, train_command,
@@ -28,6 +30,17 @@ from agile_cli.tracking.manifest import MetricsLog, RunManifest, config_hash
 from agile_cli.tracking.mcap_log import McapLogWriter
 
 REPO = Path(__file__).resolve().parents[1]
+
+
+@contextmanager
+def console_width(width: int):
+    """The CLI's consoles as if the terminal were `width` columns wide."""
+    saved = console.width, err_console.width
+    console.width = err_console.width = width
+    try:
+        yield
+    finally:
+        console.width, err_console.width = saved
 
 
 def cli() -> typer.Typer:
@@ -360,8 +373,12 @@ def test_ci_sweep_then_report_end_to_end(tmp_path):
         f"{g}-s{s}{ext}" for g in ("no-dr", "dr") for s in (0, 1) for ext in ("", ".log"))
     print(f"CI sweep: {took:.1f} s")
 
-    again = runner.invoke(cli(), ["sweep", str(REPO / "experiments" / "fig6-ci.toml"), "--runs-root", str(tmp_path)])
-    assert again.exit_code == 0 and again.output.count("skip -> finished") == 4
+    # status lines are read by scripts: never wrapped, whatever the terminal width
+    for width in (40, 200):
+        with console_width(width):
+            again = runner.invoke(cli(), ["sweep", str(REPO / "experiments" / "fig6-ci.toml"), "--runs-root", str(tmp_path)])
+        assert again.exit_code == 0 and again.output.count("skip -> finished") == 4, (width, again.output)
+        assert all(f"{sweep_dir / name}: skip -> finished" in again.output for name in ("no-dr-s0", "dr-s1"))
 
     figures = tmp_path / "figures"
     report = runner.invoke(cli(), ["symmetry-report", str(sweep_dir / "*"), "--out", str(figures), "--json",

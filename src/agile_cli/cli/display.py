@@ -6,10 +6,12 @@ from __future__ import annotations
 from collections import deque
 from typing import Any
 
-from rich.console import Console, Group
+from rich.console import Group
 from rich.live import Live
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 from rich.table import Table
+
+from agile_cli.cli.console import console
 
 COLUMNS = (
     ("epoch", "epoch", "{}"),
@@ -35,7 +37,7 @@ class TrainDisplay:
 
     def __init__(self, total_epochs: int, start_epoch: int = 0, quiet: bool = False, rows: int = 12):
         self.quiet = quiet
-        self.console = Console()
+        self.console = console
         self.rows: deque[dict[str, Any]] = deque(maxlen=rows)
         self.progress = Progress(
             TextColumn("[bold]training"), BarColumn(), MofNCompleteColumn(), TextColumn("epochs"),

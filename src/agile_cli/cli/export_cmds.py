@@ -16,10 +16,10 @@ import json
 from typing import Annotated, Any
 
 import typer
-from rich.console import Console
 from rich.table import Table
 
-console = Console()
+from agile_cli.cli.console import console
+
 
 
 def register(app: typer.Typer) -> None:

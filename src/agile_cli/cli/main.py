@@ -12,8 +12,9 @@ from pathlib import Path
 from typing import Annotated, Optional
 
 import typer
-from rich.console import Console
 from rich.table import Table
+
+from agile_cli.cli.console import console, err_console
 
 app = typer.Typer(
     name="agile",
@@ -25,8 +26,6 @@ runs_app = typer.Typer(help="List and inspect runs.", no_args_is_help=True)
 bench_app = typer.Typer(help="Benchmarks: environment throughput, physics settings, training speed.", no_args_is_help=True)
 app.add_typer(runs_app, name="runs")
 app.add_typer(bench_app, name="bench")
-console = Console()
-err_console = Console(stderr=True)
 
 RUNS_ROOT = Path("runs")
 

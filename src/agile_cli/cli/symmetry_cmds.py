@@ -13,11 +13,10 @@ from pathlib import Path
 from typing import Annotated, Optional
 
 import typer
-from rich.console import Console
 from rich.table import Table
 
-console = Console()
-err_console = Console(stderr=True)
+from agile_cli.cli.console import console, err_console
+
 
 
 def _fail(message: str, code: int = 2) -> None:

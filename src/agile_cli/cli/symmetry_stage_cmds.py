@@ -16,10 +16,10 @@ from typing import Annotated, Any
 
 import typer
 from pydantic import ValidationError
-from rich.console import Console
 from rich.table import Table
 
-console = Console()
+from agile_cli.cli.console import console
+
 
 _SIDE_STYLE = {"left": "bold red", "right": "bold green", "undecided": "bold yellow"}  # Fig. 7's colours
 
