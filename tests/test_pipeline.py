@@ -36,10 +36,14 @@ def test_pipeline_runs_stages_in_order_then_skips_them(tmp_path):
     file.write_text(PIPELINE.format(run_dir=run_dir))
     first = run_pipeline(file, log=lambda m: None)
     assert list(first) == ["train", "curriculum", "impact-test", "mirror", "export"]
-    for stage in first:
+    # one epoch per terrain cannot hold the reward threshold: the curriculum ends incomplete,
+    # and the later stages go on with the train policy
+    assert first["curriculum"]["status"] == "incomplete"
+    for stage in ("train", "impact-test", "mirror", "export"):
         assert require_complete(run_dir, stage)["stage"] == stage
     assert (run_dir / "export" / "controller.ts").exists()
     second = run_pipeline(file, log=lambda m: None)
+    assert second.pop("curriculum")["status"] == "incomplete"  # a rerun does not make it complete
     assert all(result["skipped"] for result in second.values()), second
 
 

@@ -48,7 +48,8 @@ def test_same_seed_gives_identical_metrics_and_weights(tmp_path):
 
 def test_run_directory_contents(tmp_path):
     run = tmp_path / "r"
-    runs.start_training(smoke(epochs=2, extra=["env.episode_length_s=0.1", "env.random_initial_episode_step=false"]), run)
+    runs.start_training(smoke(epochs=2, extra=["env.episode_length_s=0.1", "env.random_initial_episode_step=false",
+                                               "env.randomization.push.interval_s=0.1"]), run)
     m = RunManifest.load(run / "manifest.json")
     assert m.status == "finished" and m.seed == 3 and m.config["env"]["num_envs"] == 32
     assert m.threads["torch_config"] == 1 and m.versions["torch"].startswith("2.13.0")
@@ -56,6 +57,9 @@ def test_run_directory_contents(tmp_path):
     topics = [msg.topic for msg in read_run_log(run)]
     assert topics.count("/epoch") == 2
     assert topics.count("/episode") == 32 * 3  # 5-step episodes, 16 steps: 3 ends per env
+    # a push every 5 control steps per env, from random phases: 3 or 4 in 16 steps
+    pushes = [r["pushes"] for r in MetricsLog.read(run / "metrics.jsonl")]
+    assert len(pushes) == 2 and min(pushes) > 0 and 32 * 3 <= sum(pushes) <= 32 * 4
     epoch_msgs = [msg.data for msg in read_run_log(run, topics=["/epoch"])]
     assert all(e["samples_left"] + e["samples_right"] + e["samples_none"] == 32 * 8 for e in epoch_msgs)
     assert require_complete(run, "train")["stage"] == "train"
@@ -170,7 +174,10 @@ def test_curriculum_stage_moves_through_terrains_and_records_transitions(tmp_pat
     cfg = smoke(epochs=1, extra=["curriculum.reward_threshold=-1.0", "curriculum.patience_epochs=2",
                                  "curriculum.epochs_per_terrain=3"])
     runs.start_training(cfg, run)
-    assert runs.run_curriculum(run)["skipped"] is False
+    result = runs.run_curriculum(run)
+    assert result["skipped"] is False and result["status"] == "complete"
+    assert result["transitions"] == [{"epoch": 1, "from": "slopes", "to": "steps"}]
+    assert RunManifest.load(run / "manifest.json").stages["curriculum"]["status"] == "complete"
     recs = MetricsLog.read(run / "curriculum" / "metrics.jsonl")
     assert [r["terrain"] for r in recs] == ["slopes", "slopes", "steps", "steps", "steps", "steps"]
     assert recs[1]["curriculum_transition"] == "steps"
@@ -180,6 +187,26 @@ def test_curriculum_stage_moves_through_terrains_and_records_transitions(tmp_pat
     assert runs.run_curriculum(run)["skipped"] is True
     _, _, source = runs.load_policy(run)
     assert source.endswith("curriculum/policy.pt")
+
+
+def test_curriculum_that_runs_out_of_budget_is_incomplete_and_not_served_as_finished(tmp_path, caplog):
+    run = tmp_path / "r"
+    cfg = smoke(epochs=1, extra=["curriculum.reward_threshold=1e9", "curriculum.epochs_per_terrain=2"])
+    runs.start_training(cfg, run)
+    result = runs.run_curriculum(run)
+    assert result["status"] == "incomplete" and result["terrain_reached"] == "slopes" and result["transitions"] == []
+    assert not (run / "curriculum" / "COMPLETE.json").exists() and not (run / "curriculum" / "policy.pt").exists()
+    assert (run / "curriculum" / "policy-incomplete.pt").exists()
+    assert json.loads((run / "curriculum" / "INCOMPLETE.json").read_text())["terrain_reached"] == "slopes"
+    assert RunManifest.load(run / "manifest.json").stages["curriculum"]["status"] == "incomplete"
+    _, _, source = runs.load_policy(run)
+    assert source.endswith("train/policy.pt")
+    assert "curriculum stage is incomplete (it reached slopes of slopes, steps)" in caplog.text
+    with pytest.raises(StageError):
+        require_complete(run, "curriculum")
+    assert runs.run_curriculum(run)["status"] == "incomplete"  # a rerun does not turn it complete
+    out = subprocess.run([sys.executable, "-m", "agile_cli.cli.main", "curriculum", str(run)], capture_output=True, text=True)
+    assert out.returncode == 0 and "curriculum stage incomplete" in out.stderr, out.stderr
 
 
 def test_ctrl_c_finishes_the_checkpoint_and_exits_cleanly(tmp_path):

@@ -148,11 +148,14 @@ class A1Batch:
         self.episode_return = np.zeros(n)
         self.episode_terms = np.zeros((n, len(REWARD_TERMS)))
         self.episode_side = np.zeros(n, dtype=np.int8)
+        # each env's push clock runs across episodes from a random phase (see PushConfig)
+        self.push_clock = np.random.default_rng([seed, 2]).integers(0, max(self.push_every, 1), size=n)
         self.xy_offset = np.zeros((n, 2))  # wrapped-away displacement, for unwrapped positions
         self.obs = np.zeros((n, OBS_SIZE))
         # counters for the logs (read and cleared by the trainer)
         self.side_steps = np.zeros(3, dtype=np.int64)  # right, none, left (index side + 1)
         self.diverged_total = 0
+        self._pushes = 0  # pushes applied since the last drain_step_stats()
         self._term_sums = np.zeros(len(REWARD_TERMS))
         self._tracking_error_sums = np.zeros(3)  # |vx - cx|, |vy - cy|, |wz - cwz|, true (noise-free) values
         self._stat_steps = 0
@@ -232,10 +235,9 @@ class A1Batch:
         """Advance every environment by one control step.
 
         action: what drives the robot (the policy's sampled action during training).
-        policy_output: the network's output (the Gaussian's mean); the paper's "last action"
-        observation and its smoothness penalty r_ar use the network output, not the
-        exploration noise added to it. Defaults to `action` (deterministic control).
-        """
+        policy_output: what the "last action" observation and the smoothness penalty r_ar
+        see, when it is not `action` (ControlConfig.last_action = "mean": the Gaussian's
+        mean). Defaults to `action`."""
         cfg = self.cfg
         clip = cfg.control.action_clip
         action = np.clip(np.asarray(action, dtype=float), -clip, clip)
@@ -316,9 +318,12 @@ class A1Batch:
         push = self.cfg.randomization.push
         if not (self.cfg.randomization.enabled and push.enabled and self.push_every > 0):
             return
-        due = (self.episode_step > 0) & (self.episode_step % self.push_every == 0)
+        self.push_clock += 1
+        due = self.push_clock >= self.push_every
         if due.any():
+            self.push_clock[due] = 0
             k = int(due.sum())
+            self._pushes += k
             self.state[due, STATE_QVEL.start : STATE_QVEL.start + 2] += self.rng.uniform(-push.max_velocity, push.max_velocity, size=(k, 2))
 
     def refresh_observation(self) -> np.ndarray:
@@ -363,10 +368,13 @@ class A1Batch:
         return {"left": left, "right": right, "none": none}
 
     def drain_step_stats(self) -> dict[str, float]:
-        """Mean reward terms and true tracking errors per env-step since the last call."""
+        """Mean reward terms and true tracking errors per env-step, and the number of pushes,
+        since the last call."""
         k = max(self._stat_steps, 1)
         out = {f"term_{name}": float(v / k) for name, v in zip(REWARD_TERMS, self._term_sums)}
         out.update(zip(("err_vx", "err_vy", "err_wz"), (float(v / k) for v in self._tracking_error_sums)))
+        out["pushes"] = self._pushes
+        self._pushes = 0
         self._term_sums[:] = 0.0
         self._tracking_error_sums[:] = 0.0
         self._stat_steps = 0
@@ -386,6 +394,7 @@ class A1Batch:
             "term_sums": self._term_sums.copy(), "tracking_error_sums": self._tracking_error_sums.copy(),
             "stat_steps": self._stat_steps, "command_scale": self.command_scale,
             "steps_since_scale_change": self.steps_since_scale_change,
+            "push_clock": self.push_clock.copy(), "pushes": self._pushes,
         }
 
     def load_state_dict(self, d: dict) -> None:
@@ -398,6 +407,8 @@ class A1Batch:
         self._stat_steps = int(d["stat_steps"])
         self.command_scale = float(d["command_scale"])
         self.steps_since_scale_change = int(d["steps_since_scale_change"])
+        self.push_clock[...] = np.asarray(d["push_clock"])
+        self._pushes = int(d["pushes"])
         self.rng.bit_generator.state = d["rng"]
 
     def close(self) -> None:

@@ -60,6 +60,15 @@ class ControlConfig(Strict):
     action_scale: PositiveFloat = 0.25
     substeps: PositiveInt = 4  # physics steps (5 ms) per policy step: 50 Hz control
     action_clip: PositiveFloat = 100.0
+    # What the "last action" observation (Table S1) and the smoothness penalty r_ar see.
+    # "sampled": the action the policy sampled and the motors received (legged_gym's
+    # convention, the Isaac Gym code base the paper trained with, ref. 43). "mean": the
+    # Gaussian's mean, a literal reading of "the policy network output at the last moment".
+    # Measured (600 s of `agile train`, same env): with "mean" the policy cannot see the
+    # exploration noise it applied, and tracking is 2-3x worse: omnidirectional |v_xy - c_xy|
+    # 0.47 / 0.28 m/s (seeds 0 / 1) against 0.18 / 0.13 with "sampled", falls 8.2% / 3.1%
+    # against 0.8% / 1.6%. At deployment (deterministic) the two are the same.
+    last_action: Literal["sampled", "mean"] = "sampled"
 
 
 class RewardConfig(Strict):
@@ -102,6 +111,11 @@ class ObsNoise(Strict):
 
 
 class PushConfig(Strict):
+    """Random pushes (legged_gym's): every `interval_s` of simulated time each robot's trunk
+    gets a random horizontal velocity change. Each environment keeps its own push clock,
+    started at a random phase and not reset with the episode, so with an interval as long as
+    the episode every episode still gets a push, at a random moment."""
+
     enabled: bool = True
     interval_s: PositiveFloat = 15.0
     max_velocity: Annotated[float, Field(ge=0)] = 1.0  # m/s added to the trunk's horizontal velocity

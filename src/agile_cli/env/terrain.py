@@ -6,7 +6,8 @@ therefore walks on an endless field while the height field stays small enough to
 every environment its own model copy (needed for per-environment randomization). The
 height field extends `MARGIN` beyond the period so feet never reach its edge.
 
-Training terrains (paper Fig. 5C): flat, slopes (random 0-15 deg), steps (5 cm).
+Training terrains (paper Fig. 5C): flat, slopes (ramps with inclinations spread evenly over
+0-15 deg), steps (every rise 5 cm).
 Evaluation-only terrains, never used in training: rough (gravel-like), tiles (low
 friction), soft, slopes20, slippery.
 """
@@ -47,33 +48,35 @@ def _grid(resolution: float) -> np.ndarray:
     return np.linspace(-half, half, n)
 
 
-def _slopes(rng: np.random.Generator, max_slope_deg: float, resolution: float = 0.1) -> np.ndarray:
-    """Smooth periodic hills: a few Fourier modes whose steepest point is max_slope_deg.
+def _slopes(rng: np.random.Generator, max_slope_deg: float, ramp_length: float = 0.5, resolution: float = 0.05) -> np.ndarray:
+    """Continuous slopes (Fig. 5C): ramps `ramp_length` long across x, one plane each, whose
+    inclinations are spread evenly over [0, max_slope_deg].
 
-    Local slope angles then spread continuously between 0 and the maximum.
+    Half the ramps go up and half go down, with the same set of angles, so the profile
+    closes over the period. The angles are stratified (one uniform draw in each of
+    PERIOD / ramp_length / 2 equal bins of [0, max]) and shuffled, so every seed spans the
+    whole range: the inclination of a random point is uniform on [0, max_slope_deg].
+    Robots spawn with random headings, so they climb these ramps at every angle.
     """
+    n_ramps = int(round(PERIOD / ramp_length))
+    pairs = n_ramps // 2
+    strata = max_slope_deg / pairs
+    angles = (np.arange(pairs) + rng.uniform(0.0, 1.0, size=pairs)) * strata
+    grades = np.tan(np.radians(np.concatenate([angles, rng.permutation(angles)])))
+    signs = np.concatenate([np.ones(pairs), -np.ones(n_ramps - pairs)])
+    order = rng.permutation(n_ramps)
+    grades, signs = grades[order], signs[order]
+    corners = np.concatenate([[0.0], np.cumsum(signs * grades * ramp_length)])  # heights at ramp ends
     xs = _grid(resolution)
-    x, y = np.meshgrid(xs, xs, indexing="xy")  # rows along y
-    h = np.zeros_like(x)
-    gx = np.zeros_like(x)
-    gy = np.zeros_like(x)
-    for _ in range(6):
-        kx, ky = rng.integers(-3, 4, size=2)
-        if kx == 0 and ky == 0:
-            kx = 1
-        amp = rng.uniform(0.3, 1.0) / np.hypot(kx, ky)
-        phase = rng.uniform(0, 2 * np.pi)
-        w = 2 * np.pi / PERIOD
-        arg = w * (kx * x + ky * y) + phase
-        h += amp * np.sin(arg)
-        gx += amp * w * kx * np.cos(arg)
-        gy += amp * w * ky * np.cos(arg)
-    scale = np.tan(np.radians(max_slope_deg)) / np.max(np.hypot(gx, gy))
-    return h * scale
+    along = np.mod(xs + PERIOD / 2, PERIOD)  # position inside the period, [0, PERIOD)
+    profile = np.interp(along, np.arange(n_ramps + 1) * ramp_length, corners)
+    return np.tile(profile - profile.min(), (len(xs), 1))  # rows along y: the same profile in every row
 
 
 def _periodic_blocks(rng: np.random.Generator, size: tuple[float, float], height: float, resolution: float) -> np.ndarray:
-    """Irregular steps: a periodic grid of blocks of random size, heights in [0, height]."""
+    """Irregular steps (Fig. 5C): a periodic grid of blocks of random side lengths in `size`,
+    each at level 0 or `height` (a fair coin per block), so every step edge rises exactly
+    `height` (the paper's "the height is 5 cm"), or is level."""
     def edges() -> np.ndarray:
         cuts = [0.0]
         while cuts[-1] < PERIOD - size[0]:
@@ -82,7 +85,7 @@ def _periodic_blocks(rng: np.random.Generator, size: tuple[float, float], height
         return np.array(cuts)
 
     ex, ey = edges(), edges()
-    levels = rng.uniform(0.0, height, size=(len(ey) - 1, len(ex) - 1))
+    levels = height * rng.integers(0, 2, size=(len(ey) - 1, len(ex) - 1))
     xs = _grid(resolution)
     ix = np.searchsorted(ex, np.mod(xs + PERIOD / 2, PERIOD), side="right") - 1
     iy = np.searchsorted(ey, np.mod(xs + PERIOD / 2, PERIOD), side="right") - 1

@@ -68,7 +68,8 @@ class AgileEnv(EnvBase):
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         action = tensordict.get("action").detach().cpu().numpy().astype(np.float64)
-        loc = tensordict.get("loc", None)  # the policy network's output (mean), when a policy wrote it
+        # the network's mean, when a policy wrote it and the config asks for it (ControlConfig.last_action)
+        loc = tensordict.get("loc", None) if self.cfg.control.last_action == "mean" else None
         policy_output = None if loc is None else loc.detach().cpu().numpy().astype(np.float64)
         r = self.sim.step(action, policy_output)
         self.last_terms = r.terms

@@ -8,10 +8,13 @@ Layout of `runs/<run>/`:
   rollouts*.mcap     episode and epoch messages (one segment per start/resume)
   train/             stage marker COMPLETE.json and the final `policy.pt`
   curriculum/        the curriculum stage: its own checkpoints, metrics, MCAP and policy.pt
+                     (policy-incomplete.pt and INCOMPLETE.json if it never reached the last terrain)
 """
 
 from __future__ import annotations
 
+import json
+import logging
 import sys
 import tomllib
 from datetime import datetime, timezone
@@ -27,9 +30,10 @@ from agile_cli.rl.actor_critic import ActorMean
 from agile_cli.rl.checkpoint import latest_checkpoint, load_checkpoint, save_checkpoint
 from agile_cli.rl.config import TrainConfig
 from agile_cli.rl.runner import Reporter, Trainer
-from agile_cli.tracking.manifest import MetricsLog, RunManifest, code_version, config_hash
+from agile_cli.tracking.manifest import MetricsLog, RunManifest, code_version, config_hash, write_json_atomic
 
 POLICY_FILE = "policy.pt"
+log = logging.getLogger(__name__)  # unconfigured, warnings reach stderr as bare lines
 
 
 class RunError(Exception):
@@ -147,8 +151,19 @@ def save_policy(path: Path, trainer: Trainer, cfg: TrainConfig) -> None:
                     update_latest=False)
 
 
+INCOMPLETE_FILE = "INCOMPLETE.json"
+INCOMPLETE_POLICY_FILE = "policy-incomplete.pt"
+
+
 def run_curriculum(run_dir: Path, *, force: bool = False, reporter: Reporter | None = None, epochs: int | None = None) -> dict:
-    """Continue a trained flat-ground policy through slopes and steps (Fig. 5C) as its own stage."""
+    """Continue a trained flat-ground policy through slopes and steps (Fig. 5C) as its own stage.
+
+    The stage is complete when its epoch budget ran out on the last terrain. When the
+    budget ran out before that (the reward threshold was never held long enough), it
+    ends `incomplete`: its policy goes to `curriculum/policy-incomplete.pt`, never to
+    `policy.pt`, with `curriculum/INCOMPLETE.json` and the run manifest saying which
+    terrain it reached, so `load_policy` does not take it for a finished curriculum.
+    Every transition is in the result, the stage's metrics and its MCAP (`/curriculum`)."""
     run_dir = Path(run_dir)
     require_complete(run_dir, "train")
     cfg = read_run_config(run_dir)
@@ -158,24 +173,58 @@ def run_curriculum(run_dir: Path, *, force: bool = False, reporter: Reporter | N
     stage_cfg = cfg.model_copy(update={"epochs": total})
     h = inputs_hash(resolved_dict(stage_cfg), policy_file, code_version(), list(terrains))
     if stage_status(run_dir, "curriculum", h) == "complete" and not force:
-        return {"skipped": True}
+        return {"skipped": True, "status": "complete"}
     out = stage_dir(run_dir, "curriculum")
     resume = (out / "checkpoints" / "latest").exists() and not force
     if force:
         clear_stage(run_dir, "curriculum")
+        (out / INCOMPLETE_FILE).unlink(missing_ok=True)
     weights = load_checkpoint(policy_file)
     last = MetricsLog.read(run_dir / "metrics.jsonl")[-1]
+    threshold = curriculum_threshold(run_dir, cfg)
     trainer = Trainer(stage_cfg, out, terrains=terrains, init_weights=weights, resume=resume, reporter=reporter,
-                      curriculum_threshold=curriculum_threshold(run_dir, cfg),
-                      initial_command_scale=last.get("command_scale"))
+                      curriculum_threshold=threshold, initial_command_scale=last.get("command_scale"))
     try:
         record = trainer.train()
-        if record.get("epoch") == total - 1 or trainer.start_epoch >= total:
+        budget_spent = record.get("epoch") == total - 1 or trainer.start_epoch >= total
+        reached = trainer.curriculum.terrain
+        transitions = [{"epoch": r["epoch"], "from": r["terrain"], "to": r["curriculum_transition"]}
+                       for r in MetricsLog.read(out / "metrics.jsonl") if r.get("curriculum_transition")]
+        summary = {"terrains": list(terrains), "terrain_reached": reached, "transitions": transitions,
+                   "epochs": total, "reward_threshold": threshold}
+        if not budget_spent:
+            status = "interrupted"
+        elif reached == terrains[-1]:
+            status = "complete"
+            (out / INCOMPLETE_FILE).unlink(missing_ok=True)
             save_policy(out / POLICY_FILE, trainer, stage_cfg)
             mark_complete(run_dir, "curriculum", h, config_hash(resolved_dict(stage_cfg)), [out / POLICY_FILE, out / "metrics.jsonl"])
-        return {"skipped": False, "last": record}
+        else:
+            status = "incomplete"
+            save_policy(out / INCOMPLETE_POLICY_FILE, trainer, stage_cfg)
+            write_json_atomic(out / INCOMPLETE_FILE, {"status": status, **summary})
+        _record_stage_in_manifest(run_dir, "curriculum", {"status": status, **summary})
+        return {"skipped": False, "status": status, **summary, "last": record}
     finally:
         trainer.close()
+
+
+def _record_stage_in_manifest(run_dir: Path, stage: str, entry: dict) -> None:
+    path = Path(run_dir) / "manifest.json"
+    manifest = RunManifest.load(path)
+    manifest.stages[stage] = entry
+    manifest.save(path)
+
+
+def curriculum_incomplete(run_dir: Path) -> dict | None:
+    """What an incomplete curriculum stage reached (its INCOMPLETE.json), else None."""
+    path = stage_dir(run_dir, "curriculum") / INCOMPLETE_FILE
+    try:
+        return json.loads(path.read_text())
+    except FileNotFoundError:
+        return None
+    except ValueError:
+        raise RunError(f"{path}: damaged (not JSON); rerun `agile curriculum --force`") from None
 
 
 def curriculum_threshold(run_dir: Path, cfg: TrainConfig) -> float:
@@ -208,4 +257,8 @@ def load_policy(run_dir: Path, stage: str | None = None) -> tuple[ActorMean, Tra
     actor = ActorMean(OBS_SIZE, ACTION_SIZE, cfg.network.hidden, cfg.ppo.init_noise_std)
     actor.load_state_dict(weights["actor"])
     actor.eval()
+    incomplete = curriculum_incomplete(run_dir) if stage is None else None
+    if incomplete is not None:  # say so: this is not a curriculum policy
+        log.warning(f"warning: {run_dir}: the curriculum stage is incomplete (it reached {incomplete['terrain_reached']} "
+                    f"of {', '.join(incomplete['terrains'])}); using {path}")
     return actor, cfg, str(path)
