@@ -22,9 +22,7 @@ app = typer.Typer(
     no_args_is_help=True,
     pretty_exceptions_show_locals=False,
 )
-runs_app = typer.Typer(help="List and inspect runs.", no_args_is_help=True)
 bench_app = typer.Typer(help="Benchmarks: environment throughput, physics settings, training speed.", no_args_is_help=True)
-app.add_typer(runs_app, name="runs")
 app.add_typer(bench_app, name="bench")
 
 RUNS_ROOT = Path("runs")
@@ -115,7 +113,15 @@ def curriculum(
             result = runs.run_curriculum(path, force=force, reporter=display, epochs=epochs)
     except (StageError, runs.RunError) as e:
         fail(str(e))
-    console.print("curriculum stage " + ("skipped (already complete)" if result.get("skipped") else "done"))
+    if result.get("skipped"):
+        console.print("curriculum stage skipped (already complete)")
+    elif result["status"] == "incomplete":
+        err_console.print(f"[bold yellow]warning:[/] curriculum stage incomplete: the budget of {result['epochs']} epochs ran out "
+                          f"on {result['terrain_reached']} (reward threshold {result['reward_threshold']:.4g}); "
+                          f"its policy is {path}/curriculum/policy-incomplete.pt, later stages use the train policy", highlight=False)
+    else:
+        moves = ", ".join(f"{t['from']} -> {t['to']} at epoch {t['epoch']}" for t in result["transitions"]) or "none"
+        console.print(f"curriculum stage {result['status']} (transitions: {moves})", highlight=False)
 
 
 @app.command()
@@ -138,59 +144,12 @@ def pipeline(
         fail(str(e))
     for stage, result in summary.items():
         skipped = isinstance(result, dict) and result.get("skipped")
-        console.print(f"{stage}: {'skipped (complete)' if skipped else 'done'}")
-
-
-# ------------------------------------------------------------------------------- runs
-@runs_app.command("list")
-def runs_list(root: Annotated[Path, typer.Argument(help="Folder holding runs.")] = RUNS_ROOT) -> None:
-    """One line per run: status, preset, seed, epochs done, last reward."""
-    from agile_cli.tracking.manifest import MetricsLog, RunManifest
-
-    table = Table(header_style="bold cyan")
-    for col in ("run", "status", "preset", "seed", "epochs", "reward/step", "|vx err|", "stages"):
-        table.add_column(col)
-    for manifest_path in sorted(root.glob("**/manifest.json")):
-        run_dir = manifest_path.parent
-        try:
-            m = RunManifest.load(manifest_path)
-        except Exception as e:  # noqa: BLE001
-            table.add_row(str(run_dir), f"[red]unreadable: {e}[/]", "", "", "", "", "", "")
-            continue
-        recs = MetricsLog.read(run_dir / "metrics.jsonl") if (run_dir / "metrics.jsonl").exists() else []
-        last = recs[-1] if recs else {}
-        stages = ",".join(s for s in ("train", "curriculum", "impact-test", "mirror", "evaluate", "export")
-                          if (run_dir / s / "COMPLETE.json").exists())
-        table.add_row(str(run_dir), m.status, str(m.config.get("preset")), str(m.seed),
-                      f"{len(recs)}/{m.config.get('epochs')}", f"{last.get('mean_reward', float('nan')):.3f}" if last else "-",
-                      f"{last.get('err_vx', float('nan')):.3f}" if last else "-", stages or "-")
-    console.print(table)
-
-
-@runs_app.command("show")
-def runs_show(run: Annotated[str, typer.Argument(help="Run directory or name.")]) -> None:
-    """Manifest summary and the last epochs of a run."""
-    from agile_cli.tracking.manifest import MetricsLog, RunManifest
-
-    path = resolve_run(run)
-    m = RunManifest.load(path / "manifest.json")
-    info = Table(show_header=False)
-    for key, value in [("run", m.run_id), ("status", m.status), ("seed", m.seed), ("config hash", m.config_hash),
-                       ("code", m.code_version), ("git", f"{m.git.get('commit')} dirty={m.git.get('dirty')}"),
-                       ("host", f"{m.host.get('hostname')} ({m.host.get('cpu_count')} cpus)"), ("threads", m.threads),
-                       ("started", m.start_time), ("ended", m.end_time), ("torch", m.versions.get("torch")),
-                       ("mujoco", m.versions.get("mujoco"))]:
-        info.add_row(key, str(value))
-    console.print(info)
-    recs = MetricsLog.read(path / "metrics.jsonl") if (path / "metrics.jsonl").exists() else []
-    from agile_cli.cli.display import COLUMNS, _fmt
-
-    table = Table(header_style="bold cyan", title="last epochs")
-    for _, title, _ in COLUMNS:
-        table.add_column(title, justify="right")
-    for rec in recs[-10:]:
-        table.add_row(*(_fmt(rec, key, fmt) for key, _, fmt in COLUMNS))
-    console.print(table)
+        status = result.get("status") if isinstance(result, dict) else None
+        if status == "incomplete":
+            console.print(f"{stage}: [bold yellow]incomplete[/] (reached {result['terrain_reached']} "
+                          f"in {result['epochs']} epochs; later stages used the train policy)", highlight=False)
+        else:
+            console.print(f"{stage}: {'skipped (complete)' if skipped else 'done'}")
 
 
 # ------------------------------------------------------------------------------- evaluate
@@ -330,8 +289,9 @@ def bench_update_cmd(
 
 def _register_plugins() -> None:
     """Commands defined beside their subsystems (symmetry, export, ...)."""
-    from agile_cli.cli import export_cmds, symmetry_cmds, symmetry_stage_cmds
+    from agile_cli.cli import export_cmds, runs_cmds, symmetry_cmds, symmetry_stage_cmds
 
+    runs_cmds.register(app)
     symmetry_cmds.register(app)
     symmetry_stage_cmds.register(app)
     export_cmds.register(app)

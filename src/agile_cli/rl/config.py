@@ -68,6 +68,7 @@ class LogConfig(Strict):
     checkpoint_every: PositiveInt = 1  # epochs; every epoch makes resume cheap and exact
     keep_checkpoints: PositiveInt = 3
     mcap_chunk_bytes: PositiveInt = 512 * 1024
+    tensorboard: bool = False  # scalars under <run>/tb/ (needs the `tensorboard` extra)
 
 
 class TrainConfig(Strict):

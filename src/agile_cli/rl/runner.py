@@ -37,6 +37,7 @@ from agile_cli.rl.config import TrainConfig
 from agile_cli.rl.ppo import PPO
 from agile_cli.tracking.manifest import MetricsLog
 from agile_cli.tracking.mcap_log import ROLLOUT_LOG_NAME, McapLogWriter, next_segment_path
+from agile_cli.tracking.tensorboard import TensorBoardLog
 
 Reporter = Callable[[dict[str, Any]], None]
 
@@ -196,6 +197,7 @@ class Trainer:
         self.out_dir.mkdir(parents=True, exist_ok=True)
         metrics = MetricsLog(self.out_dir / "metrics.jsonl")
         mcap = McapLogWriter(next_segment_path(self.out_dir / ROLLOUT_LOG_NAME), chunk_size=cfg.log.mcap_chunk_bytes)
+        tensorboard = TensorBoardLog(self.out_dir, cfg.samples_per_epoch, self.start_epoch) if cfg.log.tensorboard else None
         previous_handler = signal.signal(signal.SIGINT, self._request_stop)
         record: dict[str, Any] = {}
         try:
@@ -220,6 +222,8 @@ class Trainer:
                                                "reason": f"reward >= {self.curriculum.threshold:.4g} for {cfg.curriculum.patience_epochs} epochs"})
                 self._log_mcap(mcap, epoch, record, episodes)
                 metrics.append(record)
+                if tensorboard is not None:
+                    tensorboard.write(record)
                 if next_terrain is not None:
                     self._switch_terrain(next_terrain)
                     iterator = iter(self.collector)
@@ -233,6 +237,8 @@ class Trainer:
         finally:
             signal.signal(signal.SIGINT, previous_handler)
             mcap.close()
+            if tensorboard is not None:
+                tensorboard.close()
         return record
 
     def _switch_terrain(self, terrain: str) -> None:

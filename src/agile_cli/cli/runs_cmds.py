@@ -1,0 +1,171 @@
+"""`agile runs ...`: list, show, compare and plot runs.
+
+  agile runs list [ROOT] [--status finished] [--preset small] [--glob 'fig6*'] [--json]
+  agile runs show RUN
+  agile runs compare RUN RUN... [--json]
+  agile runs plot RUN... [--metric reward,err_vx] [--out curves.png]
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Annotated, Any, Optional
+
+import typer
+from rich.table import Table
+
+from agile_cli.cli.console import console
+from agile_cli.tracking.compare import FINAL_METRICS, STAGE_NAMES, compare_runs, discover_runs, filter_runs, load_run
+
+runs_app = typer.Typer(help="List, inspect, compare and plot runs.", no_args_is_help=True)
+STAGE_MARK = {"complete": "[green]✓[/]", "incomplete": "[yellow]~[/]", "missing": "[dim]·[/]"}
+
+
+def _fmt(value: Any, spec: str = "{:.3f}") -> str:
+    if value is None:
+        return "-"
+    if isinstance(value, float):
+        return spec.format(value)
+    return str(value)
+
+
+def _duration(seconds: float) -> str:
+    minutes, secs = divmod(int(round(seconds)), 60)
+    hours, minutes = divmod(minutes, 60)
+    return f"{hours}h{minutes:02d}m" if hours else f"{minutes}m{secs:02d}s"
+
+
+def _millions(samples: int) -> str:
+    return f"{samples / 1e6:.1f}M" if samples >= 1e5 else f"{samples:,}"
+
+
+def _runs(paths: list[str]) -> list:
+    from agile_cli.cli.main import resolve_run
+
+    return [load_run(resolve_run(p)) for p in paths]
+
+
+# ------------------------------------------------------------------------------- list
+@runs_app.command("list")
+def runs_list(
+    root: Annotated[Path, typer.Argument(help="Folder holding runs (searched at any depth).")] = Path("runs"),
+    status: Annotated[Optional[str], typer.Option(help="Only runs with this status: running, finished, interrupted, failed.")] = None,
+    preset: Annotated[Optional[str], typer.Option(help="Only runs of this preset: smoke, small, paper.")] = None,
+    glob: Annotated[Optional[str], typer.Option(help="Only runs whose name or path matches this pattern, e.g. 'fig6*'.")] = None,
+    as_json: Annotated[bool, typer.Option("--json", help="One JSON list on stdout instead of the table.")] = False,
+) -> None:
+    """One line per run: status, preset, seed, epochs, samples, wall time, last metrics, stages."""
+    runs = filter_runs([load_run(p) for p in discover_runs(root)], status=status, preset=preset, glob=glob)
+    if as_json:
+        print(json.dumps([r.as_dict() for r in runs], indent=1))
+        return
+    table = Table(header_style="bold cyan", title=f"runs under {root}", caption="stages: " + ", ".join(STAGE_NAMES)
+                  + " (✓ complete, ~ incomplete, · not run); wall: time spent in epochs")
+    for col in ("run", "status", "preset", "seed", "epochs", "samples", "wall", "reward", "|vx err|", "falls", "stages"):
+        table.add_column(col, justify="left" if col in ("run", "status", "preset", "stages") else "right", no_wrap=True,
+                         min_width=max((len(r.name) for r in runs), default=3) if col == "run" else None)
+    for run in runs:
+        if run.manifest is None:
+            table.add_row(run.name, f"[red]unreadable[/] {run.error}", *[""] * 9)
+            continue
+        last = run.last
+        table.add_row(run.name, run.status, str(run.preset), str(run.manifest.seed),
+                      f"{len(run.records)}/{run.epochs_planned}", _millions(run.samples), _duration(run.wall_time_s),
+                      _fmt(last.get("mean_reward")), _fmt(last.get("err_vx")), _fmt(last.get("fall_rate"), "{:.0%}"),
+                      "".join(STAGE_MARK[s] for s in run.stage_statuses().values()))
+    console.print(table)
+    if not runs:
+        console.print(f"no runs under {root}" + (" match the filters" if status or preset or glob else ""))
+
+
+# ------------------------------------------------------------------------------- show
+@runs_app.command("show")
+def runs_show(run: Annotated[str, typer.Argument(help="Run directory or name.")]) -> None:
+    """Manifest summary and the last epochs of a run."""
+    from agile_cli.cli.display import COLUMNS, _fmt as fmt_cell
+    from agile_cli.cli.main import resolve_run
+    from agile_cli.tracking.manifest import MetricsLog, RunManifest
+
+    path = resolve_run(run)
+    m = RunManifest.load(path / "manifest.json")
+    info = Table(show_header=False)
+    for key, value in [("run", m.run_id), ("status", m.status), ("seed", m.seed), ("config hash", m.config_hash),
+                       ("code", m.code_version), ("git", f"{m.git.get('commit')} dirty={m.git.get('dirty')}"),
+                       ("host", f"{m.host.get('hostname')} ({m.host.get('cpu_count')} cpus)"), ("threads", m.threads),
+                       ("started", m.start_time), ("ended", m.end_time), ("torch", m.versions.get("torch")),
+                       ("mujoco", m.versions.get("mujoco"))]:
+        info.add_row(key, str(value))
+    console.print(info)
+    recs = MetricsLog.read(path / "metrics.jsonl") if (path / "metrics.jsonl").exists() else []
+    table = Table(header_style="bold cyan", title="last epochs")
+    for _, title, _ in COLUMNS:
+        table.add_column(title, justify="right")
+    for rec in recs[-10:]:
+        table.add_row(*(fmt_cell(rec, key, spec) for key, _, spec in COLUMNS))
+    console.print(table)
+
+
+# ------------------------------------------------------------------------------- compare
+@runs_app.command("compare")
+def runs_compare(
+    runs: Annotated[list[str], typer.Argument(help="Two or more run directories or names.", show_default=False)],
+    as_json: Annotated[bool, typer.Option("--json", help="JSON on stdout instead of the tables.")] = False,
+) -> None:
+    """The config keys that differ between runs (only those), their final metrics and stages."""
+    summaries = _runs(runs)
+    result = compare_runs(summaries)
+    if as_json:
+        print(json.dumps(result, indent=1, default=str))
+        return
+    names = [r.name for r in summaries]
+    diff = Table(title="config keys that differ", header_style="bold cyan")
+    diff.add_column("key")
+    for name in result["config_runs"]:
+        diff.add_column(name)
+    for key, values in result["config_differences"].items():
+        diff.add_row(key, *(json.dumps(v) for v in values))
+    if result["config_differences"]:
+        console.print(diff)
+    else:
+        console.print("the runs' configs are identical")
+    final = Table(title="final epoch", header_style="bold cyan")
+    final.add_column("")
+    for name in names:
+        final.add_column(name, justify="right")
+    rows = [("status", [r.status for r in summaries]), ("epochs", [f"{len(r.records)}/{r.epochs_planned}" for r in summaries]),
+            ("samples", [f"{r.samples:,}" for r in summaries]), ("wall", [_duration(r.wall_time_s) for r in summaries])]
+    rows += [(key, [_fmt(r.last.get(key)) for r in summaries]) for key in FINAL_METRICS]
+    rows += [(f"stage {stage}", [r.stage_statuses()[stage] for r in summaries]) for stage in STAGE_NAMES]
+    for label, cells in rows:
+        final.add_row(label, *cells)
+    console.print(final)
+
+
+# ------------------------------------------------------------------------------- plot
+@runs_app.command("plot")
+def runs_plot(
+    runs: Annotated[list[str], typer.Argument(help="Run directories or names (a run in progress plots what it has).", show_default=False)],
+    metric: Annotated[str, typer.Option(help="Comma-separated epoch metrics, one panel each (any key of metrics.jsonl; "
+                                             "aliases: reward, falls).")] = "reward,err_vx,err_vy,err_wz,fall_rate,left_right_ratio,lr",
+    out: Annotated[Path, typer.Option(help="Image file (PNG, SVG or PDF by suffix).")] = Path("figures/curves.png"),
+) -> None:
+    """Training curves of one or many runs in one figure: one panel per metric, one line per run."""
+    from agile_cli.cli.main import fail, resolve_run
+    from agile_cli.tracking.curves import load_curves, plot_runs, resolve_metric
+
+    curves = [load_curves(resolve_run(r)) for r in runs]
+    metrics = [m.strip() for m in metric.split(",") if m.strip()]
+    if not metrics:
+        fail("--metric: name at least one metric")
+    known = set().union(*(r.keys() for c in curves for r in c.records)) if any(c.records for c in curves) else set()
+    unknown = [m for m in metrics if known and resolve_metric(m) not in known]
+    if unknown:
+        fail(f"--metric: no run has {', '.join(unknown)}; known: {', '.join(sorted(known))}")
+    plot_runs(curves, metrics, out)
+    console.print(f"wrote {out} ({len(metrics)} panels, {len(curves)} runs)")
+
+
+def register(app: typer.Typer) -> None:
+    """Add `runs list|show|compare|plot` to the `agile` app."""
+    app.add_typer(runs_app, name="runs")
