@@ -33,8 +33,10 @@ SETTLE = dict(settle_s=0.5)
 TINY = {
     "linear_speed": dict(envs=2, speeds=(1.0, 2.0), stage_s=0.5, **SETTLE),
     "angular_speed": dict(envs_per_rate=1, rates=(-1.0, 1.0), max_turn_s=1.0, **SETTLE),
+    "omnidirectional": dict(envs=4, duration_s=1.0, accelerate_s=0.5, **SETTLE),
     "foot_trajectories": dict(envs_per_speed=1, speeds=(0.5, 2.0), duration_s=1.0, measure_s=0.5, **SETTLE),
-    "disturbance": dict(envs_per_case=2, push_speeds=(0.3,), force_s=0.5, lift_s=0.5, observe_s=2.0, **SETTLE),
+    "disturbance": dict(envs_per_case=2, push_speeds=(0.3,), force_s=0.5, observe_s=2.0, **SETTLE),
+    "drop": dict(envs_per_case=2, lift_s=0.5, walk_s=0.5, observe_s=2.0, after_s=0.5, **SETTLE),
     "terrains": dict(envs_per_terrain=2, terrains=("flat", "slippery"), duration_s=1.0, accelerate_s=0.5, **SETTLE),
     "energy": dict(envs_per_speed=1, speeds=(0.0, 1.0), ramp_s=1.0, hold_s=0.5, measure_s=0.5, window_s=0.5, **SETTLE),
     "rope": dict(envs_per_turn=1, straight_s=2.0, turn_s=1.0, rest_s=1.0, **SETTLE),
@@ -109,7 +111,24 @@ def test_first_sustained_and_turn_time():
     dt = 0.02
     time = np.arange(500) * dt
     yaw = np.angle(np.exp(1j * np.stack([1.0 * time, -2.0 * time, 0.1 * time], 1)))  # wrapped like a real heading
-    np.testing.assert_allclose(turn_time(yaw, dt), [2 * np.pi, np.pi, np.nan], atol=dt)
+    np.testing.assert_allclose(turn_time(yaw, dt, np.array([1, -1, 1])), [2 * np.pi, np.pi, np.nan], atol=dt)
+    # a turn the wrong way never completes, however far it goes
+    assert np.isnan(turn_time(yaw, dt, np.array([-1, 1, -1]))).all()
+
+
+def test_a_robot_turning_against_the_command_fails_fig_1b():
+    dt = 0.02
+    time = np.arange(600) * dt
+    yaw = np.angle(np.exp(1j * np.stack([1.0 * time, -1.0 * time, 1.0 * time], 1)))  # left, right, left
+    rate = np.array([1.0, 1.0, -1.0])  # commanded: left, left, right
+    alive = np.ones_like(yaw, dtype=bool)
+    turns = ex.analyse_turns(yaw, alive, rate, dt)
+    assert turns["completed"].tolist() == [True, False, False]
+    assert turns["wrong_direction"].tolist() == [False, True, True]
+    np.testing.assert_allclose(turns["turn_time_s"][0], 2 * np.pi, atol=dt)
+    assert np.isnan(turns["turn_time_s"][1:]).all()
+    alive[100:, 0] = False  # fell before completing its turn
+    assert not ex.analyse_turns(yaw, alive, rate, dt)["completed"][0]
 
 
 def test_foot_sensors_measure_in_the_trunk_frame():
@@ -168,6 +187,7 @@ def test_stepping_frequency_of_a_scripted_trot_in_simulation():
 def test_angular_speed_of_a_standing_robot(results):
     r = results["angular_speed"]
     assert r.summary["completed"] == 0.0 and np.isnan(r.summary["ratio_to_command_median"])
+    assert r.summary["wrong_direction"] == 0.0  # it does not turn at all
     assert all(np.isnan(g["turn_time_s"]) for g in r.groups)
     assert r.series["paths_m"].shape == (2, 51, 2) and np.abs(r.series["paths_m"]).max() < 0.1
     assert [e.label for e in r.episodes] == ["angular_speed/left_turn", "angular_speed/right_turn"]
@@ -186,25 +206,30 @@ def test_foot_trajectories_of_a_standing_robot(results):
         ex.foot_trajectories(StandStill(), EnvConfig(threads=2), speeds=(1.0,), trajectory_speeds=(3.0,))
 
 
-def test_disturbance_push_recovery_and_lift_drop(results):
+def test_disturbance_push_recovery(results):
     r = results["disturbance"]
-    push, force, lift = r.groups
+    push, force = r.groups
     assert push["case"] == "push 0.3 m/s" and push["survived"] == 1.0 and push["recovered"] == 1.0
+    assert r.summary["push_survival"] == 1.0
+
+
+def test_drop_of_a_standing_robot_lands_but_does_not_walk_on(results):
+    """Negative control: zero actions survive the drop but never walk on after landing."""
+    r = results["drop"]
+    assert [g["case"].split(",")[0] for g in r.groups] == ["walking 1 m/s", "walking 1 m/s", "zero command"]
     assert r.summary["feet_touching_ground_while_held"] == 0.0
-    height = r.series["lift_height_m"]
-    assert height.shape[1] == 2 and np.allclose(height[1:20], 0.7, atol=0.01)  # held at 0.7 m
-    recovery, survived = r.series["recovery_s"][2], r.series["survived"][2]
+    height = r.series["height_m"]
+    held = slice(1 + 25, 1 + 25 + 20)  # series from the walk's start: 0.5 s walking, then 0.4 s held
+    assert np.allclose(height[held, :2], 0.7, atol=0.01)  # the paper's case: trunk at 0.7 m
+    assert np.allclose(height[held, 2:4], 0.7 + a1.STANDING_HEIGHT, atol=0.01)  # feet 0.7 m up
+    assert abs(r.summary["drop_forward_speed_after_landing_mps"] or 0.0) < 0.2  # it stands, it does not walk
+    assert r.summary["drop_walks_on"] == 0.0
+    recovery = r.summary["drop_recovery_time_median_s"]
     fall_time = np.sqrt(2 * (0.7 - 0.35) / 9.81)  # until the feet (~35 cm below the trunk) land
-    # each robot either fell (and has no recovery time) or recovered, after it had landed
-    assert np.isnan(recovery[~survived]).all() and np.isfinite(recovery[survived]).all()
-    assert (recovery[survived] > fall_time).all()
-    assert lift["survived"] == survived.mean()
-    episode = next(e for e in r.episodes if e.label.startswith("disturbance/lift"))
-    held = int(round(0.5 / episode.dt))
-    settle = 25
-    assert not episode.foot_contact[settle:settle + held].any()  # in the air while held ...
-    assert episode.foot_contact[settle + held:].any()  # ... on the ground after the drop
-    assert lift["max_joint_excursion_in_air_rad"] < 0.5
+    assert recovery is None or np.isnan(recovery) or recovery > fall_time
+    episode = r.episodes[0]
+    assert not episode.foot_contact[50:70].any()  # in the air while held ...
+    assert episode.foot_contact[70:].any()  # ... on the ground after the drop
 
 
 def test_terrains_tracking_error_of_a_standing_robot(results):
@@ -238,15 +263,55 @@ def test_rope_law_and_force():
     np.testing.assert_allclose(force, [[0, 0, 0], [0, ex.ROPE_STIFFNESS * 0.2, 0], [-ex.ROPE_MAX_FORCE, 0, 0]])
 
 
-def test_rope_pull_drags_a_zero_action_robot_along(results):
+def test_rope_pull_drags_a_zero_action_robot_along_but_it_does_not_follow(results):
+    """Negative control: a robot that ignores its command is dragged as far with the mode
+    as without it (the baseline), so the mode earns nothing and the check fails."""
     r = results["rope"]
+    assert [(g["mode"], g["turn"]) for g in r.groups] == [("mode", "left"), ("mode", "right"),
+                                                         ("baseline (command 0)", "left"), ("baseline (command 0)", "right")]
     for g in r.groups:
         assert g["survived"] == 1.0
         assert 0.05 < g["follow_ratio"] < 1.0  # pulled toward the pull point, but it does not walk
-        assert g["peak_command_mps"] > 0.0  # the command followed the induced velocity
+    assert r.groups[0]["peak_command_mps"] > 0.0  # the command followed the induced velocity ...
+    assert r.groups[2]["peak_command_mps"] == 0.0  # ... and stayed 0 in the baseline
+    assert abs(r.summary["follow_ratio_earned_by_mode"]) < 0.1
+    assert r.summary["follows_rope"] is False
     paths = r.series["robot_paths_m"]
     assert paths.shape == (2, 201, 2) and paths[:, -1, 0].min() > 0.1  # moved forward along the first leg
     assert r.episodes[0].markers["pull_point"].shape == (225, 3)
+
+
+def test_omnidirectional_tracking_of_a_standing_robot_fails(results):
+    r = results["omnidirectional"]
+    command = r.series["command"]
+    # it stands: the error is about the commanded speed itself, far above the 0.25 m/s target
+    np.testing.assert_allclose(r.series["xy_error_mps"], np.linalg.norm(command[:, :2], axis=1), atol=0.1)
+    assert r.summary["xy_error_mps"] > 0.25 and r.summary["fall_rate"] == 0.0
+
+
+def test_standing_robot_has_no_knee_contacts_and_no_leg_collisions(results):
+    r = results["linear_speed"]
+    assert r.summary["knee_contact_step_share_up_to_2_mps"] == 0.0
+    assert r.summary["leg_collision"] == 0.0 and r.summary["feet_too_close"] == 0.0
+
+
+def test_leg_distance_sensors_see_crossing_legs():
+    """Front and rear thighs swung toward each other until they touch: the sensors read <= 0
+    while the model's legs, which collide only with the ground, pass through each other."""
+    model = a1.build_model(leg_distance_sensors=True)
+    data = mujoco.MjData(model)
+    data.qpos[:] = a1.standing_qpos(model)
+    mujoco.mj_forward(model, data)
+    apart = data.sensordata[a1.LEG_DISTANCE_SLICE]
+    assert (apart > 0.02).all()
+    data.qpos[7 + joint_index("FR", "thigh")] = 1.4  # front right thigh swung back ...
+    data.qpos[7 + joint_index("RR", "thigh")] = -1.4  # ... rear right thigh swung forward
+    data.qpos[7 + joint_index("FR", "calf")] = data.qpos[7 + joint_index("RR", "calf")] = -0.9
+    mujoco.mj_forward(model, data)
+    crossed = data.sensordata[a1.LEG_DISTANCE_SLICE]
+    right = [i for i, (g1, _) in enumerate(a1.LEG_DISTANCE_PAIRS) if g1.startswith("FR")]
+    assert crossed[right].min() <= 0.0 and (crossed[[i for i in range(8) if i not in right]] > 0.02).all()
+    assert data.ncon == 0  # detected, not simulated: no contact was created
 
 
 # ------------------------------------------------------------------ report, MCAP

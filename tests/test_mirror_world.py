@@ -155,3 +155,37 @@ def test_composite_controller_scripts_with_torchscript(policy):
     assert not scripted.mirror_active.any()
     actions, state = scripted.act_with_state(obs_with_roll([0.3]), torch.zeros(1, dtype=torch.bool))
     assert actions.shape == (1, ACTION_SIZE) and state.tolist() == [True]
+
+
+class ConstantPolicy(torch.nn.Module):
+    """Does not react: the same (zero) action whatever it observes."""
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return torch.zeros(obs.shape[0], ACTION_SIZE)
+
+
+def test_a_policy_that_does_not_react_gains_nothing_from_the_mirror_world():
+    """Negative control: the mirror world of a non-reacting policy is itself (M_a 0 = 0),
+    so the composite controller falls exactly as often, on each side, as the plain policy."""
+    from agile_cli.evaluation.symmetry_eval import numpy_policy, side_stats
+    from agile_cli.symmetry.impact_test import ImpactTestConfig, push_test_env_config, run_push_tests
+
+    n = 24
+    policy = ConstantPolicy()
+    controller = CompositeController(policy, "left", BAND, num_envs=n)
+    protocol = ImpactTestConfig(pushes_per_test=2, settle_s=0.3, interval_s=0.6)
+    env_cfg = push_test_env_config(EnvConfig(threads=2), protocol, n)
+    push_sign = np.where(np.arange(n) % 2 == 0, -1.0, 1.0)
+
+    def falls(act, on_reset=None) -> dict:
+        sim = A1Batch(env_cfg, seed=5)
+        try:
+            fell = run_push_tests(sim, act, push_sign, 1.5, protocol, np.random.default_rng(1), on_reset=on_reset)
+        finally:
+            sim.close()
+        return side_stats(fell, push_sign)
+
+    plain = falls(numpy_policy(policy))
+    composite = falls(numpy_policy(controller), on_reset=lambda mask: controller.reset_selector(torch.as_tensor(mask)))
+    assert plain == composite
+    assert plain["left"]["falls"] + plain["right"]["falls"] > 0  # the pushes do topple it: the test has power

@@ -114,14 +114,16 @@ def randomized_models(base: mujoco.MjModel, cfg: EnvConfig, rng: np.random.Gener
 class A1Batch:
     """The batched A1 environment in numpy. See the module docstring."""
 
-    def __init__(self, cfg: EnvConfig, seed: int = 0, *, external_forces: bool = False):
+    def __init__(self, cfg: EnvConfig, seed: int = 0, *, external_forces: bool = False, leg_distances: bool = False):
         """external_forces=True lets evaluations push or pull the trunk: `self.trunk_force`
-        (N, 3, world frame, newtons) is applied at the trunk COM during every physics step."""
+        (N, 3, world frame, newtons) is applied at the trunk COM during every physics step.
+        leg_distances=True adds the leg-leg distance sensors (`leg_distances()`), for evaluations."""
         self.cfg = cfg
         self.num_envs = n = cfg.num_envs
         self.ground = make_ground(cfg.terrain, cfg.terrain_seed)
         self.model = a1.build_model(
-            self.ground, gains=a1.DriveGains(cfg.control.kp, cfg.control.kd), symmetric=cfg.symmetric_model
+            self.ground, gains=a1.DriveGains(cfg.control.kp, cfg.control.kd), symmetric=cfg.symmetric_model,
+            leg_distance_sensors=leg_distances,
         )
         self.rng = np.random.default_rng(seed)
         self.models: list[mujoco.MjModel] = [self.model] * n  # rollout takes one model per env
@@ -379,6 +381,18 @@ class A1Batch:
         self._tracking_error_sums[:] = 0.0
         self._stat_steps = 0
         return out
+
+    def sensors(self) -> np.ndarray:
+        """(N, substeps, nsensordata): every physics step's sensor readings of the last
+        control step (slices: `robot.a1.SENSOR_SLICES`). A view: copy it to keep it."""
+        return self._out_sensor
+
+    def leg_distances(self) -> np.ndarray:
+        """(N, substeps, pairs) distances between the front and rear leg capsules of each
+        side (`robot.a1.LEG_DISTANCE_PAIRS`) over the last control step; needs leg_distances=True."""
+        if self.model.nsensordata < a1.LEG_DISTANCE_SLICE.stop:
+            raise RuntimeError("leg distances need A1Batch(..., leg_distances=True)")
+        return self._out_sensor[:, :, a1.LEG_DISTANCE_SLICE]
 
     def unwrapped_xy(self) -> np.ndarray:
         return self.state[:, 1:3] + self.xy_offset

@@ -30,11 +30,11 @@ import numpy as np
 from agile_cli.env.config import EnvConfig
 from agile_cli.env.core import STATE_QPOS, STATE_QVEL
 from agile_cli.env.observation import OBS_LAYOUT
-from agile_cli.env.terrain import EVALUATION_TERRAINS
+from agile_cli.env.terrain import EVALUATION_TERRAINS, TRAINING_TERRAINS
 from agile_cli.evaluation.controllers import Controller
 from agile_cli.evaluation.rollout import EpisodeLog, Rollout, Trace
 from agile_cli.evaluation.signals import (
-    first_sustained, slip_speed, stepping_frequency, touchdown_speeds, turn_time, yaw_of,
+    first_sustained, net_yaw_change, slip_speed, stepping_frequency, touchdown_speeds, turn_time, yaw_of,
 )
 from agile_cli.robot import a1
 from agile_cli.robot.layout import LEGS
@@ -53,6 +53,7 @@ class ExperimentResult:
     groups: list[dict[str, Any]]
     series: dict[str, np.ndarray]
     episodes: list[EpisodeLog] = field(default_factory=list)
+    easier: str = ""  # where this experiment is easier than the paper's (or differs), one sentence
 
     def metrics(self) -> dict[str, Any]:
         """The JSON-able part: title, summary and groups (NaN becomes null)."""
@@ -150,18 +151,25 @@ def _fraction(mask: np.ndarray) -> float:
 LINEAR_SPEED_STEPS = (1.0, 2.0, 3.0, 4.0, 5.0, 5.5)  # m/s, one per second (paper)
 LINEAR_STAGE_S = 1.0
 TRACKED_TOLERANCE = 0.2  # |mean speed - command| <= 20 % of the command
-LEG_CLEARANCE = 0.05  # m; front and rear feet of one side closer than this = a leg collision
+LEG_CONTACT_DISTANCE = 0.0  # m; front and rear leg capsules of one side this close = a leg collision
+FOOT_CLEARANCE = 0.05  # m; front and rear feet of one side closer than this = feet too close (second metric)
+KNEE_SHARE_UP_TO_MPS = 2.0  # the knee-contact share counts the stages up to this speed
 _FRONT_REAR_PAIRS = ((LEGS.index("FR"), LEGS.index("RR")), (LEGS.index("FL"), LEGS.index("RL")))
 
 
 def _legs_collide(trace: Trace) -> np.ndarray:
+    """(T, N) bool: in the control step, a thigh or calf capsule of a front leg touched one
+    of the rear leg on its side. Measured by distance sensors on the capsule pairs, which
+    detect without simulating (the model's legs collide only with the ground)."""
+    return trace.leg_gap <= LEG_CONTACT_DISTANCE
+
+
+def _feet_too_close(trace: Trace) -> np.ndarray:
     """(T, N) bool: at some physics step of the control step, a front foot came within
-    LEG_CLEARANCE of the rear foot on its side. The simulated A1 only collides with the
-    ground (robot-robot contacts are off), so the paper's front/rear leg collision is
-    detected geometrically from the feet's positions in the trunk frame."""
+    FOOT_CLEARANCE of the rear foot on its side (feet positions in the trunk frame)."""
     feet = trace.foot_pos
     gap = np.minimum(*(np.linalg.norm(feet[:, :, f] - feet[:, :, r], axis=-1) for f, r in _FRONT_REAR_PAIRS))
-    return (gap < LEG_CLEARANCE).reshape(trace.steps, trace.substeps, -1).any(axis=1)
+    return (gap < FOOT_CLEARANCE).reshape(trace.steps, trace.substeps, -1).any(axis=1)
 
 
 def linear_speed_tracking(controller: Controller, env_cfg: EnvConfig, seed: int = 0, *, envs: int = 16,
@@ -183,6 +191,7 @@ def linear_speed_tracking(controller: Controller, env_cfg: EnvConfig, seed: int 
 
     vx = trace.lin_vel[..., 0]
     collide = _legs_collide(trace)
+    feet_close = _feet_too_close(trace)
     stage_mean = np.zeros((len(speeds), envs))
     standing = np.zeros((len(speeds), envs), dtype=bool)  # not fallen at the stage's end
     valid = np.zeros((len(speeds), envs), dtype=bool)  # ... and no leg collision up to then
@@ -207,21 +216,34 @@ def linear_speed_tracking(controller: Controller, env_cfg: EnvConfig, seed: int 
          "knee_ground_contact": _fraction(knee[k])}
         for k, speed in enumerate(speeds)
     ]
+    # share of the (alive) control steps with a thigh/calf ground contact, stages up to 2 m/s
+    low_stages = sum(1 for s in speeds if s <= KNEE_SHARE_UP_TO_MPS)
+    low = slice(settle, settle + low_stages * stage)
+    alive_low = trace.alive[low]
+    knee_share = float((trace.knee_contact[low] & alive_low).sum() / max(alive_low.sum(), 1)) if low_stages else math.nan
     return ExperimentResult(
         name="linear_speed", title="Fig. 1A: linear speed tracking",
         paper=("From standstill on a fixed heading the command starts at 1 m/s and rises by 1 m/s every second up to "
                "5.5 m/s; without front/rear leg collisions the robot exceeds 4.7 m/s."),
         definitions=(f"{envs} robots, stages {', '.join(f'{s:g}' for s in speeds)} m/s of {stage_s:g} s each. Measured "
-                     "speed: body-frame forward velocity. A stage is *tracked* when the robot has not fallen, no front "
-                     f"foot came within {LEG_CLEARANCE * 100:g} cm of the rear foot on its side (leg collision; the "
-                     "simulation has no leg-leg contacts), and the mean speed over the stage's second half is within "
+                     "speed: body-frame forward velocity. A stage is *tracked* when the robot has not fallen, no thigh "
+                     "or calf of a front leg has touched one of the rear leg on its side (leg collision, from distance "
+                     "sensors between the capsules; the simulated legs would pass through each other), and the mean "
+                     "speed over the stage's second half is within "
                      f"{TRACKED_TOLERANCE:.0%} of the command. Highest tracked speed: the last stage of an unbroken run "
                      "of tracked stages from the first (0 if the first fails). Fastest: the highest stage-mean speed "
-                     "before any fall or leg collision."),
+                     "before any fall or leg collision. Knee contact share: control steps with a thigh or calf on "
+                     f"the ground / control steps alive, over the stages up to {KNEE_SHARE_UP_TO_MPS:g} m/s. Feet too "
+                     f"close: a front foot within {FOOT_CLEARANCE * 100:g} cm of the rear foot on its side (a second, "
+                     "geometric indicator)."),
+        easier=("No sensor noise, latency or model error, and a perfectly flat floor; the paper's robot ran on a real "
+                "track with onboard estimation."),
         summary={
             "highest_tracked_command_median_mps": _median(highest), "highest_tracked_command_max_mps": float(highest.max()),
             "fastest_measured_speed_mps": float(np.nanmax(fastest)) if np.isfinite(fastest).any() else math.nan,
             "fallen": _fraction(~trace.survived), "leg_collision": _fraction(collide[settle:].any(axis=0)),
+            "feet_too_close": _fraction(feet_close[settle:].any(axis=0)),
+            "knee_contact_step_share_up_to_2_mps": knee_share,
         },
         groups=groups,
         series={
@@ -238,6 +260,20 @@ def linear_speed_tracking(controller: Controller, env_cfg: EnvConfig, seed: int 
 YAW_RATES = (-2.0, -1.5, -1.0, -0.5, 0.5, 1.0, 1.5, 2.0)  # rad/s, 8 groups; both turning directions
 TURN_FORWARD_SPEED = 1.0  # m/s (paper)
 TURN_TIME_ALLOWANCE = 1.5  # run for this multiple of the slowest group's ideal 360-degree time
+WRONG_TURN_MIN_RAD = 0.5  # a net heading change against the command beyond this is a wrong-way turn
+
+
+def analyse_turns(yaw: np.ndarray, alive: np.ndarray, rate: np.ndarray, dt: float) -> dict[str, np.ndarray]:
+    """Fig. 1B per robot, from its heading (T, N) since the first turning command:
+    completed (a full turn in the commanded direction, before any fall), turn_time_s (NaN
+    unless completed) and wrong_direction (the net heading change opposes the command by
+    more than WRONG_TURN_MIN_RAD: heading drift of a robot that does not turn is not a turn)."""
+    t = turn_time(yaw, dt, np.sign(rate))
+    turned = np.isfinite(t)
+    done_index = np.round(np.where(turned, t, 0.0) / dt).astype(int)
+    completed = turned & alive[done_index, np.arange(yaw.shape[1])]
+    wrong = np.sign(rate) * net_yaw_change(yaw, alive) < -WRONG_TURN_MIN_RAD
+    return {"completed": completed, "turn_time_s": np.where(completed, t, np.nan), "wrong_direction": wrong}
 
 
 def angular_speed_tracking(controller: Controller, env_cfg: EnvConfig, seed: int = 0, *, envs_per_rate: int = 4,
@@ -258,18 +294,16 @@ def angular_speed_tracking(controller: Controller, env_cfg: EnvConfig, seed: int
     rollout.close()
 
     start = settle - 1  # trace index of the state at the first turning command
-    t = turn_time(trace.yaw[start:], trace.dt)
-    turned = np.isfinite(t)
-    done_index = start + np.round(np.where(turned, t, 0.0) / trace.dt).astype(int)
-    completed = turned & trace.alive[done_index, np.arange(n)]
-    turn_s = np.where(completed, t, np.nan)
+    turns = analyse_turns(trace.yaw[start:], trace.alive[start:], rate, trace.dt)
+    completed, turn_s, wrong = turns["completed"], turns["turn_time_s"], turns["wrong_direction"]
+    done_index = start + np.round(np.where(completed, turn_s, 0.0) / trace.dt).astype(int)
     mean_rate = 2 * np.pi / turn_s
     ratio = mean_rate / np.abs(rate)
     groups_idx = _group_slices(len(rates_arr), envs_per_rate)
     groups = [
         {"command_radps": float(r), "completed": _fraction(completed[g]), "turn_time_s": _median(turn_s[g]),
          "mean_angular_speed_radps": _median(mean_rate[g]), "ratio_to_command": _median(ratio[g]),
-         "fallen": _fraction(~trace.survived[g])}
+         "wrong_direction": _fraction(wrong[g]), "fallen": _fraction(~trace.survived[g])}
         for r, g in zip(rates_arr, groups_idx)
     ]
     paths = _in_start_frame(trace.position[start:], trace.position[start, :, :2], trace.yaw[start])
@@ -283,12 +317,15 @@ def angular_speed_tracking(controller: Controller, env_cfg: EnvConfig, seed: int
                "the mean angular speed 2*pi/t, which tracks the command well."),
         definitions=(f"{envs_per_rate} robots per yaw-rate command, forward command {forward_speed:g} m/s, at most "
                      f"{max_turn_s:.1f} s. t: first time the heading (unwrapped yaw of the trunk) has changed by 2*pi "
-                     "from the heading at the first turning command, counted only if the robot has not fallen by then; "
-                     "mean angular speed = 2*pi/t. Ratio: mean angular speed / |command|."),
+                     "in the commanded direction from the heading at the first turning command, counted only if the "
+                     "robot has not fallen by then; mean angular speed = 2*pi/t. Ratio: mean angular speed / |command|. "
+                     "Wrong direction: the net heading change (to the end, or to a fall) opposes the command by more "
+                     f"than {WRONG_TURN_MIN_RAD:g} rad."),
+        easier="The heading is the simulator's exact trunk yaw; the paper timed the turns on video.",
         summary={
             "ratio_to_command_median": _median(ratio), "ratio_left_turns_median": _median(ratio[left]),
             "ratio_right_turns_median": _median(ratio[right]), "completed": _fraction(completed),
-            "fallen": _fraction(~trace.survived),
+            "wrong_direction": _fraction(wrong), "fallen": _fraction(~trace.survived),
         },
         groups=groups,
         series={"rates_radps": rates_arr, "mean_rate_radps": mean_rate.reshape(len(rates_arr), envs_per_rate),
@@ -361,6 +398,7 @@ def foot_trajectories(controller: Controller, env_cfg: EnvConfig, seed: int = 0,
                      "surviving robot; step length and height: the range of x and z, averaged over the feet. Stepping "
                      "frequency: touchdowns per foot per second (see evaluation.signals); stride length: measured "
                      "speed / stepping frequency."),
+        easier="Feet positions come straight from the simulator; the paper's came from the real robot's kinematics.",
         summary=summary, groups=groups, series=series, episodes=episodes,
     )
 
@@ -381,15 +419,14 @@ RECOVERY_HOLD_S = 0.5  # ... for this long without a break
 @dataclass(frozen=True)
 class _Disturbance:
     label: str
-    kind: str  # "push", "force" or "lift"
+    kind: str  # "push" or "force"
     magnitude: float
     duration_s: float  # 0 for an impulse
 
 
-def _disturbances(push_speeds: Sequence[float], force_n: float, force_s: float, lift_height: float, lift_s: float) -> list[_Disturbance]:
+def _disturbances(push_speeds: Sequence[float], force_n: float, force_s: float) -> list[_Disturbance]:
     cases = [_Disturbance(f"push {v:g} m/s", "push", float(v), 0.0) for v in push_speeds]
     cases.append(_Disturbance(f"force {force_n:g} N for {force_s:g} s", "force", force_n, force_s))
-    cases.append(_Disturbance(f"lift to {lift_height:g} m for {lift_s:g} s, drop", "lift", lift_height, lift_s))
     return cases
 
 
@@ -413,10 +450,10 @@ def recovery_ok(trace: Trace) -> np.ndarray:
 
 def anti_disturbance(controller: Controller, env_cfg: EnvConfig, seed: int = 0, *, envs_per_case: int = 8,
                      push_speeds: Sequence[float] = PUSH_SPEEDS, force_n: float = PUSH_FORCE_N,
-                     force_s: float = PUSH_FORCE_S, lift_height: float = LIFT_HEIGHT, lift_s: float = LIFT_S,
-                     observe_s: float = DISTURBANCE_OBSERVE_S, settle_s: float = SETTLE_S) -> ExperimentResult:
-    """Movie S4: zero command; impulsive pushes, a steady push and a lift-and-drop; survival and recovery."""
-    cases = _disturbances(push_speeds, force_n, force_s, lift_height, lift_s)
+                     force_s: float = PUSH_FORCE_S, observe_s: float = DISTURBANCE_OBSERVE_S,
+                     settle_s: float = SETTLE_S) -> ExperimentResult:
+    """Movie S4: zero command; impulsive pushes and a steady push; survival and recovery."""
+    cases = _disturbances(push_speeds, force_n, force_s)
     n = len(cases) * envs_per_case
     case_of = np.repeat(np.arange(len(cases)), envs_per_case)
     kind = np.array([cases[c].kind for c in case_of])
@@ -428,17 +465,12 @@ def anti_disturbance(controller: Controller, env_cfg: EnvConfig, seed: int = 0, 
     angle = np.random.default_rng([seed, 2]).uniform(-np.pi, np.pi, n)  # random horizontal directions
     direction = np.stack([np.cos(angle), np.sin(angle), np.zeros(n)], axis=1)
     sim = rollout.sim
-    push, force, lift = (np.flatnonzero(kind == k) for k in ("push", "force", "lift"))
-    lift_xy = sim.state[lift, STATE_QPOS.start:STATE_QPOS.start + 2].copy()
-    lift_yaw = yaw_of(sim.state[lift, STATE_QPOS.start + 3:STATE_QPOS.start + 7])
-    force_steps, lift_steps = rollout.steps_for(force_s), rollout.steps_for(lift_s)
+    push, force = (np.flatnonzero(kind == k) for k in ("push", "force"))
+    force_steps = rollout.steps_for(force_s)
     sim.state[push, STATE_QVEL.start:STATE_QVEL.start + 2] += magnitude[push, None] * direction[push, :2]
     rollout.state_edited()
     for k in range(rollout.steps_for(longest + observe_s)):
         sim.trunk_force[force] = (magnitude[force, None] * direction[force]) if k < force_steps else 0.0
-        if k < lift_steps:
-            _hold_in_air(rollout, lift, lift_xy, lift_yaw, lift_height)
-            rollout.state_edited()
         rollout.step()
     trace = rollout.trace()
     rollout.close()
@@ -453,60 +485,160 @@ def anti_disturbance(controller: Controller, env_cfg: EnvConfig, seed: int = 0, 
         recovery_s[g] = np.where((first >= 0) & trace.survived[g], (first + 1) * trace.dt, np.nan)
     after = slice(settle, None)
     max_tilt = _masked_max(trace.tilt_deg[after], trace.alive[after])
-    standing = a1.standing_joint_positions()
-    lift_window = slice(settle, settle + lift_steps)
-    joint_excursion = np.abs(trace.joint_pos[lift_window, lift] - standing).max(axis=(0, 2)) if lift_steps else np.zeros(0)
-    held_contacts = trace.foot_contact[trace.physics_window(settle, settle + lift_steps), lift].any(axis=(0, 2))
-    groups = []
-    for c, g in enumerate(groups_idx):
-        row = {"case": cases[c].label, "survived": _fraction(trace.survived[g]),
+    groups = [{"case": cases[c].label, "survived": _fraction(trace.survived[g]),
                "recovered": _fraction(np.isfinite(recovery_s[g])), "recovery_time_s": _median(recovery_s[g]),
-               "max_tilt_deg": _median(max_tilt[g])}
-        if cases[c].kind == "lift":
-            row["max_joint_excursion_in_air_rad"] = float(joint_excursion.max()) if joint_excursion.size else math.nan
-        groups.append(row)
+               "max_tilt_deg": _median(max_tilt[g])} for c, g in enumerate(groups_idx)]
     is_push = kind == "push"
     time = trace.time[settle - 1:] - trace.time[settle - 1]
     speed = np.linalg.norm(trace.velocity[settle - 1:, :, :2], axis=-1)
     tilt = trace.tilt_deg[settle - 1:]
     alive = trace.alive[settle - 1:]
-    logged = [c for c, case in enumerate(cases) if case.kind != "push"]  # the force and the lift ...
+    logged = [c for c, case in enumerate(cases) if case.kind != "push"]  # the force ...
     if len(push_speeds):
         logged.insert(0, len(push_speeds) - 1)  # ... and the strongest push
     episodes = [trace.episode(groups_idx[c].start, f"disturbance/{cases[c].kind}_{cases[c].magnitude:g}") for c in logged]
     return ExperimentResult(
         name="disturbance", title="Movie S4: anti-disturbance",
         paper=("At zero command the robot keeps its balance under continuous forces from different directions and "
-               "under instantaneous impacts (recovering from more than 45 degrees of roll with three feet in the air); "
-               "lifted and dropped from 70 cm, its feet stay controlled in the air and it lands and recovers quickly."),
+               "under instantaneous impacts, recovering from more than 45 degrees of roll with three feet in the air."),
         definitions=(f"{envs_per_case} robots per case, zero command, directions drawn uniformly at random. Push: the "
                      "trunk's horizontal velocity changes instantly by the given amount. Force: a steady horizontal "
-                     f"force at the trunk. Lift: the trunk is held still and upright at {lift_height:g} m (legs free), "
-                     f"then released. Survived: never fell. Recovered: after the disturbance ends the trunk's horizontal "
-                     f"and vertical speeds stay below {RECOVERY_SPEED:g} m/s, its tilt below {RECOVERY_TILT_DEG:g} deg "
-                     f"and at least {RECOVERY_MIN_CONTACTS} feet on the ground for {RECOVERY_HOLD_S:g} s; recovery time: "
-                     "from the end of the disturbance to the start of that period. Max tilt: largest tilt after the "
-                     "disturbance began, before any fall. Joint excursion: the largest |joint angle - standing angle| "
-                     "while held in the air."),
+                     "force at the trunk. Survived: never fell. Recovered: after the disturbance ends the trunk's "
+                     f"horizontal and vertical speeds stay below {RECOVERY_SPEED:g} m/s, its tilt below "
+                     f"{RECOVERY_TILT_DEG:g} deg and at least {RECOVERY_MIN_CONTACTS} feet on the ground for "
+                     f"{RECOVERY_HOLD_S:g} s; recovery time: from the end of the disturbance to the start of that period. "
+                     "Max tilt: largest tilt after the disturbance began, before any fall."),
+        easier=("The paper's pushes are a person's kicks of unknown size; here they are velocity changes of set size, "
+                "in random horizontal directions, on the nominal model."),
         summary={
             "push_survival": _fraction(trace.survived[is_push]), "push_recovery_time_median_s": _median(recovery_s[is_push]),
-            "force_survival": _fraction(trace.survived[force]), "lift_drop_survival": _fraction(trace.survived[lift]),
-            "lift_drop_recovery_time_median_s": _median(recovery_s[lift]),
-            "feet_touching_ground_while_held": _fraction(held_contacts),
+            "force_survival": _fraction(trace.survived[force]),
         },
         groups=groups,
         series={"time_s": time, "case_labels": np.array([c.label for c in cases]),
                 "tilt_median_deg": np.stack([_nanmedian_rows(np.where(alive[:, g], tilt[:, g], np.nan)) for g in groups_idx], 1),
                 "speed_median_mps": np.stack([_nanmedian_rows(np.where(alive[:, g], speed[:, g], np.nan)) for g in groups_idx], 1),
-                "lift_height_m": trace.position[settle - 1:, lift, 2] if lift.size else np.zeros((len(time), 0)),
                 "recovery_s": recovery_s.reshape(len(cases), envs_per_case),
                 "survived": trace.survived.reshape(len(cases), envs_per_case)},
         episodes=episodes,
     )
 
 
+# ============================================================================ Movie S4, the drop
+DROP_WALK_S = 2.0  # s walking at the command before the lift
+DROP_SPEED = 1.0  # m/s forward command of the walking cases
+DROP_AFTER_S = 2.0  # forward speed is averaged over this long after recovery
+DROP_OBSERVE_S = 5.0  # s watched after the release
+DROP_WALKS_ON = 0.5  # "goes on walking": mean forward speed after landing >= this share of the command
+
+
+@dataclass(frozen=True)
+class _Drop:
+    label: str
+    command_mps: float
+    trunk_height_m: float
+
+
+def _drop_cases(lift_height: float, speed: float) -> list[_Drop]:
+    feet_at = lift_height + a1.STANDING_HEIGHT  # trunk height with the (hanging) feet at lift_height
+    return [
+        _Drop(f"walking {speed:g} m/s, trunk held at {lift_height:g} m (paper)", speed, lift_height),
+        _Drop(f"walking {speed:g} m/s, feet held {lift_height:g} m up", speed, feet_at),
+        _Drop(f"zero command, trunk held at {lift_height:g} m", 0.0, lift_height),
+    ]
+
+
+def drop_test(controller: Controller, env_cfg: EnvConfig, seed: int = 0, *, envs_per_case: int = 8,
+              lift_height: float = LIFT_HEIGHT, lift_s: float = LIFT_S, speed: float = DROP_SPEED,
+              walk_s: float = DROP_WALK_S, observe_s: float = DROP_OBSERVE_S, after_s: float = DROP_AFTER_S,
+              settle_s: float = SETTLE_S) -> ExperimentResult:
+    """Movie S4's drop: a robot walking forward is lifted, held in the air, released, and
+    must go on walking; and the same at zero command."""
+    cases = _drop_cases(lift_height, speed)
+    n = len(cases) * envs_per_case
+    case_of = np.repeat(np.arange(len(cases)), envs_per_case)
+    command_vx = np.array([cases[c].command_mps for c in case_of])
+    height = np.array([cases[c].trunk_height_m for c in case_of])
+    rollout = Rollout(controller, env_cfg, n, seed, duration_s=settle_s + walk_s + lift_s + observe_s)
+    settle = _settle(rollout, settle_s)
+    sim = rollout.sim
+    rollout.set_command(_commands(command_vx, n))
+    walk, held = rollout.steps_for(walk_s), rollout.steps_for(lift_s)
+    for _ in range(walk):
+        rollout.step()
+    everyone = np.arange(n)
+    lift_xy = sim.state[:, STATE_QPOS.start:STATE_QPOS.start + 2].copy()
+    lift_yaw = yaw_of(sim.state[:, STATE_QPOS.start + 3:STATE_QPOS.start + 7])
+    for _ in range(held):
+        _hold_in_air(rollout, everyone, lift_xy, lift_yaw, height)
+        rollout.state_edited()
+        rollout.step()
+    for _ in range(rollout.steps_for(observe_s)):
+        rollout.step()
+    trace = rollout.trace()
+    rollout.close()
+
+    release = settle + walk + held  # first trace index after the release
+    alive_at_lift = trace.alive[settle + walk - 1]  # a robot that fell while walking is not dropped
+    upright = (trace.alive & (trace.tilt_deg < RECOVERY_TILT_DEG) & (np.abs(trace.velocity[..., 2]) < RECOVERY_SPEED)
+               & (trace.foot_contact[trace.substeps - 1::trace.substeps].sum(axis=-1) >= RECOVERY_MIN_CONTACTS))
+    hold = max(1, int(round(RECOVERY_HOLD_S / trace.dt)))
+    first = first_sustained(upright[release:], hold)
+    recovered = (first >= 0) & trace.survived
+    recovery_s = np.where(recovered, (first + 1) * trace.dt, np.nan)
+    after = rollout.steps_for(after_s)
+    forward = np.full(n, np.nan)
+    for i in np.flatnonzero(recovered):
+        a = release + first[i]
+        window = trace.lin_vel[a:min(a + after, trace.steps), i, 0]
+        forward[i] = window.mean() if window.size else np.nan
+    walks_on = np.isfinite(forward) & (forward >= DROP_WALKS_ON * command_vx) & (command_vx > 0)
+    held_contacts = trace.foot_contact[trace.physics_window(settle + walk, release)].any(axis=(0, 2))
+    groups_idx = _group_slices(len(cases), envs_per_case)
+    groups = [{"case": cases[c].label, "walking_before_lift": _fraction(alive_at_lift[g]),
+               "survived": _fraction(trace.survived[g]), "recovered": _fraction(recovered[g]),
+               "recovery_time_s": _median(recovery_s[g]), "forward_speed_after_landing_mps": _mean(forward[g]),
+               "walks_on": _fraction(walks_on[g]) if cases[c].command_mps > 0 else math.nan,
+               "feet_touching_ground_while_held": _fraction(held_contacts[g])}
+              for c, g in enumerate(groups_idx)]
+    paper_case = groups_idx[0]
+    zero_case = groups_idx[2]
+    time = trace.time[settle - 1:] - trace.time[settle - 1]
+    return ExperimentResult(
+        name="drop", title="Movie S4: lifted while walking, dropped from 70 cm",
+        paper=("A robot walking forward is lifted, held in the air with its legs under control, and dropped from 70 cm; "
+               "it lands and continues to move forward stably."),
+        definitions=(f"{envs_per_case} robots per case. The robots walk at the command for {walk_s:g} s, are held still "
+                     f"and upright for {lift_s:g} s (trunk at the case's height, legs free, command unchanged), then "
+                     f"released and watched for {observe_s:g} s. Recovered: tilt below {RECOVERY_TILT_DEG:g} deg, vertical "
+                     f"speed below {RECOVERY_SPEED:g} m/s and at least {RECOVERY_MIN_CONTACTS} feet on the ground for "
+                     f"{RECOVERY_HOLD_S:g} s; recovery time from the release. Forward speed after landing: mean "
+                     f"body-frame forward velocity over the {after_s:g} s after recovery. Walks on: that speed is at "
+                     f"least {DROP_WALKS_ON:.0%} of the command. 'Trunk held at {lift_height:g} m' is the paper's "
+                     f"reading (feet about {lift_height - a1.STANDING_HEIGHT:.2f} m up); 'feet held {lift_height:g} m up' "
+                     "drops from the stricter height."),
+        easier="The paper's robot is lifted by hand and may swing; here it is held perfectly still and upright.",
+        summary={
+            "drop_survival": _fraction(trace.survived[paper_case]),
+            "drop_recovery_time_median_s": _median(recovery_s[paper_case]),
+            "drop_forward_speed_after_landing_mps": _mean(forward[paper_case]),
+            "drop_walks_on": _fraction(walks_on[paper_case]),
+            "drop_feet_height_survival": _fraction(trace.survived[groups_idx[1]]),
+            "drop_zero_command_survival": _fraction(trace.survived[zero_case]),
+            "drop_zero_command_recovery_time_median_s": _median(recovery_s[zero_case]),
+            "feet_touching_ground_while_held": _fraction(held_contacts),
+        },
+        groups=groups,
+        series={"time_s": time, "case_labels": np.array([c.label for c in cases]),
+                "height_m": trace.position[settle - 1:, :, 2], "release_s": np.array((walk + held) * trace.dt),
+                "forward_median_mps": np.stack([_nanmedian_rows(np.where(trace.alive[settle - 1:, g], trace.lin_vel[settle - 1:, g, 0], np.nan))
+                                                for g in groups_idx], 1)},
+        episodes=[trace.episode(g.start, f"drop/case{c}") for c, g in enumerate(groups_idx)],
+    )
+
+
 # ============================================================================ Movie S5, terrains
-TERRAIN_SET: tuple[str, ...] = ("flat",) + EVALUATION_TERRAINS  # flat as the reference
+TERRAIN_SET: tuple[str, ...] = TRAINING_TERRAINS + EVALUATION_TERRAINS  # the training terrains as the reference
 TERRAIN_SPEED = 1.0  # m/s forward command
 TERRAIN_DURATION_S = 8.0
 TERRAIN_ACCELERATE_S = 1.0  # excluded from the tracking error: the robot is still speeding up
@@ -554,7 +686,7 @@ def terrain_traversal(controller: Controller, env_cfg: EnvConfig, seed: int = 0,
         "survival_unseen_terrains": _mean([row["survived"] for row in unseen]),
         "tracking_error_unseen_mps": _mean([row["tracking_error_mps"] for row in unseen]),
     }
-    for name in ("flat", "slippery"):
+    for name in ("flat", "slopes", "steps", "slippery"):
         if name in by_name:
             summary[f"{name}_survived"] = by_name[name]["survived"]
             summary[f"{name}_tracking_error_mps"] = by_name[name]["tracking_error_mps"]
@@ -568,11 +700,67 @@ def terrain_traversal(controller: Controller, env_cfg: EnvConfig, seed: int = 0,
                      f"first {accelerate_s:g} s after the command are excluded. Tracking error: mean |v_xy - c_xy| of "
                      "the body-frame velocity over samples before any fall; vx error: mean |v_x - c_x|. Distance: "
                      "forward progress along the starting heading (survivors). Foot slip: mean horizontal speed of the "
-                     "feet while in contact. Terrains other than flat were never seen in training."),
+                     "feet while in contact. flat, slopes and steps are the training terrains (a curriculum policy "
+                     f"has seen them); {', '.join(EVALUATION_TERRAINS)} were never seen in training."),
+        easier=("Mud, grass and gravel are approximated by a soft contact, low-friction tiles and 2 cm bumps of a "
+                "height field; the paper's outdoor ground was real and varied."),
         summary=summary, groups=groups,
         series={"time_s": time if time is not None else np.zeros(0), "terrains": np.array(list(terrains)),
                 "mean_vx_mps": np.stack(mean_vx, axis=1) if mean_vx else np.zeros((0, 0)), "command_mps": np.array(speed)},
         episodes=episodes,
+    )
+
+
+# ============================================================================ omnidirectional tracking
+OMNI_DURATION_S = 8.0  # s per command
+OMNI_ACCELERATE_S = 1.0  # excluded from the tracking error: the robot is still reaching the command
+
+
+def omnidirectional_tracking(controller: Controller, env_cfg: EnvConfig, seed: int = 0, *, envs: int = 64,
+                             duration_s: float = OMNI_DURATION_S, accelerate_s: float = OMNI_ACCELERATE_S,
+                             settle_s: float = SETTLE_S) -> ExperimentResult:
+    """Commands drawn uniformly from the full training ranges (vx, vy, wz), held for
+    `duration_s`: the velocity tracking the policy was trained for, everywhere at once."""
+    c = env_cfg.commands
+    rng = np.random.default_rng([seed, 3])
+    lo, hi = np.array([c.vx[0], c.vy[0], c.wz[0]]), np.array([c.vx[1], c.vy[1], c.wz[1]])
+    command = rng.uniform(lo, hi, size=(envs, 3))
+    rollout = Rollout(controller, env_cfg, envs, seed, duration_s=settle_s + duration_s)
+    settle = _settle(rollout, settle_s)
+    rollout.set_command(command)
+    for _ in range(rollout.steps_for(duration_s)):
+        rollout.step()
+    trace = rollout.trace()
+    rollout.close()
+
+    measured = slice(settle + rollout.steps_for(accelerate_s), trace.steps)
+    alive = trace.alive[measured]
+    v, w = trace.lin_vel[measured], trace.ang_vel[measured, :, 2]
+    xy_error = _masked_mean(np.linalg.norm(v[..., :2] - command[:, :2], axis=-1), alive, axis=0)
+    wz_error = _masked_mean(np.abs(w - command[:, 2]), alive, axis=0)
+    speed = np.linalg.norm(command[:, :2], axis=1)
+    bands = ((0.0, 1.0), (1.0, 2.0), (2.0, np.inf))
+    groups = []
+    for a, b in bands:
+        g = (speed >= a) & (speed < b)
+        groups.append({"command_speed_mps": f"{a:g}-{b:g}" if np.isfinite(b) else f">= {a:g}", "robots": int(g.sum()),
+                       "xy_error_mps": _mean(xy_error[g]), "wz_error_radps": _mean(wz_error[g]),
+                       "fallen": _fraction(~trace.survived[g])})
+    return ExperimentResult(
+        name="omnidirectional", title="Omnidirectional velocity tracking over the training command ranges",
+        paper=(f"Training commands are drawn uniformly from vx, vy in [{c.vx[0]:g}, {c.vx[1]:g}] m/s and wz in "
+               f"[{c.wz[0]:g}, {c.wz[1]:g}] rad/s; the controller tracks them (the paper reports the linear and angular "
+               "speed experiments of Fig. 1; this experiment checks all directions at once)."),
+        definitions=(f"{envs} robots, each with one command drawn uniformly from the training ranges, held for "
+                     f"{duration_s:g} s; the first {accelerate_s:g} s are excluded. xy error: mean |v_xy - c_xy| of the "
+                     "body-frame velocity over samples before any fall, averaged over robots; wz error likewise. Fall "
+                     "rate: share of robots that fell."),
+        easier="Not an experiment of the paper: a check of the training objective, on the nominal model.",
+        summary={"xy_error_mps": _mean(xy_error), "wz_error_radps": _mean(wz_error),
+                 "fall_rate": _fraction(~trace.survived)},
+        groups=groups,
+        series={"command": command, "xy_error_mps": xy_error, "wz_error_radps": wz_error},
+        episodes=[trace.episode(int(np.argmax(speed)), "omnidirectional/fastest_command")],
     )
 
 
@@ -643,6 +831,8 @@ def energy_and_impacts(controller: Controller, env_cfg: EnvConfig, seed: int = 0
                      "sum over the 12 joints of |tau| (N*m), averaged over time (the paper's energy term). Touchdown "
                      "speed: downward foot speed just before a touchdown (impact-noise proxy). Stepping frequency: "
                      "touchdowns per foot per second."),
+        easier=("Torque stands in for electrical energy and the feet's touchdown speed for the measured noise; there is "
+                "no MPC baseline here to compare with."),
         summary={
             f"torque_sum_at_{lo:g}_mps_nm": by_speed[lo]["torque_sum_nm"], f"torque_sum_at_{hi:g}_mps_nm": by_speed[hi]["torque_sum_nm"],
             f"stepping_frequency_at_{lo:g}_mps_hz": by_speed[lo]["stepping_frequency_hz"],
@@ -682,6 +872,8 @@ ROPE_REST_S = 4.0  # ... and the robot is watched coming to rest
 REST_SPEED = 0.1  # m/s: at rest below this horizontal speed for RECOVERY_HOLD_S
 PULL_POINT_HEIGHT = 0.3  # m, only for drawing the pull point
 ROPE_TURNS = (("left", np.pi / 2), ("right", -np.pi / 2))
+ROPE_FOLLOW_MIN = 0.5  # "follows the rope": keeps at least half the pull's displacement ...
+ROPE_EARNED_MIN = 0.2  # ... of which at least this much more than being dragged (the baseline)
 
 
 def rope_command(command: np.ndarray, body_velocity_xy: np.ndarray, limit_xy: np.ndarray) -> np.ndarray:
@@ -704,9 +896,15 @@ def rope_force(trunk_xy: np.ndarray, pull_xy: np.ndarray) -> np.ndarray:
 def rope_guidance(controller: Controller, env_cfg: EnvConfig, seed: int = 0, *, envs_per_turn: int = 8,
                   pull_speed: float = PULL_SPEED, straight_s: float = PULL_STRAIGHT_S, turn_s: float = PULL_TURN_S,
                   rest_s: float = ROPE_REST_S, settle_s: float = SETTLE_S) -> ExperimentResult:
-    """Movie S3: the robot follows a rope pulled along an L-shaped path, then comes to rest."""
-    n = len(ROPE_TURNS) * envs_per_turn
-    turn = np.repeat([angle for _, angle in ROPE_TURNS], envs_per_turn)
+    """Movie S3: the robot follows a rope pulled along an L-shaped path, then comes to rest.
+
+    Every path is walked twice in the same batch: with the command adaptation on (the
+    mode), and off (the command stays 0: the baseline, a robot only dragged by the rope).
+    The difference is what the mode itself earns."""
+    paths = len(ROPE_TURNS) * envs_per_turn
+    n = 2 * paths
+    turn = np.tile(np.repeat([angle for _, angle in ROPE_TURNS], envs_per_turn), 2)
+    adapt = np.arange(n) < paths  # first half: the mode; second half: the baseline
     rollout = Rollout(controller, env_cfg, n, seed, duration_s=settle_s + straight_s + turn_s + rest_s, external_forces=True)
     settle = _settle(rollout, settle_s)
     sim = rollout.sim
@@ -729,7 +927,7 @@ def rope_guidance(controller: Controller, env_cfg: EnvConfig, seed: int = 0, *, 
         pulling = k < pull_steps
         point = pull_point(k * rollout.dt)
         sim.trunk_force[:] = rope_force(sim.unwrapped_xy(), point) if pulling else 0.0
-        rollout.set_command(rope_command(sim.command, sim.obs[:, velocity_obs][:, :2], limit))
+        rollout.set_command(rope_command(sim.command, sim.obs[:, velocity_obs][:, :2], limit)[adapt], adapt)
         points.append(np.concatenate([point, np.full((n, 1), PULL_POINT_HEIGHT)], axis=1))
         rollout.step()
     trace = rollout.trace()
@@ -750,15 +948,20 @@ def rope_guidance(controller: Controller, env_cfg: EnvConfig, seed: int = 0, *, 
     first = first_sustained((speed < REST_SPEED)[release + 1:], hold)
     rest_s_after = np.where((first >= 0) & trace.survived, (first + 1) * trace.dt, np.nan)
     command_speed = np.linalg.norm(trace.command[..., :2], axis=-1)
-    groups_idx = _group_slices(len(ROPE_TURNS), envs_per_turn)
+    groups_idx = _group_slices(2 * len(ROPE_TURNS), envs_per_turn)
     survived = trace.survived
+    followed = np.where(survived, follow, np.nan)
+    modes = [("mode", name) for name, _ in ROPE_TURNS] + [("baseline (command 0)", name) for name, _ in ROPE_TURNS]
     groups = [
-        {"turn": name, "survived": _fraction(survived[g]), "follow_ratio": _median(np.where(survived[g], follow[g], np.nan)),
+        {"mode": mode, "turn": name, "survived": _fraction(survived[g]), "follow_ratio": _median(followed[g]),
          "mean_distance_m": _median(mean_distance[g]), "distance_at_release_m": _median(np.where(survived[g], distance[release, g], np.nan)),
          "peak_command_mps": _median(command_speed[:, g].max(axis=0)), "speed_last_second_mps": _median(final_speed[g]),
          "time_to_rest_s": _median(rest_s_after[g])}
-        for (name, _), g in zip(ROPE_TURNS, groups_idx)
+        for (mode, name), g in zip(modes, groups_idx)
     ]
+    on, off = _median(followed[adapt]), _median(followed[~adapt])
+    follows = (np.isfinite(on) and np.isfinite(off) and on >= ROPE_FOLLOW_MIN and on - off >= ROPE_EARNED_MIN)
+    groups_idx = groups_idx[:len(ROPE_TURNS)]  # the plots and episodes show the mode
     start = settle - 1
     frame = (trace.position[start, :, :2], trace.yaw[start])
     first_robot = [g.start for g in groups_idx]
@@ -774,12 +977,18 @@ def rope_guidance(controller: Controller, env_cfg: EnvConfig, seed: int = 0, *, 
                      f"mass. Command law per control step: c_xy <- {ROPE_DECAY:g} c_xy + {ROPE_GAIN:g} v_body_xy "
                      "(v_body: the robot's own body-velocity observation), c_wz = 0, clipped to the training ranges. "
                      "Follow ratio: the trunk's displacement projected on the pull point's displacement at release, "
-                     "divided by the latter's length squared (1 = kept up). Time to rest: from release until the "
-                     f"horizontal speed stays below {REST_SPEED:g} m/s for {RECOVERY_HOLD_S:g} s."),
+                     "divided by the latter's length squared (1 = kept up). Baseline: the same rope and path with the "
+                     "command held at 0, so the robot is only dragged; earned by the mode = follow ratio - baseline. "
+                     f"Follows the rope: follow ratio >= {ROPE_FOLLOW_MIN:g} and earned >= {ROPE_EARNED_MIN:g}. Time to "
+                     f"rest: from release until the horizontal speed stays below {REST_SPEED:g} m/s for "
+                     f"{RECOVERY_HOLD_S:g} s. Summary numbers other than the baseline's are the mode's."),
+        easier="The rope is an ideal horizontal spring at the trunk's centre of mass; the paper's was held by a person.",
         summary={
-            "survived": _fraction(survived), "follow_ratio_median": _median(np.where(survived, follow, np.nan)),
-            "mean_distance_median_m": _median(mean_distance), "speed_last_second_median_mps": _median(final_speed),
-            "time_to_rest_median_s": _median(rest_s_after), "came_to_rest": _fraction(np.isfinite(rest_s_after)),
+            "survived": _fraction(survived[adapt]), "follow_ratio_median": on, "follow_ratio_baseline_median": off,
+            "follow_ratio_earned_by_mode": on - off if np.isfinite(on) and np.isfinite(off) else math.nan,
+            "follows_rope": bool(follows),
+            "mean_distance_median_m": _median(mean_distance[adapt]), "speed_last_second_median_mps": _median(final_speed[adapt]),
+            "time_to_rest_median_s": _median(rest_s_after[adapt]), "came_to_rest": _fraction(np.isfinite(rest_s_after[adapt])),
         },
         groups=groups,
         series={"time_s": trace.time[start:] - trace.time[start], "release_s": np.array(pull_steps * trace.dt),

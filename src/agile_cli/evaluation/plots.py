@@ -111,16 +111,28 @@ def plot_foot_trajectories(r: ExperimentResult, out_dir: Path) -> Path:
 
 def plot_disturbance(r: ExperimentResult, out_dir: Path) -> Path:
     s = r.series
-    fig, (a, b, c) = _figure(3)
+    fig, (a, b) = _figure(2)
     for k, label in enumerate(s["case_labels"]):
         a.plot(s["time_s"], s["tilt_median_deg"][:, k], lw=1, label=str(label))
         b.plot(s["time_s"], s["speed_median_mps"][:, k], lw=1, label=str(label))
     a.set(xlabel="time since disturbance (s)", ylabel="tilt (deg), median of standing robots", title="attitude")
     b.set(xlabel="time since disturbance (s)", ylabel="horizontal speed (m/s)", title="trunk speed")
     a.legend(fontsize=7)
-    if s["lift_height_m"].size:
-        c.plot(s["time_s"], s["lift_height_m"], lw=0.8)
-    c.set(xlabel="time since lift (s)", ylabel="trunk height (m)", title="lift and drop")
+    return _save(fig, out_dir, r.name)
+
+
+def plot_drop(r: ExperimentResult, out_dir: Path) -> Path:
+    s = r.series
+    fig, (a, b) = _figure(2)
+    per_case = s["height_m"].shape[1] // max(len(s["case_labels"]), 1)
+    for k, label in enumerate(s["case_labels"]):
+        a.plot(s["time_s"], s["height_m"][:, k * per_case], color=f"C{k}", lw=1, label=str(label))
+        b.plot(s["time_s"], s["forward_median_mps"][:, k], color=f"C{k}", lw=1, label=str(label))
+    for ax in (a, b):
+        ax.axvline(float(s["release_s"]), color="k", lw=1, ls="--")
+    a.set(xlabel="time since the walk began (s)", ylabel="trunk height (m), first robot", title="lift, hold, drop")
+    b.set(xlabel="time since the walk began (s)", ylabel="forward speed (m/s), median", title="walking on after landing")
+    a.legend(fontsize=7)
     return _save(fig, out_dir, r.name)
 
 
@@ -181,11 +193,25 @@ def plot_rope(r: ExperimentResult, out_dir: Path) -> Path:
     return _save(fig, out_dir, r.name)
 
 
+def plot_omnidirectional(r: ExperimentResult, out_dir: Path) -> Path:
+    s = r.series
+    command = s["command"]
+    fig, (a, b) = _figure(2)
+    a.scatter(np.linalg.norm(command[:, :2], axis=1), s["xy_error_mps"], s=12)
+    a.set(xlabel="|c_xy| commanded (m/s)", ylabel="mean |v_xy - c_xy| (m/s)", title="linear velocity error")
+    _note_if_empty(a, s["xy_error_mps"], "no samples")
+    b.scatter(np.abs(command[:, 2]), s["wz_error_radps"], s=12, color="C1")
+    b.set(xlabel="|c_wz| commanded (rad/s)", ylabel="mean |w_z - c_wz| (rad/s)", title="yaw rate error")
+    return _save(fig, out_dir, r.name)
+
+
 PLOTTERS: dict[str, Callable[[ExperimentResult, Path], Path]] = {
+    "omnidirectional": plot_omnidirectional,
     "linear_speed": plot_linear_speed,
     "angular_speed": plot_angular_speed,
     "foot_trajectories": plot_foot_trajectories,
     "disturbance": plot_disturbance,
+    "drop": plot_drop,
     "terrains": plot_terrains,
     "energy": plot_energy,
     "rope": plot_rope,

@@ -50,6 +50,8 @@ def _table(rows: Sequence[dict[str, Any]]) -> list[str]:
 
 def _section(result: ExperimentResult, figure: Path, clip: str | None) -> list[str]:
     lines = [f"## {result.title}", "", f"**Paper.** {result.paper}", "", f"**Here.** {result.definitions}", ""]
+    if result.easier:
+        lines += [f"**Easier here.** {result.easier}", ""]
     lines += _table([{"quantity": key, "value": value} for key, value in result.summary.items()])
     lines += ["", *_table(result.groups), "", f"![{result.name}]({figure.name})", ""]
     if clip:

@@ -81,6 +81,7 @@ class Trace:
     joint_torque: np.ndarray  # (T, N, 12) mean over the control step
     torque_sum: np.ndarray  # (T, N) sum over joints of the mean |tau| of the control step
     knee_contact: np.ndarray  # (T, N) bool: a thigh or calf touched the ground
+    leg_gap: np.ndarray  # (T, N) m: smallest front-rear leg capsule distance of either side in the step
     alive: np.ndarray  # (T, N) bool: has not fallen up to and including this step
     xy_offset: np.ndarray  # (T, N, 2)
     foot_contact: np.ndarray  # (T * substeps, N, 4) bool
@@ -135,7 +136,7 @@ class Rollout:
     def __init__(self, controller: Controller, env_cfg: EnvConfig, num_envs: int, seed: int, *,
                  duration_s: float, terrain: str = "flat", external_forces: bool = False):
         self.cfg = evaluation_env_config(env_cfg, num_envs, terrain=terrain, duration_s=duration_s)
-        self.sim = A1Batch(self.cfg, seed, external_forces=external_forces)
+        self.sim = A1Batch(self.cfg, seed, external_forces=external_forces, leg_distances=True)
         self.controller = controller
         self.num_envs = num_envs
         self.dt = self.cfg.control_dt
@@ -164,7 +165,7 @@ class Rollout:
         sim = self.sim
         qpos, qvel = sim.state[:, STATE_QPOS], sim.state[:, STATE_QVEL]
         body = core.body_frame_quantities(qpos, qvel)
-        sensors = sim._out_sensor  # (N, substeps, nsensordata) of this control step
+        sensors = sim.sensors()  # (N, substeps, nsensordata) of this control step
         n, substeps = self.num_envs, sim.substeps
         position = np.concatenate([sim.unwrapped_xy(), qpos[:, 2:3]], axis=1)
 
@@ -180,6 +181,7 @@ class Rollout:
             "foot_contact": per_physics_step("foot_contact", 1)[..., 0] > 0,
             "foot_pos": per_physics_step("foot_pos", 3),
             "foot_vel": per_physics_step("foot_vel", 3),
+            "leg_gap": sim.leg_distances().min(axis=(1, 2)),
         }
         for name, value in values.items():
             self._records.setdefault(name, []).append(np.array(value, copy=True))

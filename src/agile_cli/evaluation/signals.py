@@ -90,15 +90,25 @@ def first_sustained(ok: np.ndarray, hold: int) -> np.ndarray:
     return np.where(clean.any(axis=0), clean.argmax(axis=0), -1)
 
 
-def turn_time(yaw: np.ndarray, dt: float, angle: float = 2 * np.pi) -> np.ndarray:
-    """Seconds until the heading has turned by `angle` (either way); NaN if it never does.
+def turn_time(yaw: np.ndarray, dt: float, direction: np.ndarray | float, angle: float = 2 * np.pi) -> np.ndarray:
+    """Seconds until the heading has turned by `angle` in `direction` (+1 left /
+    counter-clockwise, -1 right, per robot); NaN if it never does. A turn the other way
+    does not count, however far it goes.
 
     yaw (T, N) in (-pi, pi], as read from the orientation (it is unwrapped here), sampled
     every dt with yaw[0] at the start.
     """
-    turned = np.abs(np.unwrap(yaw, axis=0) - yaw[0])
+    turned = np.sign(direction) * (np.unwrap(yaw, axis=0) - yaw[0])
     done = turned >= angle
     return np.where(done.any(axis=0), done.argmax(axis=0) * dt, np.nan)
+
+
+def net_yaw_change(yaw: np.ndarray, alive: np.ndarray) -> np.ndarray:
+    """Unwrapped heading change (rad, + left) from yaw[0] to the last sample alive, per robot (T, N) -> (N,)."""
+    unwrapped = np.unwrap(yaw, axis=0) - yaw[0]
+    last = np.maximum(alive.shape[0] - 1 - alive[::-1].argmax(axis=0), 0)
+    last = np.where(alive.any(axis=0), last, 0)
+    return unwrapped[last, np.arange(yaw.shape[1])]
 
 
 def yaw_of(quat: np.ndarray) -> np.ndarray:

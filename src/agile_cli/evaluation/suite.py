@@ -22,8 +22,8 @@ from typing import Any
 from agile_cli.env.config import EnvConfig
 from agile_cli.evaluation.controllers import Controller, ControllerKind, make_controller
 from agile_cli.evaluation.experiments import (
-    ExperimentResult, angular_speed_tracking, anti_disturbance, energy_and_impacts, foot_trajectories,
-    linear_speed_tracking, rope_guidance, terrain_traversal,
+    ExperimentResult, angular_speed_tracking, anti_disturbance, drop_test, energy_and_impacts, foot_trajectories,
+    linear_speed_tracking, omnidirectional_tracking, rope_guidance, terrain_traversal,
 )
 from agile_cli.evaluation.report import CLIPS_DIR, write_report
 from agile_cli.evaluation.video import render_clips
@@ -33,8 +33,10 @@ Experiment = Callable[..., ExperimentResult]
 EXPERIMENTS: dict[str, Experiment] = {
     "linear_speed": linear_speed_tracking,  # Fig. 1A
     "angular_speed": angular_speed_tracking,  # Fig. 1B
+    "omnidirectional": omnidirectional_tracking,  # the training command ranges, all directions
     "foot_trajectories": foot_trajectories,  # Fig. 2
-    "disturbance": anti_disturbance,  # Movie S4
+    "disturbance": anti_disturbance,  # Movie S4: pushes
+    "drop": drop_test,  # Movie S4: lifted while walking, dropped
     "terrains": terrain_traversal,  # Movie S5 and unseen terrains
     "energy": energy_and_impacts,  # Movie S6
     "rope": rope_guidance,  # Movie S3

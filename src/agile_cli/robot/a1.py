@@ -197,12 +197,14 @@ def build_a1_xml(
     gains: DriveGains = DriveGains(),
     solver: SolverSettings = SolverSettings(),
     symmetric: bool = False,
+    leg_distance_sensors: bool = False,
 ) -> str:
     """MJCF text of the A1 on `ground`.
 
     symmetric=True moves the trunk COM onto the sagittal plane and drops the inertia
     products that change sign under y -> -y (Ixy, Iyz): the exactly mirror-symmetric
     variant on which the mirror maps are an exact symmetry of the physics.
+    leg_distance_sensors=True appends the LEG_DISTANCE_PAIRS sensors (evaluation only).
     """
     ground = ground or Ground()
     com = (TRUNK_COM[0], 0.0, TRUNK_COM[2]) if symmetric else TRUNK_COM
@@ -217,7 +219,7 @@ def build_a1_xml(
         f'<general name="{n}" joint="{n}" gainprm="{kp}" biastype="affine" biasprm="0 {-kp} {-kd}"/>'
         for n in JOINT_NAMES
     )
-    sensors = _sensors_xml()
+    sensors = _sensors_xml(leg_distance_sensors)
     flags = '<flag warmstart="disable"/>' if solver.disable_warmstart else ""
     return f"""<mujoco model="agile_a1">
   <compiler angle="radian" autolimits="true"/>
@@ -275,8 +277,25 @@ def _sensor_rows() -> list[tuple[str, str, int]]:
     return rows
 
 
-def _sensors_xml() -> str:
-    return "\n".join(f"    {xml}" for _, xml, _ in _sensor_rows())
+# Leg-leg proximity, for the evaluation of Fig. 1A only. The robot's links collide with the
+# ground alone (contype/conaffinity), so crossing legs would pass through each other
+# unseen; these sensors measure, without any force, the distance between the thigh and
+# calf capsules of the front and the rear leg of each side (<= 0: the capsules touch).
+LEG_DISTANCE_CUTOFF = 0.1  # m; larger distances read as the cutoff
+LEG_DISTANCE_PAIRS: tuple[tuple[str, str], ...] = tuple(
+    (f"{front}_{a}", f"{rear}_{b}")
+    for front, rear in (("FR", "RR"), ("FL", "RL")) for a in ("thigh", "calf") for b in ("thigh", "calf")
+)
+
+
+def _leg_distance_rows() -> list[tuple[str, str, int]]:
+    return [(f"{g1}_{g2}_distance", f'<distance name="{g1}_{g2}_distance" geom1="{g1}" geom2="{g2}" '
+             f'cutoff="{LEG_DISTANCE_CUTOFF}"/>', 1) for g1, g2 in LEG_DISTANCE_PAIRS]
+
+
+def _sensors_xml(leg_distance_sensors: bool = False) -> str:
+    rows = _sensor_rows() + (_leg_distance_rows() if leg_distance_sensors else [])
+    return "\n".join(f"    {xml}" for _, xml, _ in rows)
 
 
 def _sensor_slices() -> dict[str, slice]:
@@ -295,6 +314,9 @@ def _sensor_slices() -> dict[str, slice]:
 SENSOR_SLICES: dict[str, slice] = _sensor_slices()
 """Slices of `MjData.sensordata` (per physics step) by quantity. foot_pos is in the trunk
 frame (reftype "xbody"; "body" would be the trunk's inertial frame), foot_vel in the world."""
+_BASE_SENSORS = SENSOR_SLICES["foot_vel"].stop
+LEG_DISTANCE_SLICE = slice(_BASE_SENSORS, _BASE_SENSORS + len(LEG_DISTANCE_PAIRS))
+"""Where the leg-distance sensors are, in a model built with leg_distance_sensors=True."""
 
 
 def build_model(
@@ -303,10 +325,12 @@ def build_model(
     gains: DriveGains = DriveGains(),
     solver: SolverSettings = SolverSettings(),
     symmetric: bool = False,
+    leg_distance_sensors: bool = False,
 ) -> mujoco.MjModel:
     """Compile the A1 on `ground` into an MjModel (height-field data filled in)."""
     ground = ground or Ground()
-    model = mujoco.MjModel.from_xml_string(build_a1_xml(ground, gains=gains, solver=solver, symmetric=symmetric))
+    model = mujoco.MjModel.from_xml_string(build_a1_xml(ground, gains=gains, solver=solver, symmetric=symmetric,
+                                                        leg_distance_sensors=leg_distance_sensors))
     if ground.kind == "hfield":
         h = np.asarray(ground.heights, dtype=float)
         lo, span = float(h.min()), max(float(h.max() - h.min()), 1e-3)
