@@ -7,7 +7,7 @@ PY     := $(VENV)/bin/python
 AGILE  := $(VENV)/bin/agile
 STAMP  := $(VENV)/.installed
 
-.PHONY: install demo test bench-env bench-physics bench-train reproduce-fig6 clean
+.PHONY: install demo test bench-env bench-physics bench-train bench-pipeline reproduce-fig6 clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -33,6 +33,10 @@ bench-physics: $(STAMP)
 
 bench-train: $(STAMP)
 	$(AGILE) bench train
+
+# the default pipeline (train .. export) in a fresh run dir: time per stage, strength targets
+bench-pipeline: $(STAMP)
+	$(AGILE) bench pipeline experiments/pipeline.toml
 
 reproduce-fig6: $(STAMP)
 	$(AGILE) sweep experiments/fig6.toml

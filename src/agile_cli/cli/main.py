@@ -157,7 +157,7 @@ def pipeline(
 def evaluate(
     run: Annotated[str, typer.Argument(help="Run directory or name.")],
     controller: Annotated[str, typer.Option(help="policy (the trained network) or composite (with the mirror-world network).")] = "policy",
-    only: Annotated[list[str], typer.Option("--only", help="Run only these experiments (repeatable): linear_speed, angular_speed, foot_trajectories, disturbance, terrains, energy, rope.")] = [],
+    only: Annotated[list[str], typer.Option("--only", help="Run only these experiments (repeatable): linear_speed, angular_speed, omnidirectional, foot_trajectories, disturbance, drop, terrains, energy, rope.")] = [],
     video: Annotated[bool, typer.Option(help="Render GIF clips offscreen (EGL, else OSMesa).")] = False,
     quick: Annotated[bool, typer.Option(help="Only forward-speed tracking and falls on flat ground (0.5/1.0/1.5 m/s).")] = False,
     as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
@@ -260,6 +260,39 @@ def bench_train_cmd(
 
     r = bench_train(preset, seed, budget_s, run_dir or RUNS_ROOT / f"bench-train-{preset}-s{seed}")
     print(json.dumps(r, indent=None if as_json else 2))
+
+
+@bench_app.command("pipeline")
+def bench_pipeline_cmd(
+    file: Annotated[Path, typer.Argument(help="Pipeline TOML.")] = Path("experiments/pipeline.toml"),
+    run_dir: Annotated[Optional[Path], typer.Option(help="Fresh run directory (default: bench-<the file's run_dir>).")] = None,
+    as_json: Annotated[bool, typer.Option("--json")] = False,
+) -> None:
+    """Run the whole pipeline in a fresh run dir: wall time per stage and the strength targets."""
+    from agile_cli.bench.pipeline_bench import bench_pipeline
+    from agile_cli.pipeline.stages import StageError
+    from agile_cli.rl.config import ConfigError
+
+    try:
+        r = bench_pipeline(file, run_dir, log=(lambda m: None) if as_json else console.print)
+    except (ConfigError, StageError) as e:
+        fail(str(e))
+    if as_json:
+        print(json.dumps(r))
+        return
+    stages = Table(title=f"pipeline {r['run_dir']}: {r['total_seconds']:,.0f} s of {r['budget_seconds']:,.0f} s", header_style="bold cyan")
+    stages.add_column("stage")
+    stages.add_column("seconds", justify="right")
+    for stage, seconds in r["stage_seconds"].items():
+        stages.add_row(stage, f"{seconds:,.1f}")
+    console.print(stages)
+    targets = Table(title=f"targets met: {r['targets_met']} of {len(r['targets'])}", header_style="bold cyan")
+    for col in ("metric", "target", "measured", ""):
+        targets.add_column(col)
+    for row in r["targets"]:
+        value = "-" if row["value"] is None else f"{row['value']:.3g}"
+        targets.add_row(row["target"], row["bound"], value, "[green]met[/]" if row["met"] else "[red]not met[/]")
+    console.print(targets)
 
 
 @app.command()

@@ -18,6 +18,7 @@ The file is a training config (preset, [env], [ppo], ...) plus a `[pipeline]` ta
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any, Literal
@@ -62,15 +63,18 @@ def load_pipeline(path: Path) -> tuple[PipelineConfig, Any]:
 
 
 def run_pipeline(path: Path, *, force: bool = False, log: Callable[[str], None] = print,
-                 reporter: Callable[[dict], None] | None = None) -> dict[str, Any]:
-    """Run the stages listed in the file; returns a summary per stage."""
+                 reporter: Callable[[dict], None] | None = None, timings: dict[str, float] | None = None) -> dict[str, Any]:
+    """Run the stages listed in the file; returns a summary per stage (and fills `timings`
+    with each stage's wall-clock seconds, if given)."""
     from agile_cli.pipeline import runs
 
     pipe, cfg = load_pipeline(path)
     run_dir = pipe.run_dir
     summary: dict[str, Any] = {}
+    seconds: dict[str, float] = {}
     for stage in pipe.stages:
         log(f"== stage {stage}")
+        started = time.perf_counter()
         if stage == "train":
             if (run_dir / "manifest.json").exists() and not force:
                 summary[stage] = runs.resume_training(run_dir, reporter=reporter)
@@ -95,4 +99,7 @@ def run_pipeline(path: Path, *, force: bool = False, log: Callable[[str], None] 
             from agile_cli.export.controller import export_controller
 
             summary[stage] = export_controller(run_dir, pipe.export_format, force=force, log=log)
+        seconds[stage] = round(time.perf_counter() - started, 2)
+    if timings is not None:
+        timings.update(seconds)
     return summary

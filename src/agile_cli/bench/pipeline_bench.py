@@ -1,0 +1,100 @@
+"""`make bench-pipeline`: the default pipeline in a fresh run directory, timed per stage,
+and the evaluation's headline figures next to the strength targets (issue 8).
+
+Every target reads one key of `RUN/evaluate/metrics.json` (experiment.summary.key) and
+compares it with a bound; the whole pipeline must also fit its wall-clock budget.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import shutil
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from agile_cli.pipeline.pipeline import load_pipeline, run_pipeline
+from agile_cli.tracking.manifest import write_json_atomic
+
+PIPELINE_BUDGET_S = 3600.0  # the pipeline on a 2-core laptop in one hour
+
+
+@dataclass(frozen=True)
+class Target:
+    experiment: str
+    key: str
+    low: float | None = None  # value >= low
+    high: float | None = None  # value <= high
+
+    @property
+    def name(self) -> str:
+        return f"{self.experiment}.{self.key}"
+
+    @property
+    def bound(self) -> str:
+        if self.low is not None and self.high is not None:
+            return f"{self.low:g} to {self.high:g}"
+        return f">= {self.low:g}" if self.low is not None else f"<= {self.high:g}"
+
+    def met(self, value: float | None) -> bool:
+        if value is None:
+            return False
+        return (self.low is None or value >= self.low) and (self.high is None or value <= self.high)
+
+
+TARGETS: tuple[Target, ...] = (
+    Target("linear_speed", "fastest_measured_speed_mps", low=4.7),
+    Target("linear_speed", "highest_tracked_command_median_mps", low=4.0),
+    Target("linear_speed", "knee_contact_step_share_up_to_2_mps", high=0.02),
+    Target("disturbance", "push_survival", low=0.9),
+    Target("terrains", "slopes_survived", low=0.95),
+    Target("terrains", "steps_survived", low=0.95),
+    Target("terrains", "survival_unseen_terrains", low=0.8),
+    Target("omnidirectional", "xy_error_mps", high=0.25),
+    Target("omnidirectional", "fall_rate", high=0.05),
+    Target("angular_speed", "ratio_to_command_median", low=0.9, high=1.1),
+    Target("terrains", "flat_tracking_error_mps", high=0.1),
+)
+
+
+def read_targets(metrics_file: Path) -> list[dict[str, Any]]:
+    """Each target with the value the evaluation measured (None if missing) and whether it is met."""
+    metrics = json.loads(Path(metrics_file).read_text())["experiments"]
+    rows = []
+    for t in TARGETS:
+        value = metrics.get(t.experiment, {}).get("summary", {}).get(t.key)
+        rows.append({"target": t.name, "bound": t.bound, "value": value, "met": t.met(value)})
+    return rows
+
+
+def bench_pipeline(file: Path, run_dir: Path | None = None, log=print) -> dict[str, Any]:
+    """Run the pipeline of `file` in a fresh `run_dir` (default: the file's run_dir with a
+    `bench-` prefix); returns stage timings, the target table and the machine."""
+    pipe, _ = load_pipeline(file)
+    run_dir = Path(run_dir) if run_dir is not None else pipe.run_dir.with_name(f"bench-{pipe.run_dir.name}")
+    if run_dir.exists():
+        shutil.rmtree(run_dir)
+    data = tomllib.loads(Path(file).read_text())
+    data["pipeline"]["run_dir"] = str(run_dir)
+    import tomli_w
+
+    run_dir.parent.mkdir(parents=True, exist_ok=True)
+    bench_file = run_dir.parent / f"{run_dir.name}.toml"
+    bench_file.write_text(tomli_w.dumps(data))
+    timings: dict[str, float] = {}
+    summary = run_pipeline(bench_file, log=log, timings=timings)
+    metrics_file = run_dir / "evaluate" / "metrics.json"
+    targets = read_targets(metrics_file) if metrics_file.exists() else []
+    total = sum(timings.values())
+    result = {
+        "file": str(file), "run_dir": str(run_dir), "stage_seconds": timings, "total_seconds": round(total, 1),
+        "budget_seconds": PIPELINE_BUDGET_S, "within_budget": total <= PIPELINE_BUDGET_S,
+        "curriculum": {k: summary.get("curriculum", {}).get(k) for k in ("status", "terrain_reached", "transitions")},
+        "targets": targets, "targets_met": sum(r["met"] for r in targets), "machine": {
+            "cpus": os.cpu_count(), "processor": platform.processor() or platform.machine()},
+    }
+    write_json_atomic(run_dir / "bench-pipeline.json", result)
+    return result
