@@ -12,6 +12,7 @@ from agile_cli.rl.checkpoint import (
     LATEST_POINTER,
     CheckpointError,
     checkpoint_path,
+    find_resume_checkpoint,
     latest_checkpoint,
     load_checkpoint,
     prune_checkpoints,
@@ -125,9 +126,10 @@ def test_latest_follows_the_pointer(tmp_path):
 def test_latest_falls_back_when_pointer_names_a_corrupt_file(tmp_path):
     save_iterations(tmp_path, [1, 2, 10])
     cut_in_half(tmp_path / "iter_000010.pt")
-    expected = "names iter_000010.pt, which does not load; using iter_000002.pt"
-    with pytest.warns(RuntimeWarning, match=expected):
-        assert latest_checkpoint(tmp_path) == tmp_path / "iter_000002.pt"
+    point = find_resume_checkpoint(tmp_path)
+    assert point.path == tmp_path / "iter_000002.pt"
+    assert [p.name for p, _ in point.damaged] == ["iter_000010.pt"] and "truncated" in point.damaged[0][1]
+    assert latest_checkpoint(tmp_path) == tmp_path / "iter_000002.pt"
 
 
 @pytest.mark.parametrize("pointer", [None, b"", b"../elsewhere.pt\n", b"\xff\xfe"])
@@ -137,8 +139,16 @@ def test_latest_falls_back_when_pointer_is_missing_or_damaged(tmp_path, pointer)
     (tmp_path / LATEST_POINTER).unlink()
     if pointer is not None:
         (tmp_path / LATEST_POINTER).write_bytes(pointer)
-    with pytest.warns(RuntimeWarning, match="is missing or unreadable; using iter_1000000.pt"):
-        assert latest_checkpoint(tmp_path) == tmp_path / "iter_1000000.pt"
+    point = find_resume_checkpoint(tmp_path)
+    assert point.path == tmp_path / "iter_1000000.pt" and point.damaged == []
+
+
+def test_no_intact_checkpoint_is_an_error_naming_the_damaged_files(tmp_path):
+    save_iterations(tmp_path, [1, 2])
+    cut_in_half(tmp_path / "iter_000001.pt")
+    cut_in_half(tmp_path / "iter_000002.pt")
+    with pytest.raises(CheckpointError, match="no intact checkpoint.*iter_000002.pt.*iter_000001.pt"):
+        find_resume_checkpoint(tmp_path)
 
 
 def test_latest_without_any_loadable_checkpoint(tmp_path):
@@ -162,6 +172,16 @@ def test_prune_keeps_newest_and_latest(tmp_path):
     assert [p.name for p in tmp_path.glob("*.pt")] == ["iter_000002.pt"]
     with pytest.raises(ValueError):
         prune_checkpoints(tmp_path, keep_last=-1)
+
+
+def test_pruning_after_every_save_keeps_the_newest_files(tmp_path):
+    """As the trainer prunes: after each save. The old slice kept one file while fewer
+    than keep_last existed (files[-1:]), so there was never an older one to fall back to."""
+    for i in range(1, 6):
+        save_checkpoint(checkpoint_path(tmp_path, i), {"weight": torch.tensor([float(i)])})
+        prune_checkpoints(tmp_path, keep_last=3)
+        expected = [f"iter_{k:06d}.pt" for k in range(max(1, i - 2), i + 1)]
+        assert sorted(p.name for p in tmp_path.glob("iter_*.pt")) == expected
 
 
 def draw() -> tuple:

@@ -9,6 +9,8 @@ import numpy as np
 import pytest
 import torch
 import typer
+
+from agile_cli.cli.main import AgileGroup
 from typer.testing import CliRunner
 
 from agile_cli.cli.export_cmds import register
@@ -202,7 +204,7 @@ def test_composite_from_another_policy_is_refused(trained_run, tmp_path):
 
 
 def test_cli_exports_checks_and_writes_parity(composite_run):
-    app = typer.Typer()
+    app = typer.Typer(cls=AgileGroup)  # the agile group: AgileError -> one error line
 
     @app.callback()
     def main() -> None:

@@ -9,6 +9,8 @@ import numpy as np
 import pytest
 import torch
 import typer
+
+from agile_cli.cli.main import AgileGroup
 from pydantic import ValidationError
 from typer.testing import CliRunner
 
@@ -113,7 +115,7 @@ def trained_run(tmp_path_factory) -> Path:
 
 @pytest.fixture(scope="module")
 def cli():
-    app = typer.Typer()
+    app = typer.Typer(cls=AgileGroup)  # the agile group: AgileError -> one error line
 
     @app.callback()
     def root() -> None:  # a group, so that commands are called by name

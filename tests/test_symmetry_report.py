@@ -12,6 +12,8 @@ from pathlib import Path
 
 import pytest
 import typer
+
+from agile_cli.cli.main import AgileGroup
 from typer.testing import CliRunner
 
 from agile_cli.cli.console import console, err_console
@@ -44,7 +46,7 @@ def console_width(width: int):
 
 
 def cli() -> typer.Typer:
-    app = typer.Typer()
+    app = typer.Typer(cls=AgileGroup)  # the agile group: AgileError -> one error line
     register(app)
     return app
 

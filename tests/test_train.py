@@ -237,3 +237,43 @@ def test_curriculum_threshold_defaults_to_a_share_of_the_trained_reward(tmp_path
     assert runs.curriculum_threshold(run, cfg) == pytest.approx(0.8 * sum(rewards) / 3)
     fixed = cfg.model_copy(update={"curriculum": cfg.curriculum.model_copy(update={"reward_threshold": 0.25})})
     assert runs.curriculum_threshold(run, fixed) == 0.25
+
+
+def _interrupted_run_with_checkpoints(root: Path, count: int) -> Path:
+    """A smoke run stopped (by a tiny time budget) after each of `count` epochs."""
+    from agile_cli.rl.runner import Trainer
+
+    run = root / "r"
+    cfg = smoke(epochs=10)
+    runs.start_training(cfg, run, time_budget_s=1e-9)
+    for _ in range(count - 1):
+        trainer = Trainer(cfg, run, resume=True)
+        trainer.train(time_budget_s=1e-9)
+        trainer.close()
+    return run
+
+
+def test_resume_past_a_damaged_checkpoint_says_which_and_records_it(tmp_path, caplog):
+    run = _interrupted_run_with_checkpoints(tmp_path, 2)
+    ckpts = run / "checkpoints"
+    assert sorted(p.name for p in ckpts.glob("iter_*.pt")) == ["iter_000000.pt", "iter_000001.pt"]
+    damaged = ckpts / "iter_000001.pt"
+    damaged.write_bytes(damaged.read_bytes()[:100])
+    runs.resume_training(run)
+    assert "damaged checkpoint iter_000001.pt" in caplog.text and "resuming from iter_000000.pt" in caplog.text
+    events = RunManifest.load(run / "manifest.json").events
+    assert [e["kind"] for e in events] == ["checkpoint_fallback"]
+    assert events[0]["damaged"] == [str(damaged)] and events[0]["used"].endswith("iter_000000.pt")
+    logged = [m.data for m in read_run_log(run, topics=["/event"]) if m.data["kind"] == "checkpoint_fallback"]
+    assert len(logged) == 1 and logged[0]["epoch"] == 1
+    assert [r["epoch"] for r in MetricsLog.read(run / "metrics.jsonl")] == list(range(10))  # redone from epoch 1
+
+
+def test_resume_with_no_intact_checkpoint_is_one_error_line(tmp_path):
+    run = _interrupted_run_with_checkpoints(tmp_path, 1)
+    only = run / "checkpoints" / "iter_000000.pt"
+    only.write_bytes(only.read_bytes()[:100])
+    out = subprocess.run([sys.executable, "-m", "agile_cli.cli.main", "train", "--resume", str(run), "--quiet"],
+                         capture_output=True, text=True)
+    assert out.returncode == 2 and "Traceback" not in out.stderr
+    assert out.stderr.startswith("error:") and "no intact checkpoint" in out.stderr and str(only) in out.stderr

@@ -5,7 +5,20 @@ read by scripts and tests, so they must not depend on the terminal width. Tables
 the terminal; they take their width from the console, not from line wrapping.
 """
 
+import typer
 from rich.console import Console
+from rich.markup import escape
 
 console = Console(soft_wrap=True)
 err_console = Console(stderr=True, soft_wrap=True)
+
+
+def print_error(message: str) -> None:
+    """The one format of a user-facing error: `error: <message>` on stderr (markup-free)."""
+    err_console.print(f"[bold red]error:[/] {escape(message)}", highlight=False)
+
+
+def fail(message: str, code: int = 2) -> None:
+    """Print `error: message` and end the command with `code`."""
+    print_error(message)
+    raise typer.Exit(code)

@@ -34,22 +34,18 @@ def export_controller_cmd(
     as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
 ) -> None:
     """Export the deployable controller (normalizer + policy + mirror network + selector) and check it."""
-    from agile_cli.cli.main import fail, resolve_run
-    from agile_cli.export.controller import PARITY_FILE, ExportError, export_controller, verify_export
-    from agile_cli.pipeline.runs import RunError
-    from agile_cli.pipeline.stages import StageError, stage_dir
-    from agile_cli.tracking.manifest import RunFileError, write_json_atomic
+    from agile_cli.cli.main import resolve_run
+    from agile_cli.export.controller import PARITY_FILE, export_controller, verify_export
+    from agile_cli.pipeline.stages import stage_dir
+    from agile_cli.tracking.manifest import write_json_atomic
 
     path = resolve_run(run)
     log = (lambda _msg: None) if as_json else console.print
-    try:
-        export = export_controller(path, fmt, force=force, log=log)
-        if not as_json:
-            console.print(f"{export['controller']} controller -> {export['model']} (+ {export['metadata']}); "
-                          "checking parity and latency ...", highlight=False)
-        report = verify_export(path)
-    except (ExportError, RunError, StageError, RunFileError) as e:
-        fail(str(e))
+    export = export_controller(path, fmt, force=force, log=log)
+    if not as_json:
+        console.print(f"{export['controller']} controller -> {export['model']} (+ {export['metadata']}); "
+                      "checking parity and latency ...", highlight=False)
+    report = verify_export(path)
     parity_path = stage_dir(path, "export") / PARITY_FILE
     write_json_atomic(parity_path, report)
     if as_json:

@@ -13,11 +13,26 @@ from typing import Annotated, Optional
 
 import typer
 from rich.table import Table
+from typer.core import TyperGroup
 
-from agile_cli.cli.console import console, err_console
+from agile_cli.cli.console import console, err_console, fail, print_error
+from agile_cli.errors import AgileError
+
+class AgileGroup(TyperGroup):
+    """The `agile` command group: every user-facing error (`AgileError`), raised by any
+    command or subcommand, becomes one `error: ...` line and exit code 2."""
+
+    def invoke(self, ctx):
+        try:
+            return super().invoke(ctx)
+        except AgileError as e:
+            print_error(str(e))
+            raise typer.Exit(2) from None
+
 
 app = typer.Typer(
     name="agile",
+    cls=AgileGroup,
     help="Learn fast, agile quadruped locomotion (Unitree A1) in MuJoCo with PPO, reproducibly.",
     no_args_is_help=True,
     pretty_exceptions_show_locals=False,
@@ -26,11 +41,6 @@ bench_app = typer.Typer(help="Benchmarks: environment throughput, physics settin
 app.add_typer(bench_app, name="bench")
 
 RUNS_ROOT = Path("runs")
-
-
-def fail(message: str, code: int = 2) -> None:
-    err_console.print(f"[bold red]error:[/] {message}", highlight=False)
-    raise typer.Exit(code)
 
 
 def resolve_run(run: str) -> Path:
@@ -58,27 +68,24 @@ def train(
     """Train a PPO locomotion policy on flat ground (the train stage of a run)."""
     from agile_cli.cli.display import TrainDisplay
     from agile_cli.pipeline import runs
-    from agile_cli.rl.checkpoint import CheckpointError
-    from agile_cli.rl.config import ConfigError, resolve_config
-    from agile_cli.tracking.manifest import RunFileError
+    from agile_cli.rl.config import resolve_config
 
-    try:
-        if resume:
-            path = resolve_run(resume)
-            cfg = runs.read_run_config(path)
-            done = _last_epoch(path) + 1
-            with TrainDisplay(cfg.epochs, done, quiet) as display:
-                result = runs.resume_training(path, force=force, reporter=display)
-        else:
-            overrides = list(set_) + ([f'symmetry="{symmetry}"'] if symmetry else [])
-            cfg = resolve_config(preset, config, overrides, seed=seed)
-            path = run_dir or RUNS_ROOT / runs.default_run_name(cfg)
-            console.print(f"run [bold]{path}[/]: preset {cfg.preset}, seed {cfg.seed}, {cfg.env.num_envs} envs x "
-                          f"{cfg.steps_per_env} steps = {cfg.samples_per_epoch:,} samples/epoch, {cfg.epochs} epochs")
-            with TrainDisplay(cfg.epochs, 0, quiet) as display:
-                result = runs.start_training(cfg, path, force=force, reporter=display)
-    except (ConfigError, runs.RunError, RunFileError, CheckpointError) as e:
-        fail(str(e))
+    if resume:
+        path = resolve_run(resume)
+        cfg = runs.read_run_config(path)
+        done = _last_epoch(path) + 1
+        with TrainDisplay(cfg.epochs, done, quiet) as display:
+            result = runs.resume_training(path, force=force, reporter=display)
+    else:
+        overrides = list(set_) + ([f'symmetry="{symmetry}"'] if symmetry else [])
+        cfg = resolve_config(preset, config, overrides, seed=seed)
+        path = run_dir or RUNS_ROOT / runs.default_run_name(cfg)
+        if path.exists() and not path.is_dir():
+            fail(f"--run-dir {path}: exists and is not a directory")
+        console.print(f"run [bold]{path}[/]: preset {cfg.preset}, seed {cfg.seed}, {cfg.env.num_envs} envs x "
+                      f"{cfg.steps_per_env} steps = {cfg.samples_per_epoch:,} samples/epoch, {cfg.epochs} epochs")
+        with TrainDisplay(cfg.epochs, 0, quiet) as display:
+            result = runs.start_training(cfg, path, force=force, reporter=display)
     if result.get("skipped"):
         console.print(f"{path}: train stage already complete with the same inputs; skipped (use --force to redo)")
     else:
@@ -103,16 +110,12 @@ def curriculum(
     """Continue a trained flat-ground policy through slopes and then steps (Fig. 5C)."""
     from agile_cli.cli.display import TrainDisplay
     from agile_cli.pipeline import runs
-    from agile_cli.pipeline.stages import StageError
 
     path = resolve_run(run)
     cfg = runs.read_run_config(path)
     total = epochs or cfg.curriculum.epochs_per_terrain * max(len([t for t in cfg.curriculum.terrains if t != "flat"]), 1)
-    try:
-        with TrainDisplay(total, 0, quiet) as display:
-            result = runs.run_curriculum(path, force=force, reporter=display, epochs=epochs)
-    except (StageError, runs.RunError) as e:
-        fail(str(e))
+    with TrainDisplay(total, 0, quiet) as display:
+        result = runs.run_curriculum(path, force=force, reporter=display, epochs=epochs)
     if result.get("skipped"):
         console.print("curriculum stage skipped (already complete)")
     elif result["status"] == "incomplete":
@@ -133,15 +136,10 @@ def pipeline(
     """Run every stage of a run in order: train, curriculum, impact-test, mirror, evaluate, export."""
     from agile_cli.cli.display import TrainDisplay
     from agile_cli.pipeline.pipeline import load_pipeline, run_pipeline
-    from agile_cli.pipeline.stages import StageError
-    from agile_cli.rl.config import ConfigError
 
-    try:
-        _, cfg = load_pipeline(file)
-        with TrainDisplay(cfg.epochs, 0, quiet=True) as display:
-            summary = run_pipeline(file, force=force, reporter=display if quiet else None, log=console.print)
-    except (ConfigError, StageError) as e:
-        fail(str(e))
+    _, cfg = load_pipeline(file)
+    with TrainDisplay(cfg.epochs, 0, quiet=True) as display:
+        summary = run_pipeline(file, force=force, reporter=display if quiet else None, log=console.print)
     for stage, result in summary.items():
         skipped = isinstance(result, dict) and result.get("skipped")
         status = result.get("status") if isinstance(result, dict) else None
@@ -170,10 +168,7 @@ def evaluate(
     if quick:
         from agile_cli.evaluation.quick import quick_evaluate
 
-        try:
-            actor, cfg, source = runs.load_policy(path)
-        except runs.RunError as e:
-            fail(str(e))
+        actor, cfg, source = runs.load_policy(path)
         result = quick_evaluate(actor, cfg.env, envs_per_command=envs_per_command)
         if as_json:
             print(json.dumps(result))
@@ -185,15 +180,11 @@ def evaluate(
             table.add_row(speed, "-" if r["abs_vx_err"] is None else f"{r['abs_vx_err']:.3f}", f"{r['fall_rate']:.0%}")
         console.print(table)
         return
-    from agile_cli.evaluation.controllers import ControllerError
-    from agile_cli.evaluation.suite import SuiteError, run_suite
+    from agile_cli.evaluation.suite import run_suite
 
     if controller not in ("policy", "composite"):
         fail(f"--controller: unknown controller {controller!r}; choose policy or composite")
-    try:
-        out = run_suite(path, controller, only or None, video, None, log=(lambda m: None) if as_json else console.print)
-    except (SuiteError, ControllerError, runs.RunError) as e:
-        fail(str(e))
+    out = run_suite(path, controller, only or None, video, None, log=(lambda m: None) if as_json else console.print)
     if as_json:
         print(json.dumps(out["metrics"]))
     else:
@@ -270,13 +261,8 @@ def bench_pipeline_cmd(
 ) -> None:
     """Run the whole pipeline in a fresh run dir: wall time per stage and the strength targets."""
     from agile_cli.bench.pipeline_bench import bench_pipeline
-    from agile_cli.pipeline.stages import StageError
-    from agile_cli.rl.config import ConfigError
 
-    try:
-        r = bench_pipeline(file, run_dir, log=(lambda m: None) if as_json else console.print)
-    except (ConfigError, StageError) as e:
-        fail(str(e))
+    r = bench_pipeline(file, run_dir, log=(lambda m: None) if as_json else console.print)
     if as_json:
         print(json.dumps(r))
         return

@@ -56,6 +56,10 @@ def runs_list(
     as_json: Annotated[bool, typer.Option("--json", help="One JSON list on stdout instead of the table.")] = False,
 ) -> None:
     """One line per run: status, preset, seed, epochs, samples, wall time, last metrics, stages."""
+    from agile_cli.cli.main import fail
+
+    if root.exists() and not root.is_dir():
+        fail(f"{root}: not a folder of runs")
     runs = filter_runs([load_run(p) for p in discover_runs(root)], status=status, preset=preset, glob=glob)
     if as_json:
         print(json.dumps([r.as_dict() for r in runs], indent=1))
@@ -155,6 +159,9 @@ def runs_plot(
     from agile_cli.tracking.curves import load_curves, plot_runs, resolve_metric
 
     curves = [load_curves(resolve_run(r)) for r in runs]
+    empty = [c.name for c in curves if not c.records]
+    if len(empty) == len(curves):
+        fail(f"{', '.join(runs)}: no epoch logged yet (no metrics.jsonl records)")
     metrics = [m.strip() for m in metric.split(",") if m.strip()]
     if not metrics:
         fail("--metric: name at least one metric")

@@ -15,13 +15,8 @@ from typing import Annotated, Optional
 import typer
 from rich.table import Table
 
-from agile_cli.cli.console import console, err_console
+from agile_cli.cli.console import console, fail
 
-
-
-def _fail(message: str, code: int = 2) -> None:
-    err_console.print(f"[bold red]error:[/] {message}", highlight=False)
-    raise typer.Exit(code)
 
 
 def _num(value: float | None, fmt: str = "{:.3f}") -> str:
@@ -43,12 +38,9 @@ def symmetry_report(
 ) -> None:
     """Left/right data-sample ratio per epoch across seeds, with 95% CIs, and falls by side (Fig. 6)."""
     from agile_cli.symmetry.fig6 import plot_fig6
-    from agile_cli.symmetry.report import CSV_COLUMNS, PERSIST_EPOCHS, ReportError, build_report
+    from agile_cli.symmetry.report import CSV_COLUMNS, PERSIST_EPOCHS, build_report
 
-    try:
-        report = build_report(runs, group_by=group_by, allow_mixed=allow_mixed)
-    except ReportError as e:
-        _fail(str(e))
+    report = build_report(runs, group_by=group_by, allow_mixed=allow_mixed)
     figure = plot_fig6(report, out / "fig6.png")
     if csv_path is not None:
         csv_path.parent.mkdir(parents=True, exist_ok=True)
@@ -89,15 +81,12 @@ def sweep(
     runs_root: Annotated[Path, typer.Option(help="Folder under which the sweep's folder <name>/ goes.")] = Path("runs"),
 ) -> None:
     """Train every group x seed of a sweep file; finished runs are skipped, interrupted ones resumed."""
-    from agile_cli.pipeline.sweep import SweepError, default_parallel, load_sweep, next_action, plan_sweep, run_sweep, train_command
+    from agile_cli.pipeline.sweep import default_parallel, load_sweep, next_action, plan_sweep, run_sweep, train_command
 
     if parallel is not None and parallel < 1:
-        _fail("--parallel must be at least 1")
-    try:
-        spec = load_sweep(sweep_file)
-        planned = plan_sweep(spec, runs_root)
-    except SweepError as e:
-        _fail(str(e))
+        fail("--parallel must be at least 1")
+    spec = load_sweep(sweep_file)
+    planned = plan_sweep(spec, runs_root)
     workers = parallel or default_parallel(planned)
     where = f"as Ray tasks on {ray_address}" if ray_address else f"{workers} at a time"
     console.print(f"sweep [bold]{spec.name}[/]: {len(spec.groups)} groups x {len(spec.seeds)} seeds = {len(planned)} runs, "
@@ -120,13 +109,10 @@ def sweep(
                       f"[{colour}]{outcome.status}[/]{took}" + ("" if outcome.ok else f" ({outcome.detail}; see {outcome.run.log_path})"),
                       highlight=False)
 
-    try:
-        outcomes = run_sweep(planned, parallel=workers, ray_address=ray_address, on_done=report)
-    except SweepError as e:
-        _fail(str(e))
+    outcomes = run_sweep(planned, parallel=workers, ray_address=ray_address, on_done=report)
     failed = [o for o in outcomes if not o.ok]
     if failed:
-        _fail(f"{len(failed)} of {len(planned)} runs did not finish: " + ", ".join(o.run.run_dir.name for o in failed), code=1)
+        fail(f"{len(failed)} of {len(planned)} runs did not finish: " + ", ".join(o.run.run_dir.name for o in failed), code=1)
     console.print(f"sweep {spec.name}: all {len(planned)} runs finished")
 
 

@@ -46,8 +46,6 @@ def impact_test(
 ) -> None:
     """Push the trained policy left and right (paper S4) to find its advantage side."""
     from agile_cli.cli.main import fail, resolve_run
-    from agile_cli.pipeline.runs import RunError
-    from agile_cli.pipeline.stages import StageError
     from agile_cli.symmetry.impact_test import ImpactTestConfig, RoundRecord, impact_test_stage
 
     path = resolve_run(run)
@@ -64,10 +62,7 @@ def impact_test(
                           f"right {r.falls_right} of {r.tests} tests", highlight=False)
 
     log = (lambda _msg: None) if as_json else console.print
-    try:
-        skipped, result = impact_test_stage(path, cfg, force=force, on_round=progress, log=log)
-    except (StageError, RunError) as e:
-        fail(str(e))
+    skipped, result = impact_test_stage(path, cfg, force=force, on_round=progress, log=log)
     if as_json:
         print(json.dumps({"skipped": skipped, **result.model_dump(mode="json")}))
         return
@@ -90,17 +85,12 @@ def mirror(
 ) -> None:
     """Build the composite controller: trained policy + mirror-world network + roll selector."""
     from agile_cli.cli.main import fail, resolve_run
-    from agile_cli.pipeline.runs import RunError
-    from agile_cli.pipeline.stages import StageError
     from agile_cli.symmetry.mirror_world import mirror_stage
 
     path = resolve_run(run)
     if band < 0:
         fail(f"--band must be >= 0 rad, got {band}")
-    try:
-        out = mirror_stage(path, band, force=force, log=console.print)
-    except (StageError, RunError) as e:
-        fail(str(e))
+    out = mirror_stage(path, band, force=force, log=console.print)
     style = _SIDE_STYLE[out["advantage"]]
     console.print(f"composite controller: original network on the [{style}]{out['advantage']}[/] side, "
                   f"mirror-world network on the other, band {out['band']} rad -> {out['path']}")
@@ -116,17 +106,13 @@ def evaluate_symmetry(
     """Fall rates by push side (95% CIs) of the plain policy and the composite controller."""
     from agile_cli.cli.main import fail, resolve_run
     from agile_cli.evaluation.symmetry_eval import evaluate_symmetry as run_evaluation
-    from agile_cli.pipeline.stages import StageError
 
     path = resolve_run(run)
     if tests_per_side <= 0:
         fail(f"--tests-per-side must be positive, got {tests_per_side}")
     if v_max is not None and v_max <= 0:
         fail(f"--v-max must be positive, got {v_max}")
-    try:
-        report = run_evaluation(path, tests_per_side=tests_per_side, v_max=v_max, seed=seed)
-    except StageError as e:
-        fail(str(e))
+    report = run_evaluation(path, tests_per_side=tests_per_side, v_max=v_max, seed=seed)
     if as_json:
         print(json.dumps(report))
         return

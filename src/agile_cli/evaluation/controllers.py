@@ -23,6 +23,7 @@ import torch
 from torch import nn
 
 from agile_cli.env.config import EnvConfig
+from agile_cli.errors import AgileError
 from agile_cli.evaluation.quick import policy_actions
 
 ControllerKind = Literal["policy", "composite"]
@@ -40,7 +41,7 @@ class Controller(Protocol):
         ...
 
 
-class ControllerError(Exception):
+class ControllerError(AgileError):
     """A controller cannot be built from the run; the message says what to do."""
 
 

@@ -20,6 +20,7 @@ from pathlib import Path
 from typing import Any
 
 from agile_cli.env.config import EnvConfig
+from agile_cli.errors import AgileError
 from agile_cli.evaluation.controllers import Controller, ControllerKind, make_controller
 from agile_cli.evaluation.experiments import (
     ExperimentResult, angular_speed_tracking, anti_disturbance, drop_test, energy_and_impacts, foot_trajectories,
@@ -45,7 +46,7 @@ STAGE = "evaluate"
 DEFAULT_SEED = 0
 
 
-class SuiteError(Exception):
+class SuiteError(AgileError):
     """The suite cannot run as asked; the message says why."""
 
 

@@ -56,6 +56,7 @@ from torch import nn
 from agile_cli.env.batched import A1Batch
 from agile_cli.env.config import EnvConfig
 from agile_cli.env.observation import ACTION_SIZE, OBS_LAYOUT, OBS_SIZE
+from agile_cli.errors import AgileError
 from agile_cli.evaluation.quick import evaluation_env_config, policy_actions
 from agile_cli.pipeline.runs import load_policy
 from agile_cli.pipeline.stages import inputs_hash, marker_path, require_complete, run_stage, stage_dir
@@ -119,7 +120,7 @@ SELECTOR_RULE = (
 DRIVE_LAW = "tau = kp * (theta0 + action_scale * action - theta) - kd * theta_dot, |tau| <= torque_limit"
 
 
-class ExportError(Exception):
+class ExportError(AgileError):
     """The controller cannot be exported or checked; the message says why."""
 
 

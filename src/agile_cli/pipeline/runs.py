@@ -25,6 +25,7 @@ import tomli_w
 import torch
 
 from agile_cli.env.observation import ACTION_SIZE, OBS_SIZE
+from agile_cli.errors import AgileError
 from agile_cli.pipeline.stages import clear_stage, inputs_hash, mark_complete, require_complete, stage_dir, stage_status
 from agile_cli.rl.actor_critic import ActorMean
 from agile_cli.rl.checkpoint import latest_checkpoint, load_checkpoint, save_checkpoint
@@ -36,7 +37,7 @@ POLICY_FILE = "policy.pt"
 log = logging.getLogger(__name__)  # unconfigured, warnings reach stderr as bare lines
 
 
-class RunError(Exception):
+class RunError(AgileError):
     """A run cannot be started, resumed or read; the message says why."""
 
 
@@ -89,6 +90,8 @@ def start_training(cfg: TrainConfig, run_dir: Path, *, force: bool = False, repo
     status = stage_status(run_dir, "train", h) if run_dir.exists() else "missing"
     if status == "complete" and not force:
         return {"skipped": True, "run_dir": str(run_dir)}
+    if run_dir.exists() and not run_dir.is_dir():
+        raise RunError(f"{run_dir}: exists and is not a directory; choose another --run-dir")
     if (run_dir / "manifest.json").exists() and not force:
         raise RunError(f"{run_dir}: a run already exists here; use --resume {run_dir} to continue it or --force to start over")
     if force and run_dir.exists():
@@ -124,6 +127,9 @@ def resume_training(run_dir: Path, *, force: bool = False, reporter: Reporter | 
 def _run_train_stage(cfg: TrainConfig, run_dir: Path, manifest: RunManifest, *, resume: bool, reporter,
                      time_budget_s: float | None = None) -> dict:
     trainer = Trainer(cfg, run_dir, resume=resume, reporter=reporter)
+    if trainer.events:
+        manifest.events.extend(trainer.events)
+        manifest.save(run_dir / "manifest.json")
     status = "failed"
     try:
         record = trainer.train(time_budget_s=time_budget_s)

@@ -25,6 +25,7 @@ from typing import Any, Literal
 
 from pydantic import BaseModel
 
+from agile_cli.errors import AgileError
 from agile_cli.tracking.manifest import canonical_json, utc_now_iso, write_json_atomic
 
 STAGES = ("train", "curriculum", "impact-test", "mirror", "evaluate", "export")
@@ -33,7 +34,7 @@ MARKER_NAME = "COMPLETE.json"
 StageStatus = Literal["missing", "complete", "stale"]
 
 
-class StageError(Exception):
+class StageError(AgileError):
     """A stage's prerequisite is not met or its marker is unusable."""
 
 

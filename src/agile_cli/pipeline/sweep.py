@@ -50,6 +50,7 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
+from agile_cli.errors import AgileError
 from agile_cli.rl.config import ConfigError, format_validation_error, read_toml, resolve_config
 from agile_cli.tracking.manifest import RunFileError, RunManifest, config_hash
 
@@ -59,7 +60,7 @@ NAME_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9_.-]*$"
 Action = Literal["start", "restart", "resume", "skip", "conflict"]
 
 
-class SweepError(Exception):
+class SweepError(AgileError):
     """The sweep file is invalid or the sweep cannot run; the message says why."""
 
 

@@ -9,7 +9,10 @@ What a killed or crashed run can rely on:
   and renamed into place (``atomic_write_bytes``).
 * ``latest`` is rewritten only after the checkpoint it names is durable, so it never
   names a partial file. If ``latest`` is lost or names a damaged file anyway (disk
-  trouble, a hand edit), ``latest_checkpoint`` falls back to the newest loadable file.
+  trouble, a hand edit), ``find_resume_checkpoint`` falls back to the newest loadable
+  file and says which files it passed over (the trainer reports them).
+* ``prune_checkpoints`` keeps the ``keep_last`` newest files, so an older intact
+  checkpoint is there to fall back to.
 * Files load with ``torch.load(weights_only=True)``: a checkpoint holds only tensors,
   numbers, strings, lists and dicts, and loading one cannot execute code. Saving checks
   this by loading the serialized bytes back, so a payload that could not be resumed from
@@ -27,21 +30,22 @@ from __future__ import annotations
 import io
 import random
 import re
-import warnings
 import zipfile
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
 
+from agile_cli.errors import AgileError
 from agile_cli.tracking.manifest import atomic_write_bytes
 
 LATEST_POINTER = "latest"
 _CHECKPOINT_NAME = re.compile(r"^iter_(\d+)\.pt$")
 
 
-class CheckpointError(Exception):
+class CheckpointError(AgileError):
     """A checkpoint is missing, damaged or unsavable; the message names the file."""
 
 
@@ -136,33 +140,45 @@ def _latest_pointer_target(ckpt_dir: Path) -> Path | None:
     return ckpt_dir / name
 
 
-def latest_checkpoint(ckpt_dir: Path) -> Path | None:
-    """The checkpoint to resume from, or None if ``ckpt_dir`` has no loadable one.
+@dataclass
+class ResumePoint:
+    """The checkpoint a run resumes from, and the newer ones passed over as damaged."""
 
-    Normally the file ``latest`` names. If ``latest`` is missing or names a file that
-    does not load, this warns and returns the highest-numbered ``iter_*.pt`` that loads.
-    Candidates are fully loaded to check them, so the cost is one checkpoint read each.
-    """
+    path: Path
+    damaged: list[tuple[Path, str]] = field(default_factory=list)  # (file, why it does not load)
+
+
+def find_resume_checkpoint(ckpt_dir: Path) -> ResumePoint | None:
+    """The newest intact checkpoint of ``ckpt_dir``: the file ``latest`` names, else the
+    highest-numbered ``iter_*.pt`` that loads. None if the folder holds no checkpoint at
+    all; ``CheckpointError`` naming every damaged file if none of them loads.
+    Candidates are fully loaded to check them, so the cost is one checkpoint read each."""
     ckpt_dir = Path(ckpt_dir)
     target = _latest_pointer_target(ckpt_dir)
-    if target is not None and _is_loadable(target):
-        return target
-    candidates = [path for path in reversed(_iteration_files(ckpt_dir)) if path != target]
-    if not candidates:
-        return None
-    if target is None:
-        problem = "is missing or unreadable"
-    else:
-        problem = f"names {target.name}, which does not load"
+    candidates = ([target] if target is not None and target.exists() else [])
+    candidates += [path for path in reversed(_iteration_files(ckpt_dir)) if path != target]
+    damaged: list[tuple[Path, str]] = []
     for candidate in candidates:
-        if _is_loadable(candidate):
-            warnings.warn(
-                f"{ckpt_dir / LATEST_POINTER} {problem}; using {candidate.name} instead",
-                RuntimeWarning,
-                stacklevel=2,
-            )
-            return candidate
+        try:
+            load_checkpoint(candidate)
+        except CheckpointError as exc:
+            damaged.append((candidate, str(exc)))
+            continue
+        return ResumePoint(candidate, damaged)
+    if damaged:
+        raise CheckpointError(f"{ckpt_dir}: no intact checkpoint to resume from; damaged: "
+                              + "; ".join(why for _, why in damaged))
     return None
+
+
+def latest_checkpoint(ckpt_dir: Path) -> Path | None:
+    """The path of the newest intact checkpoint (see ``find_resume_checkpoint``), or None
+    if ``ckpt_dir`` has none that loads."""
+    try:
+        point = find_resume_checkpoint(ckpt_dir)
+    except CheckpointError:
+        return None
+    return None if point is None else point.path
 
 
 def prune_checkpoints(ckpt_dir: Path, keep_last: int) -> list[Path]:
@@ -172,7 +188,7 @@ def prune_checkpoints(ckpt_dir: Path, keep_last: int) -> list[Path]:
         raise ValueError(f"keep_last must be >= 0, got {keep_last}")
     ckpt_dir = Path(ckpt_dir)
     files = _iteration_files(ckpt_dir)
-    keep = set(files[len(files) - keep_last:]) if keep_last else set()
+    keep = set(files[max(len(files) - keep_last, 0):]) if keep_last else set()
     target = _latest_pointer_target(ckpt_dir)
     if target is not None:
         keep.add(target)

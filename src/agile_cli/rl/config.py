@@ -18,6 +18,7 @@ from pydantic import Field, PositiveFloat, PositiveInt, ValidationError, model_v
 
 from agile_cli.env.config import EnvConfig, Strict
 from agile_cli.env.terrain import TRAINING_TERRAINS
+from agile_cli.errors import AgileError
 
 
 class PPOConfig(Strict):
@@ -116,7 +117,7 @@ PRESETS: dict[str, dict[str, Any]] = {
 }
 
 
-class ConfigError(ValueError):
+class ConfigError(AgileError, ValueError):
     """A configuration problem, with a message naming the field or file."""
 
 

@@ -13,6 +13,7 @@ The loop stops after `cfg.epochs` epochs, or cleanly after the current checkpoin
 
 from __future__ import annotations
 
+import logging
 import random
 import signal
 import time
@@ -30,7 +31,7 @@ from agile_cli.env.observation import ACTION_SIZE, OBS_SIZE
 from agile_cli.env.torchrl_env import AgileEnv
 from agile_cli.rl.actor_critic import build_actor_critic
 from agile_cli.rl.checkpoint import (
-    checkpoint_path, latest_checkpoint, load_checkpoint, prune_checkpoints, restore_rng_state,
+    CheckpointError, checkpoint_path, find_resume_checkpoint, load_checkpoint, prune_checkpoints, restore_rng_state,
     rng_state_dict, save_checkpoint,
 )
 from agile_cli.rl.config import TrainConfig
@@ -40,6 +41,7 @@ from agile_cli.tracking.mcap_log import ROLLOUT_LOG_NAME, McapLogWriter, next_se
 from agile_cli.tracking.tensorboard import TensorBoardLog
 
 Reporter = Callable[[dict[str, Any]], None]
+log = logging.getLogger(__name__)  # unconfigured, warnings reach stderr as bare lines
 
 
 def to_checkpointable(obj: Any) -> Any:
@@ -129,6 +131,7 @@ class Trainer:
             self.critic_net.load_state_dict(init_weights["critic"])
         self.ppo = PPO(cfg, self.actor, self.critic, self.actor_net)
         self.start_epoch = 0
+        self.events: list[dict[str, Any]] = []  # what happened on the way in (checkpoint fallbacks), for the logs
         sim_state = None
         if resume:
             sim_state = self._load_latest()
@@ -153,9 +156,15 @@ class Trainer:
         )
 
     def _load_latest(self) -> dict:
-        path = latest_checkpoint(self.ckpt_dir)
-        if path is None:
-            raise FileNotFoundError(f"{self.ckpt_dir}: no checkpoint to resume from")
+        point = find_resume_checkpoint(self.ckpt_dir)  # CheckpointError if every file is damaged
+        if point is None:
+            raise CheckpointError(f"{self.ckpt_dir}: no checkpoint to resume from")
+        path = point.path
+        if point.damaged:  # one line, and an event for the manifest and the MCAP
+            names = ", ".join(p.name for p, _ in point.damaged)
+            log.warning(f"warning: damaged checkpoint {names} in {self.ckpt_dir}; resuming from {path.name}")
+            self.events.append({"kind": "checkpoint_fallback", "damaged": [str(p) for p, _ in point.damaged],
+                                "reasons": [why for _, why in point.damaged], "used": str(path)})
         ckpt = load_checkpoint(path)
         self.actor_net.load_state_dict(ckpt["actor"])
         self.critic_net.load_state_dict(ckpt["critic"])
@@ -203,6 +212,8 @@ class Trainer:
         try:
             if self.start_epoch > 0:
                 mcap.write("/event", {"kind": "resume", "epoch": self.start_epoch})
+            for event in self.events:
+                mcap.write("/event", {**event, "epoch": self.start_epoch})
             iterator = iter(self.collector)
             epoch = self.start_epoch
             while epoch < cfg.epochs and not self._stop_requested:

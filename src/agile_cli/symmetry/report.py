@@ -50,6 +50,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
+from agile_cli.errors import AgileError
 from agile_cli.tracking.manifest import MetricsLog, RunFileError, RunManifest
 from agile_cli.tracking.mcap_log import McapLogError, read_run_log, segment_paths
 from agile_cli.tracking.schemas import EPOCH_TOPIC, EVENT_TOPIC
@@ -82,7 +83,7 @@ DEFINITIONS = {
 CSV_COLUMNS = ["group", "epoch", "runs", "ratio_mean", "ratio_low", "ratio_high", "reward_mean", "reward_low", "reward_high"]
 
 
-class ReportError(Exception):
+class ReportError(AgileError):
     """The runs cannot be reported on as asked; the message says which run and why."""
 
 

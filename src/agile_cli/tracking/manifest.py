@@ -33,6 +33,8 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, Field, ValidationError
 
+from agile_cli.errors import AgileError
+
 # src/agile_cli: the code whose identity code_version() reports.
 PACKAGE_DIR = Path(__file__).resolve().parent.parent
 
@@ -53,7 +55,7 @@ TRACKED_DISTRIBUTIONS = (
 RunStatus = Literal["running", "finished", "interrupted", "failed"]
 
 
-class RunFileError(Exception):
+class RunFileError(AgileError):
     """A file of a run directory is missing or damaged; the message names the file."""
 
 
@@ -227,6 +229,8 @@ class RunManifest(BaseModel):
     status: RunStatus = "running"
     # Per-stage summaries (e.g. the stage's COMPLETE.json marker), keyed by stage name.
     stages: dict[str, dict[str, Any]] = Field(default_factory=dict)
+    # Things that happened to the run, e.g. {"kind": "checkpoint_fallback", "damaged": [...], "used": ...}.
+    events: list[dict[str, Any]] = Field(default_factory=list)
 
     @classmethod
     def create(

@@ -49,6 +49,7 @@ from mcap.stream_reader import breakup_chunk
 from mcap.well_known import MessageEncoding, SchemaEncoding
 from mcap.writer import CompressionType, Writer
 
+from agile_cli.errors import AgileError
 from agile_cli.tracking.schemas import TOPICS, check_message
 
 ROLLOUT_LOG_NAME = "rollouts.mcap"
@@ -70,7 +71,7 @@ _COMPRESSION = {
 _CHUNK_DAMAGE = (McapError, ValueError, RuntimeError, struct.error, zstandard.ZstdError)
 
 
-class McapLogError(Exception):
+class McapLogError(AgileError):
     """A rollout log cannot be read at all: missing, unreadable, or not MCAP."""
 
 
