@@ -40,7 +40,7 @@ bench-pipeline: $(STAMP)
 
 reproduce-fig6: $(STAMP)
 	$(AGILE) sweep experiments/fig6.toml
-	$(AGILE) symmetry-report runs/fig6/* --out figures
+	$(AGILE) symmetry-report runs/fig6/* --group-by name --out figures
 
 clean:
 	rm -rf $(VENV) build *.egg-info

@@ -159,3 +159,19 @@ def test_invalid_config_names_the_field(bad, field):
     with pytest.raises(Exception) as err:
         EnvConfig(**bad)
     assert field in str(err.value)
+
+
+def test_a_fall_counts_on_the_side_of_the_command_in_force():
+    """With commands resampled during the episode, the finished episode's side (and so the
+    epoch's falls_left/right) is that of the command it ended under, not the first one."""
+    from agile_cli.env import core
+
+    sim = A1Batch(small_cfg(num_envs=32, commands={"resample_interval_s": 0.06}, random_initial_episode_step=False), seed=4)
+    rng = np.random.default_rng(0)
+    for _ in range(150):
+        r = sim.step(rng.normal(0, 1.5, (32, 12)))  # wild actions: many falls
+        np.testing.assert_array_equal(sim.episode_side, core.command_side(sim.command, 0.0))
+        sim.reset(r.terminated | r.truncated)
+    episodes = sim.drain_finished()
+    assert episodes.fell.sum() >= 10
+    np.testing.assert_array_equal(episodes.side, core.command_side(episodes.command, 0.0))

@@ -10,11 +10,11 @@ import pytest
 import torch
 import typer
 
-from agile_cli.cli.main import AgileGroup
 from pydantic import ValidationError
 from typer.testing import CliRunner
 
 from agile_cli.cli import symmetry_stage_cmds
+from agile_cli.cli.main import AgileGroup
 from agile_cli.cli.symmetry_stage_cmds import register
 from agile_cli.env.batched import A1Batch
 from agile_cli.env.config import EnvConfig
@@ -66,6 +66,20 @@ def test_a_scripted_sequence_of_rounds():
         decisions.append(result)
     assert pushed_with == [1.0, 1.5, 2.25, 1.125, 1.6875]
     assert decisions == [None, None, None, None, "left"]
+
+
+def test_side_p_value_by_hand():
+    """3 vs 4 falls in 60 + 60 tests decides a side under the paper's rule, but Fisher's
+    exact test says it is noise; 19 vs 0 is not."""
+    from agile_cli.symmetry.impact_test import side_p_value
+
+    assert next_round(4, 3, 1.0)[0] == "left"
+    assert side_p_value(3, 4, 120) == pytest.approx(1.0)
+    # 19/60 vs 0/60: hypergeometric by hand, two-sided = 2 x P(all 19 on one side)
+    from math import comb
+    one_side = comb(60, 19) * comb(60, 0) / comb(120, 19)
+    assert side_p_value(19, 0, 120) == pytest.approx(2 * one_side, rel=1e-9)
+    assert side_p_value(19, 0, 120) < 1e-5
 
 
 def test_config_needs_an_even_number_of_tests_and_replicates_them():
@@ -187,6 +201,7 @@ def test_mirror_and_evaluate_symmetry_stages(trained_run, cli, tmp_path):
     _fake_impact_result(run, "left")
     out = cli("mirror", run, "--band", "0.1")
     assert out.exit_code == 0, out.output
+    assert "not significant" in out.output  # 0 vs 1 falls of 2 tests decides, but proves nothing
     payload = torch.load(run / "mirror" / "composite.pt", weights_only=True)
     assert payload["advantage"] == "left" and payload["band"] == 0.1
     assert set(payload["actor"]) >= {"normalizer.mean", "net.0.weight"}

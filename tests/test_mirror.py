@@ -3,7 +3,6 @@
 import mujoco
 import mujoco.rollout
 import numpy as np
-import pytest
 import torch
 
 from agile_cli.env import core

@@ -1,7 +1,5 @@
 """`agile pipeline`: stages run in order, and a rerun skips every finished stage."""
 
-from pathlib import Path
-
 import pytest
 
 from agile_cli.pipeline.pipeline import load_pipeline, run_pipeline

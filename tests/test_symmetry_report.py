@@ -13,10 +13,10 @@ from pathlib import Path
 import pytest
 import typer
 
-from agile_cli.cli.main import AgileGroup
 from typer.testing import CliRunner
 
 from agile_cli.cli.console import console, err_console
+from agile_cli.cli.main import AgileGroup
 from agile_cli.cli.symmetry_cmds import register
 from agile_cli.pipeline.sweep import (
     PlannedRun, SweepError, load_sweep, next_action, plan_sweep, run_sweep, train_command,
@@ -399,3 +399,39 @@ def test_ci_sweep_then_report_end_to_end(tmp_path):
     assert table.exit_code == 0 and "false" in table.output and "fig6.png" in table.output
     empty = runner.invoke(cli(), ["symmetry-report", str(tmp_path / "nope" / "*")])
     assert empty.exit_code == 2 and "no run directory matches" in " ".join(empty.output.split())
+
+
+def test_drift_size_direction_and_group_comparison_by_hand(tmp_path):
+    """Seeds that drift strongly, each its own way, against seeds that stay balanced:
+    abs_log_ratio sees the drift the group mean of L/R hides; the permutation test
+    separates the groups; the sign test finds no shared direction."""
+    import math
+
+    drifting = [1.0, 1.0, 2.0, 2.0]  # second half: ln 2 = 0.693 ...
+    for seed, flip in enumerate((1, -1, 1, -1)):
+        make_run(tmp_path / f"drift-s{seed}", seed, [r ** flip for r in drifting])  # ... to the left or the right
+    for seed in range(4):
+        make_run(tmp_path / f"calm-s{seed}", seed, [1.0, 1.0, 1.05, 1.0 / 1.05])
+    report = build_report([str(tmp_path / "*")], group_by="name")
+    groups = {g.label: g for g in report.groups}
+    assert set(groups) == {"calm", "drift"}
+    drift, calm = groups["drift"], groups["calm"]
+    # (256 samples per epoch: a ratio of 2 is 171 / 85, so within 1%)
+    assert [r.abs_log_ratio for r in drift.runs] == pytest.approx([math.log(2)] * 4, rel=0.01)
+    assert drift.abs_log_ratio["mean"] == pytest.approx(math.log(2), rel=0.01) and drift.abs_log_ratio["n"] == 4
+    assert calm.abs_log_ratio["mean"] == pytest.approx(math.log(1.05), rel=0.1)
+    assert drift.final_ratio.mean == pytest.approx((2 + 0.5 + 2 + 0.5) / 4, rel=0.01)
+    assert (drift.drift_left, drift.drift_right) == (2, 2) and drift.sign_consistency_p == 1.0  # ... no shared side
+    # 4 vs 4 seeds, completely separated: exact permutation p = 2 / C(8, 4) = 2 / 70
+    assert drift.comparisons["calm"] == pytest.approx(2 / 70, abs=1e-9)
+    data = report.to_dict()
+    assert {g["value"]: g["vs_calm_p" if g["value"] == "drift" else "vs_drift_p"] for g in data["groups"]} == \
+        pytest.approx({"drift": 2 / 70, "calm": 2 / 70})
+
+
+def test_seeds_drifting_the_same_way_are_a_consistent_direction(tmp_path):
+    for seed in range(6):
+        make_run(tmp_path / f"g-s{seed}", seed, [1.0, 1.0, 1.5, 1.5])
+    group = build_report([str(tmp_path / "*")], group_by="name").groups[0]
+    assert (group.drift_left, group.drift_right) == (6, 0)
+    assert group.sign_consistency_p == pytest.approx(2 / 2**6)

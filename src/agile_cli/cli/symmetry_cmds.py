@@ -30,7 +30,8 @@ def _p_value(p: float) -> str:
 # ------------------------------------------------------------------------------- symmetry-report
 def symmetry_report(
     runs: Annotated[list[str], typer.Argument(help="Run directories or glob patterns, e.g. runs/fig6/*.", show_default=False)] = [],
-    group_by: Annotated[str, typer.Option(help="Dotted config field whose value defines the groups (panel columns).")] = "env.randomization.enabled",
+    group_by: Annotated[str, typer.Option(help="Dotted config field whose value defines the groups (panel columns), or "
+                                               "'name': the sweep group in the run folder's name (<group>-s<seed>).")] = "env.randomization.enabled",
     out: Annotated[Path, typer.Option(help="Folder for fig6.png.")] = Path("figures"),
     as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object instead of the table.")] = False,
     csv_path: Annotated[Optional[Path], typer.Option("--csv", help="Also write the plotted series (group, epoch, ratio and reward with CIs) as CSV.")] = None,
@@ -52,7 +53,8 @@ def symmetry_report(
         print(json.dumps({**report.to_dict(), "figure": str(figure), "csv": str(csv_path) if csv_path else None}))
         return
     table = Table(title=f"left/right data samples by {group_by}", header_style="bold cyan")
-    for col in ("group", "runs (sig.)", "epochs", "final L/R", "95% CI", "max|ln|", "1st sig.", "falls L/R", "p"):
+    for col in ("group", "runs (sig.)", "epochs", "final L/R", "95% CI", "|ln L/R| [95% CI]", "drift L/R (p)",
+                "vs other groups p", "1st sig.", "falls L/R", "p"):
         table.add_column(col, justify="right", overflow="fold")  # narrow terminal: wrap numbers, never cut them
     for g in report.groups:
         counts = sorted({r.epochs for r in g.runs})
@@ -62,12 +64,19 @@ def symmetry_report(
             final = f"{g.final_ratio.mean:.3f}"
             interval = f"[{_num(g.final_ratio.low, '{:.2f}')}, {_num(g.final_ratio.high, '{:.2f}')}]"
         value = g.value if isinstance(g.value, str) else json.dumps(g.value)
-        table.add_row(value, f"{len(g.runs)} ({g.significant_runs})", epochs, final, interval, _num(g.max_abs_log_ratio, "{:.2f}"),
+        size = g.abs_log_ratio
+        drift = "-" if size is None else f"{size['mean']:.3f} [{_num(size['low'])}, {_num(size['high'])}]"
+        versus = ", ".join(f"{label}: {'-' if p is None else _p_value(p)}" for label, p in g.comparisons.items()) or "-"
+        table.add_row(value, f"{len(g.runs)} ({g.significant_runs})", epochs, final, interval, drift,
+                      f"{g.drift_left}/{g.drift_right} ({_p_value(g.sign_consistency_p)})", versus,
                       _num(g.first_significant_epoch, "{}"), f"{g.falls_left} / {g.falls_right}", _p_value(g.falls_p_value))
     console.print(table)
     console.print(f"final L/R: mean over seeds at the last epoch all runs reached. 1st sig.: first epoch from which "
                   f"the 95% CI excludes 1.0 on one side for {PERSIST_EPOCHS} epochs in a row (t over seeds); (sig.): "
-                  f"runs with such an epoch of their own. max|ln|: max over epochs of |ln L/R|, mean over runs. p: two-sided sign test of left vs right falls. "
+                  f"runs with such an epoch of their own. |ln L/R|: per seed the mean over its second half, mean over seeds "
+                  f"(the drift's size, whatever its side). drift L/R: seeds leaning left/right over that half, with the "
+                  f"binomial test that they agree more than chance. vs other groups: permutation test of the seeds' |ln L/R|. "
+                  f"p: two-sided sign test of left vs right falls (a fall counts on the side of the command in force). "
                   f"Definitions and per-run values: --json.", highlight=False)
     console.print(f"figure: [bold]{figure}[/]" + (f", series: {csv_path}" if csv_path else ""))
 
@@ -79,6 +88,7 @@ def sweep(
     parallel: Annotated[Optional[int], typer.Option(help="Local trainings at a time (default: CPUs // threads per run).")] = None,
     dry_run: Annotated[bool, typer.Option(help="Show what each run would do, run nothing.")] = False,
     runs_root: Annotated[Path, typer.Option(help="Folder under which the sweep's folder <name>/ goes.")] = Path("runs"),
+    groups: Annotated[Optional[str], typer.Option(help="Comma-separated groups to run (default: every group of the file).")] = None,
 ) -> None:
     """Train every group x seed of a sweep file; finished runs are skipped, interrupted ones resumed."""
     from agile_cli.pipeline.sweep import default_parallel, load_sweep, next_action, plan_sweep, run_sweep, train_command
@@ -86,10 +96,10 @@ def sweep(
     if parallel is not None and parallel < 1:
         fail("--parallel must be at least 1")
     spec = load_sweep(sweep_file)
-    planned = plan_sweep(spec, runs_root)
+    planned = plan_sweep(spec, runs_root, [g.strip() for g in groups.split(",") if g.strip()] if groups else None)
     workers = parallel or default_parallel(planned)
     where = f"as Ray tasks on {ray_address}" if ray_address else f"{workers} at a time"
-    console.print(f"sweep [bold]{spec.name}[/]: {len(spec.groups)} groups x {len(spec.seeds)} seeds = {len(planned)} runs, "
+    console.print(f"sweep [bold]{spec.name}[/]: {len({r.group for r in planned})} groups x {len(spec.seeds)} seeds = {len(planned)} runs, "
                   f"{where}, threads per run: {max(r.threads for r in planned)}; output of each run in <run dir>.log", highlight=False)
     if dry_run:
         for run in planned:

@@ -59,7 +59,7 @@ def impact_test(
     def progress(r: RoundRecord) -> None:
         if not as_json:
             console.print(f"round {r.round}: V_max {r.v_max:.3f} m/s, falls left {r.falls_left}, "
-                          f"right {r.falls_right} of {r.tests} tests", highlight=False)
+                          f"right {r.falls_right} of {r.tests} tests (p = {r.p_value:.3g})", highlight=False)
 
     log = (lambda _msg: None) if as_json else console.print
     skipped, result = impact_test_stage(path, cfg, force=force, on_round=progress, log=log)
@@ -67,15 +67,18 @@ def impact_test(
         print(json.dumps({"skipped": skipped, **result.model_dump(mode="json")}))
         return
     table = Table(title=f"impact test of {result.policy_source}", header_style="bold cyan")
-    for col in ("round", "V_max (m/s)", "falls left", "falls right", "tests", "decision"):
+    for col in ("round", "V_max (m/s)", "falls left", "falls right", "tests", "decision", "p (Fisher)"):
         table.add_column(col, justify="right")
     for r in result.rounds:
         table.add_row(str(r.round), f"{r.v_max:.3f}", str(r.falls_left), str(r.falls_right), str(r.tests),
-                      r.result or ("V_max x 0.5" if r.falls_left else "V_max x 1.5"))
+                      r.result or ("V_max x 0.5" if r.falls_left else "V_max x 1.5"),
+                      f"{r.p_value:.3g}" + (" *" if r.significant else ""))
     console.print(table)
     style = _SIDE_STYLE[result.result]
     verdict = "undecided" if result.result == "undecided" else f"{result.result} advantage"
-    console.print(f"result: [{style}]{verdict}[/] (written to {path}/impact-test/)")
+    evidence = "" if result.p_value is None else (
+        f", p = {result.p_value:.3g}: " + ("significant" if result.significant else "[yellow]not significant[/] (p >= 0.05)"))
+    console.print(f"result: [{style}]{verdict}[/]{evidence} (written to {path}/impact-test/)")
 
 
 def mirror(

@@ -309,6 +309,8 @@ class A1Batch:
             due = (self.episode_step % self.resample_every == 0) & ~(terminated | truncated)
             if due.any():
                 self.command[due] = self._draw_commands(int(due.sum()))
+                # the episode's side is the side of the command in force: a later fall counts there
+                self.episode_side[due] = core.command_side(self.command[due], cfg.commands.side_deadband)
         self.obs = self._observe(None, body)
         done = terminated | truncated
         if done.any():

@@ -41,7 +41,7 @@ import os
 import subprocess
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor, as_completed
 from dataclasses import dataclass
 from datetime import datetime, timezone
@@ -130,17 +130,24 @@ class PlannedRun:
         return self.run_dir.with_name(self.run_dir.name + ".log")
 
 
-def plan_sweep(spec: SweepSpec, runs_root: Path) -> list[PlannedRun]:
-    """Every (group, seed) with its resolved config, groups in file order, then seeds.
+def plan_sweep(spec: SweepSpec, runs_root: Path, groups: Sequence[str] | None = None) -> list[PlannedRun]:
+    """Every (group, seed) with its resolved config, groups in file order, then seeds;
+    only the named `groups` if given (SweepError for a name the file lacks).
 
     Resolving here checks every override before any training starts; a bad one is a
     SweepError naming the group.
     """
     from agile_cli.pipeline.runs import resolved_dict  # same serialization as the manifest's
 
+    names = [g.name for g in spec.groups]
+    unknown = [g for g in (groups or []) if g not in names]
+    if unknown:
+        raise SweepError(f"--groups: no group {', '.join(map(repr, unknown))} in sweep {spec.name!r}; groups: {', '.join(names)}")
     sweep_dir = (Path(runs_root) / spec.name).absolute()
     planned = []
     for group in spec.groups:
+        if groups and group.name not in groups:
+            continue
         overrides = [*spec.set, *group.set]
         for seed in spec.seeds:
             try:

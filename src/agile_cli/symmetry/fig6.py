@@ -3,7 +3,7 @@ training, one column per group of runs (6A: without domain randomization, 6B: wi
 
 Top row: the mean ratio across seeds with its shaded 95% confidence band, each seed as
 a thin line, and the unit value 1.0 dashed. Bottom row: the training reward per step,
-mean and 95% band. Epochs on the x axis; the label says how many samples one epoch is
+mean and 95% band. Right: every seed's drift size |ln L/R| by group (beyond the paper). Epochs on the x axis; the label says how many samples one epoch is
 (the paper's epoch is 98,304 env-steps; the laptop presets use fewer).
 
 Drawn with matplotlib's Agg canvas directly (no pyplot), so it works without a display
@@ -37,12 +37,38 @@ def _epoch_label(group: GroupStats) -> str:
     return f"epoch (1 epoch = {samples} env-steps)"
 
 
+def _drift_panel(ax, report: SymmetryReport) -> None:
+    """Per-seed |ln L/R| (mean over the second half of training) by group: the drift's
+    size whatever its direction, seeds drifting left as up-triangles, right as down."""
+    for x, group in enumerate(report.groups):
+        for run in group.runs:
+            if run.abs_log_ratio is None:
+                continue
+            marker = "^" if (run.log_ratio or 0) > 0 else "v"
+            ax.scatter([x], [run.abs_log_ratio], marker=marker, color=RATIO_COLOR, s=36, alpha=0.8)
+        size = group.abs_log_ratio
+        if size is not None:
+            low = size["mean"] - size["low"] if size["low"] is not None else 0.0
+            high = size["high"] - size["mean"] if size["high"] is not None else 0.0
+            ax.errorbar([x + 0.18], [size["mean"]], yerr=[[low], [high]], fmt="s", color="black", capsize=4, ms=5)
+    ax.set_xticks(range(len(report.groups)), [g.label for g in report.groups], rotation=20, fontsize=8)
+    ax.set_xlim(-0.5, len(report.groups) - 0.5)
+    ax.set_ylim(bottom=0.0)
+    ax.set_ylabel("|ln L/R| per seed (second half of training)")
+    ax.set_title("drift size by group\n(^ left, v right; square: mean, 95% CI)", fontsize=10)
+    ax.grid(alpha=0.3)
+
+
 def plot_fig6(report: SymmetryReport, path: Path) -> Path:
     """Draw the report's groups as Fig. 6 and save a PNG at `path` (folders created)."""
     columns = len(report.groups)
-    fig = Figure(figsize=(5.2 * columns, 6.4), layout="constrained")
+    fig = Figure(figsize=(5.2 * columns + 3.6, 6.4), layout="constrained")
     FigureCanvasAgg(fig)
-    axes = fig.subplots(2, columns, squeeze=False, sharex="col")
+    grid = fig.add_gridspec(2, columns + 1, width_ratios=[1.0] * columns + [0.7])
+    axes = [[fig.add_subplot(grid[row, column]) for column in range(columns)] for row in range(2)]
+    for column in range(columns):
+        axes[1][column].sharex(axes[0][column])
+    _drift_panel(fig.add_subplot(grid[:, columns]), report)
     for row in axes:  # the same scales in every column, so A and B compare at a glance
         for ax in row[1:]:
             ax.sharey(row[0])

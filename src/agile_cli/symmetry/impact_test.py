@@ -12,6 +12,9 @@ falltoleft) and ends that test (the robot is reset). After a round of 30 tests:
     equal and zero                           -> V_max x 1.5, next round
 
 and rounds repeat until one side is weaker, or `max_rounds` have passed ("undecided").
+Every round and the result also carry a two-sided Fisher exact `p_value` of the falls by
+side and `significant` (p < 0.05): the rule decides on any difference, so a round of 3
+against 4 falls decides, and the p-value says how much that decision is worth.
 The decision rule is the pure function `next_round`; the simulation is `run_impact_test`.
 
 Conventions and choices the paper leaves open (all in `ImpactTestConfig`):
@@ -43,6 +46,7 @@ from pathlib import Path
 from typing import Literal
 
 import numpy as np
+from scipy import stats
 from pydantic import BaseModel, ConfigDict, NonNegativeFloat, PositiveFloat, PositiveInt, field_validator
 
 from agile_cli.env.batched import A1Batch
@@ -104,6 +108,10 @@ class RoundRecord(BaseModel):
     falls_right: int
     tests: int  # tests in the round, both sides, all replicas
     result: Advantage | None
+    # Evidence beyond the paper's rule: two-sided Fisher exact test of "falls are as likely
+    # on either side" (left-pushed vs right-pushed tests); the rule itself is unchanged.
+    p_value: float = 1.0
+    significant: bool = False  # p_value < SIGNIFICANCE
 
 
 class ImpactTestResult(BaseModel):
@@ -114,9 +122,21 @@ class ImpactTestResult(BaseModel):
     rounds: list[RoundRecord]
     config: ImpactTestConfig
     policy_source: str = ""
+    p_value: float | None = None  # the deciding round's (None when undecided)
+    significant: bool = False
 
 
 # ----------------------------------------------------------------------------- decision rule
+SIGNIFICANCE = 0.05
+
+
+def side_p_value(falls_left: int, falls_right: int, tests: int) -> float:
+    """Two-sided Fisher exact p of falls by side, `tests` split evenly between the sides."""
+    per_side = tests // 2
+    table = [[falls_left, per_side - falls_left], [falls_right, per_side - falls_right]]
+    return float(stats.fisher_exact(table, alternative="two-sided").pvalue)
+
+
 def next_round(falls_right: int, falls_left: int, v_max: float) -> tuple[Advantage | None, float]:
     """Step 3 of S4: (advantage side or None to go on, V_max of the next round)."""
     if falls_right > falls_left:
@@ -210,13 +230,15 @@ def run_impact_test(act: Policy, env_cfg: EnvConfig, cfg: ImpactTestConfig,
             fell = run_push_tests(sim, act, push_sign, v_max, cfg, rng)
             falls_right, falls_left = int((fell & (push_sign < 0)).sum()), int((fell & (push_sign > 0)).sum())
             result, next_v_max = next_round(falls_right, falls_left, v_max)
+            p = side_p_value(falls_left, falls_right, cfg.num_envs)
             record = RoundRecord(round=number, v_max=v_max, falls_left=falls_left, falls_right=falls_right,
-                                 tests=cfg.num_envs, result=result)
+                                 tests=cfg.num_envs, result=result, p_value=p, significant=p < SIGNIFICANCE)
             rounds.append(record)
             if on_round is not None:
                 on_round(record)
             if result is not None:
-                return ImpactTestResult(result=result, v_max=v_max, rounds=rounds, config=cfg)
+                return ImpactTestResult(result=result, v_max=v_max, rounds=rounds, config=cfg,
+                                        p_value=record.p_value, significant=record.significant)
             v_max = next_v_max
     finally:
         sim.close()

@@ -222,6 +222,10 @@ def mirror_stage(run_dir: Path, band: float = DEFAULT_BAND, *, force: bool = Fal
             f"run {run_dir.name}: the impact test was undecided after {len(impact.rounds)} rounds, so there is "
             "no advantage side to mirror; rerun `agile impact-test --force` with more replicas or rounds"
         )
+    if not impact.significant:
+        p = "unknown (a result from before p-values were recorded)" if impact.p_value is None else f"{impact.p_value:.3g}"
+        log(f"warning: the impact test's {impact.result} advantage is not significant (Fisher p = {p} >= 0.05); "
+            "the mirror world may mirror noise: more replicas (agile impact-test --replicas N --force) give a firmer side")
     actor, cfg, source = load_policy(run_dir)
     result_path = stage_dir(run_dir, "impact-test") / RESULT_FILE
     h = inputs_hash({"band": band}, Path(source), result_path, code_version())
@@ -238,5 +242,6 @@ def mirror_stage(run_dir: Path, band: float = DEFAULT_BAND, *, force: bool = Fal
 
     stage = run_stage(run_dir, "mirror", h, config_hash({"band": band}), build, force=force, log=log)
     return {"skipped": stage.skipped, "advantage": impact.result, "band": band,
+            "advantage_p_value": impact.p_value, "advantage_significant": impact.significant,
             "path": str(stage_dir(run_dir, "mirror") / COMPOSITE_FILE)}
 

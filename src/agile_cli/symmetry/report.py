@@ -37,7 +37,18 @@ Statistics (all definitions are also in the report's JSON under "definitions"):
   equally often on both sides; the exposure (samples per side) is itself an outcome
   of the asymmetry and is deliberately not conditioned on.
 
-No scipy: the t quantile is computed from the regularized incomplete beta function.
+* drift size (`abs_log_ratio`): per seed, the mean of |ln(L/R)| over the second half of
+  its epochs; per group, the mean over seeds with a 95% t interval. This measures how
+  far the seeds drift whatever the direction: the paper's "the strong get stronger"
+  predicts every seed drifts, each to its own side, which a group mean of L/R can hide.
+* direction (`sign_consistency_p`): each seed's drift direction is the sign of its mean
+  ln(L/R) over that half; two-sided binomial test that the directions agree more than a
+  fair coin would (a shared direction points at the body, e.g. the A1's off-centre COM,
+  rather than at the learning dynamics).
+* between groups (`vs_<group>_p`): two-sided permutation test of the seeds'
+  abs_log_ratio, group against group.
+
+Distributions come from scipy.stats.
 """
 
 from __future__ import annotations
@@ -45,10 +56,14 @@ from __future__ import annotations
 import glob
 import json
 import math
+import re
 from collections.abc import Iterable, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
+
+import numpy as np
+from scipy import stats
 
 from agile_cli.errors import AgileError
 from agile_cli.tracking.manifest import MetricsLog, RunFileError, RunManifest
@@ -56,6 +71,7 @@ from agile_cli.tracking.mcap_log import McapLogError, read_run_log, segment_path
 from agile_cli.tracking.schemas import EPOCH_TOPIC, EVENT_TOPIC
 
 DEFAULT_GROUP_BY = "env.randomization.enabled"
+GROUP_BY_NAME = "name"  # group by the sweep group in the run folder's name (<group>-s<seed>)
 CONFIDENCE = 0.95
 PERSIST_EPOCHS = 3
 # z for a two-sided 95% normal interval (the per-run interval).
@@ -76,6 +92,11 @@ DEFINITIONS = {
     "final_ratio": "run: the ratio of its last epoch; group: at the last epoch every run of the group reached",
     "max_abs_log_ratio": "run: max over epochs of |ln ratio|; group: mean of its runs' values",
     "falls_p_value": "exact two-sided binomial test of falls_left vs falls_right with p0 = 1/2",
+    "abs_log_ratio": "run: mean |ln ratio| over the second half of its epochs; group: mean over seeds with a 95% t interval",
+    "sign_consistency_p": "two-sided binomial test (p0 = 1/2) of the seeds drifting left (mean ln ratio > 0 over "
+                          "the second half) against those drifting right",
+    "vs_<group>_p": "two-sided permutation test of the seeds' abs_log_ratio between this group and <group>",
+    "falls_side": "a fall counts on the side of the command in force when it happened",
 }
 
 
@@ -90,71 +111,13 @@ class ReportError(AgileError):
 # ------------------------------------------------------------------------ statistics
 
 
-def _betacf(a: float, b: float, x: float) -> float:
-    """Continued fraction of the incomplete beta function (modified Lentz method, as in
-    Numerical Recipes' betacf): each iteration applies an even and an odd term."""
-    tiny = 1e-300  # keeps the Lentz denominators away from zero
-    qab, qap, qam = a + b, a + 1.0, a - 1.0
-    c, d = 1.0, 1.0 - qab * x / qap
-    d = 1.0 / (d if abs(d) > tiny else tiny)
-    h = d
-    for m in range(1, 300):
-        m2 = 2 * m
-        step = 1.0
-        for term in (m * (b - m) * x / ((qam + m2) * (a + m2)),
-                     -(a + m) * (qab + m) * x / ((a + m2) * (qap + m2))):
-            d = 1.0 + term * d
-            d = 1.0 / (d if abs(d) > tiny else tiny)
-            c = 1.0 + term / c
-            c = c if abs(c) > tiny else tiny
-            step = d * c
-            h *= step
-        if abs(step - 1.0) < 1e-15:
-            break
-    return h
-
-
-def regularized_beta(a: float, b: float, x: float) -> float:
-    """I_x(a, b), the regularized incomplete beta function, for 0 <= x <= 1."""
-    if x <= 0.0:
-        return 0.0
-    if x >= 1.0:
-        return 1.0
-    log_front = math.lgamma(a + b) - math.lgamma(a) - math.lgamma(b) + a * math.log(x) + b * math.log1p(-x)
-    # The continued fraction converges fast for x < (a + 1) / (a + b + 2); use the
-    # symmetry I_x(a, b) = 1 - I_{1-x}(b, a) on the other side.
-    if x < (a + 1.0) / (a + b + 2.0):
-        return math.exp(log_front) * _betacf(a, b, x) / a
-    return 1.0 - math.exp(log_front) * _betacf(b, a, 1.0 - x) / b
-
-
-def t_cdf(t: float, df: float) -> float:
-    """P(T <= t) for Student's t with `df` degrees of freedom."""
-    tail = 0.5 * regularized_beta(df / 2.0, 0.5, df / (df + t * t))
-    return 1.0 - tail if t > 0 else tail
-
-
 def t_quantile(p: float, df: float) -> float:
-    """The t with P(T <= t) = p (Student's t, `df` > 0 degrees of freedom), by bisection
-    on `t_cdf`; accurate to ~1e-10, far below what a confidence band needs."""
+    """The t with P(T <= t) = p for Student's t with `df` > 0 degrees of freedom."""
     if not 0.0 < p < 1.0:
         raise ValueError(f"t_quantile: p must be in (0, 1), got {p}")
     if df <= 0:
         raise ValueError(f"t_quantile: df must be positive, got {df}")
-    if p < 0.5:
-        return -t_quantile(1.0 - p, df)
-    low, high = 0.0, 1.0
-    while t_cdf(high, df) < p:
-        low, high = high, high * 2.0
-    for _ in range(200):
-        mid = 0.5 * (low + high)
-        if t_cdf(mid, df) < p:
-            low = mid
-        else:
-            high = mid
-        if high - low < 1e-12 * max(1.0, high):
-            break
-    return 0.5 * (low + high)
+    return float(stats.t.ppf(p, df))
 
 
 @dataclass(frozen=True)
@@ -189,17 +152,25 @@ def mean_ci(values: Sequence[float], confidence: float = CONFIDENCE) -> MeanCI:
 
 
 def binomial_sign_test(k: int, n: int) -> float:
-    """Exact two-sided p-value of k successes in n trials under p0 = 1/2 (the sign test):
-    2 * P(X <= min(k, n - k)), capped at 1. Summed in log space, so large n is fine."""
+    """Exact two-sided p-value of k successes in n trials under p0 = 1/2 (the sign test)."""
     if not 0 <= k <= n:
         raise ValueError(f"binomial_sign_test: need 0 <= k <= n, got k={k}, n={n}")
     if n == 0:
         return 1.0
-    m = min(k, n - k)
-    log_terms = [math.lgamma(n + 1) - math.lgamma(i + 1) - math.lgamma(n - i + 1) - n * math.log(2.0) for i in range(m + 1)]
-    top = max(log_terms)
-    tail = math.exp(top) * sum(math.exp(t - top) for t in log_terms)
-    return min(1.0, 2.0 * tail)
+    return float(stats.binomtest(k, n, 0.5, alternative="two-sided").pvalue)
+
+
+def permutation_p_value(a: Sequence[float], b: Sequence[float]) -> float | None:
+    """Two-sided permutation test of a difference in means between two independent samples
+    (exact for small samples: every split of the pooled values); None if either is empty."""
+    if len(a) == 0 or len(b) == 0:
+        return None
+    if len(a) + len(b) < 3:
+        return 1.0
+    result = stats.permutation_test((list(a), list(b)), lambda x, y: np.mean(x) - np.mean(y),
+                                    permutation_type="independent", alternative="two-sided",
+                                    n_resamples=20_000, random_state=0)
+    return float(min(1.0, result.pvalue))
 
 
 def run_ratio_interval(left: int, right: int, none: int, num_envs: int) -> tuple[float, float] | None:
@@ -408,7 +379,7 @@ class RunGroup:
 
     @property
     def label(self) -> str:
-        return f"{self.group_by}={_value_text(self.value)}"
+        return str(self.value) if self.group_by == GROUP_BY_NAME else f"{self.group_by}={_value_text(self.value)}"
 
 
 def group_runs(runs: Sequence[RunData], field: str = DEFAULT_GROUP_BY, allow_mixed: bool = False) -> list[RunGroup]:
@@ -420,10 +391,13 @@ def group_runs(runs: Sequence[RunData], field: str = DEFAULT_GROUP_BY, allow_mix
     """
     groups: dict[str, RunGroup] = {}
     for run in runs:
-        try:
-            value = config_field(run.config, field)
-        except KeyError:
-            raise ReportError(f"{run.path}: its config has no field {field!r} to group by") from None
+        if field == GROUP_BY_NAME:  # the sweep's group: the run folder's name without -s<seed>
+            value = re.sub(r"-s\d+$", "", run.path.name)
+        else:
+            try:
+                value = config_field(run.config, field)
+            except KeyError:
+                raise ReportError(f"{run.path}: its config has no field {field!r} to group by") from None
         key = json.dumps(value, sort_keys=True)
         groups.setdefault(key, RunGroup(field, value, [])).runs.append(run)
     ordered = sorted(groups.values(), key=lambda g: (0, g.value, "") if isinstance(g.value, (int, float))
@@ -461,6 +435,8 @@ class RunStats:
     falls_left: int
     falls_right: int
     falls_p_value: float
+    abs_log_ratio: float | None  # mean |ln(L/R)| over the second half of the run's epochs
+    log_ratio: float | None  # mean ln(L/R) over that half: its sign is the drift direction
 
 
 def _side_of_one(interval: tuple[float, float] | None) -> int:
@@ -480,6 +456,7 @@ def run_stats(run: RunData) -> RunStats:
     for e in run.epochs:
         sources[e.source] = sources.get(e.source, 0) + 1
     last = run.epochs[-1] if run.epochs else None
+    half = [math.log(e.ratio) for e in run.epochs[len(run.epochs) // 2:] if e.ratio]
     return RunStats(
         path=str(run.path), seed=run.seed, status=run.status, epochs=len(run.epochs), sources=sources,
         final_epoch=last.epoch if last else None, final_ratio=last.ratio if last else None,
@@ -487,6 +464,8 @@ def run_stats(run: RunData) -> RunStats:
         first_significant_epoch=first_persistent_epoch([e.epoch for e in run.epochs], sides),
         falls_left=falls_left, falls_right=falls_right,
         falls_p_value=binomial_sign_test(falls_left, falls_left + falls_right),
+        abs_log_ratio=sum(abs(v) for v in half) / len(half) if half else None,
+        log_ratio=sum(half) / len(half) if half else None,
     )
 
 
@@ -540,6 +519,11 @@ class GroupStats:
     falls_left: int
     falls_right: int
     falls_p_value: float
+    abs_log_ratio: dict[str, Any] | None  # mean over seeds of their abs_log_ratio, 95% t interval
+    drift_left: int  # seeds whose second half leans left (mean ln(L/R) > 0) ...
+    drift_right: int  # ... and right
+    sign_consistency_p: float  # two-sided binomial test of drift_left vs drift_right
+    comparisons: dict[str, float | None] = field(default_factory=dict)  # other group -> permutation p
 
 
 def group_stats(group: RunGroup) -> GroupStats:
@@ -550,6 +534,10 @@ def group_stats(group: RunGroup) -> GroupStats:
     final_epoch = min(last_epochs) if last_epochs else None
     logs = [r.max_abs_log_ratio for r in runs if r.max_abs_log_ratio is not None]
     falls_left, falls_right = sum(r.falls_left for r in runs), sum(r.falls_right for r in runs)
+    drift = [r.abs_log_ratio for r in runs if r.abs_log_ratio is not None]
+    size = mean_ci(drift) if drift else None
+    leans = [r.log_ratio for r in runs if r.log_ratio is not None and r.log_ratio != 0.0]
+    left, right = sum(v > 0 for v in leans), sum(v < 0 for v in leans)
     return GroupStats(
         label=group.label, value=group.value,
         samples_per_epoch=sorted({r.samples_per_epoch for r in group.runs}),
@@ -562,7 +550,22 @@ def group_stats(group: RunGroup) -> GroupStats:
         significant_runs=sum(r.first_significant_epoch is not None for r in runs),
         falls_left=falls_left, falls_right=falls_right,
         falls_p_value=binomial_sign_test(falls_left, falls_left + falls_right),
+        abs_log_ratio=None if size is None else {"mean": size.mean, "low": size.low, "high": size.high, "n": size.n},
+        drift_left=left, drift_right=right, sign_consistency_p=binomial_sign_test(left, left + right),
     )
+
+
+def compare_groups(groups: list[GroupStats]) -> None:
+    """Fill every group's `comparisons`: permutation p of its seeds' abs_log_ratio against
+    each other group's."""
+    values = {g.label: [r.abs_log_ratio for r in g.runs if r.abs_log_ratio is not None] for g in groups}
+    for g in groups:
+        g.comparisons = {other.label: permutation_p_value(values[g.label], values[other.label])
+                         for other in groups if other is not g}
+
+
+def _key(label: str) -> str:
+    return re.sub(r"[^A-Za-z0-9]+", "_", label).strip("_")
 
 
 @dataclass
@@ -571,8 +574,13 @@ class SymmetryReport:
     groups: list[GroupStats]
 
     def to_dict(self) -> dict[str, Any]:
+        groups = []
+        for g in self.groups:
+            d = asdict(g)
+            d.update({f"vs_{_key(label)}_p": p for label, p in g.comparisons.items()})
+            groups.append(d)
         return {"group_by": self.group_by, "confidence": CONFIDENCE, "persist_epochs": PERSIST_EPOCHS,
-                "definitions": DEFINITIONS, "groups": [asdict(g) for g in self.groups]}
+                "definitions": DEFINITIONS, "groups": groups}
 
     def csv_rows(self) -> list[dict[str, Any]]:
         """One row per group and epoch with the `CSV_COLUMNS`."""
@@ -590,4 +598,6 @@ class SymmetryReport:
 def build_report(arguments: Iterable[str], group_by: str = DEFAULT_GROUP_BY, allow_mixed: bool = False) -> SymmetryReport:
     """Load the runs named by `arguments` (paths or patterns), group them and compute everything."""
     runs = [load_run(p) for p in expand_run_paths(arguments)]
-    return SymmetryReport(group_by, [group_stats(g) for g in group_runs(runs, group_by, allow_mixed)])
+    groups = [group_stats(g) for g in group_runs(runs, group_by, allow_mixed)]
+    compare_groups(groups)
+    return SymmetryReport(group_by, groups)
