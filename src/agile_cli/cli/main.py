@@ -281,6 +281,35 @@ def bench_pipeline_cmd(
     console.print(targets)
 
 
+@bench_app.command("peer")
+def bench_peer_cmd(
+    budget_s: Annotated[float, typer.Option(help="Wall-clock training budget of each learner, in seconds.")] = 600.0,
+    seed: Annotated[int, typer.Option()] = 0,
+    preset: Annotated[str, typer.Option(help="Preset whose env and batch both learners use.")] = "small",
+    as_json: Annotated[bool, typer.Option("--json")] = False,
+) -> None:
+    """rsl_rl's PPO (its defaults) and `agile train` on the same env for the same budget, then the same evaluations."""
+    from agile_cli.bench.peer_bench import bench_peer
+
+    r = bench_peer(budget_s, seed, preset)
+    if as_json:
+        print(json.dumps(r))
+        return
+    table = Table(title=f"{budget_s:g} s of training each, seed {seed}, preset {preset}", header_style="bold cyan")
+    for col in ("learner", "iterations", "|vx err| 0.5 / 1.0 / 1.5", "falls 1.5", "omni |v_xy - c_xy|", "omni falls"):
+        table.add_column(col, justify="right")
+    for name in ("rsl_rl", "agile"):
+        row = r[name]
+        quick = row["quick"]
+        errs = " / ".join("-" if quick[k]["abs_vx_err"] is None else f"{quick[k]['abs_vx_err']:.3f}" for k in ("0.5", "1.0", "1.5"))
+        omni = row["omnidirectional"]
+        table.add_row(name, str(row["iterations"]), errs, f"{quick['1.5']['fall_rate']:.0%}",
+                      f"{omni['xy_error_mps']:.3f}", f"{omni['fall_rate']:.1%}")
+    console.print(table)
+    ratio = r["omnidirectional_error_ratio_agile_over_rsl_rl"]
+    console.print(f"omnidirectional error ratio agile / rsl_rl: {'-' if ratio is None else f'{ratio:.2f}'} (target <= 1.0)")
+
+
 @app.command()
 def play(
     run: Annotated[str, typer.Argument(help="Run directory or name.")],

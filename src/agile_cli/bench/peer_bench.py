@@ -1,0 +1,180 @@
+"""`agile bench peer`: rsl_rl's PPO and `agile train`, same env, same wall-clock budget.
+
+The peer is rsl-rl-lib (optional extra `agile-cli[peer]`) with its own defaults (lr 1e-3
+under its adaptive-KL schedule at 0.01, clipped value loss, entropy 0.01, 5 epochs x 4
+minibatches, fp32, init std 1.0), the paper's network (512-256-128 ELU) and empirical
+observation normalization. It drives this project's `A1Batch`, built from the same
+config as `agile train`'s default preset, through `RslRlEnv`, a small VecEnv adapter:
+the same simulator, rewards, termination, randomization and command curriculum.
+
+Both learners then face the same evaluations on the nominal model: the quick forward
+check (|vx error| and falls at 0.5 / 1 / 1.5 m/s) and the omnidirectional experiment
+(commands over the full training ranges, 8 s each). They run one after the other in
+this process, so the machine is the same and nothing else shares it.
+"""
+
+from __future__ import annotations
+
+import os
+import platform
+import shutil
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from agile_cli.env.batched import A1Batch
+from agile_cli.errors import AgileError
+from agile_cli.evaluation.controllers import PolicyController
+from agile_cli.evaluation.experiments import omnidirectional_tracking
+from agile_cli.evaluation.quick import quick_evaluate
+from agile_cli.rl.config import TrainConfig, resolve_config
+
+PEER = "rsl-rl-lib"
+
+
+class PeerMissing(AgileError):
+    """rsl-rl-lib is not installed."""
+
+
+def rsl_rl_config(cfg: TrainConfig) -> dict[str, Any]:
+    """rsl_rl's OnPolicyRunner config: its PPO defaults, this project's network and batch."""
+    hidden = list(cfg.network.hidden)
+    model = {"class_name": "MLPModel", "hidden_dims": hidden, "activation": "elu", "obs_normalization": True}
+    return {
+        "num_steps_per_env": cfg.steps_per_env,
+        "save_interval": 10**9,  # no checkpoints: log_dir is None
+        "obs_groups": {"actor": ["policy"], "critic": ["policy"]},
+        "actor": {**model, "distribution_cfg": {"class_name": "GaussianDistribution", "init_std": 1.0}},
+        "critic": dict(model),
+        "algorithm": {
+            "class_name": "PPO", "num_learning_epochs": 5, "num_mini_batches": 4, "clip_param": 0.2,
+            "gamma": 0.99, "lam": 0.95, "value_loss_coef": 1.0, "entropy_coef": 0.01, "learning_rate": 1e-3,
+            "max_grad_norm": 1.0, "use_clipped_value_loss": True, "schedule": "adaptive", "desired_kl": 0.01,
+        },
+        "check_for_nan": True,
+    }
+
+
+class RslRlEnv:
+    """`A1Batch` behind rsl_rl's VecEnv interface (observations in the group "policy").
+
+    rsl_rl resets inside `step` (the returned observation of a finished environment is
+    its next episode's first), bootstraps time-outs from `extras["time_outs"]`, and has no
+    per-iteration hook, so the adapter applies the command curriculum itself once per
+    `steps_per_env` steps, from the iteration's mean linear-velocity tracking term, as
+    `agile train` does once per epoch.
+    """
+
+    def __init__(self, cfg: TrainConfig, seed: int):
+        self.sim = A1Batch(cfg.env, seed)
+        self.num_envs = cfg.env.num_envs
+        self.num_actions = 12
+        self.max_episode_length = self.sim.max_steps
+        self.device = "cpu"
+        self.cfg = cfg.env.model_dump(mode="json")
+        self.steps_per_env = cfg.steps_per_env
+        self._steps = 0
+        self._lin_vel_term = 0.0
+
+    @property
+    def episode_length_buf(self) -> torch.Tensor:
+        # A1Batch spreads the first time-outs itself (env.random_initial_episode_step), as
+        # agile train has it; rsl_rl's own init_at_random_ep_len stays off
+        return torch.from_numpy(self.sim.episode_step)
+
+    def _obs(self, obs: np.ndarray):
+        from tensordict import TensorDict
+
+        return TensorDict({"policy": torch.as_tensor(obs, dtype=torch.float32)}, batch_size=[self.num_envs])
+
+    def get_observations(self):
+        return self._obs(self.sim.obs)
+
+    def step(self, actions: torch.Tensor):
+        r = self.sim.step(actions.detach().cpu().numpy().astype(np.float64))
+        done = r.terminated | r.truncated
+        obs = self.sim.reset(done)
+        self._lin_vel_term += float(r.terms["lin_vel"].mean())
+        self._steps += 1
+        if self._steps % self.steps_per_env == 0:  # one rsl_rl iteration: the command curriculum's epoch
+            self.sim.update_command_curriculum(self._lin_vel_term / self.steps_per_env)
+            self._lin_vel_term = 0.0
+        extras = {"time_outs": torch.from_numpy(r.truncated)}
+        return (self._obs(obs), torch.from_numpy(r.reward).to(torch.float32), torch.from_numpy(done), extras)
+
+    def close(self) -> None:
+        self.sim.close()
+
+
+class RslRlActor:
+    """rsl_rl's deterministic policy as `act(tensor) -> tensor` (what the evaluations call)."""
+
+    def __init__(self, policy):
+        self.policy = policy
+
+    @torch.no_grad()
+    def act(self, obs: torch.Tensor) -> torch.Tensor:
+        from tensordict import TensorDict
+
+        return self.policy(TensorDict({"policy": obs.to(torch.float32)}, batch_size=[obs.shape[0]]))
+
+
+def train_rsl_rl(cfg: TrainConfig, budget_s: float) -> tuple[RslRlActor, dict[str, Any]]:
+    try:
+        from rsl_rl.runners import OnPolicyRunner
+    except ImportError:
+        raise PeerMissing(f"the peer needs {PEER}: pip install 'agile-cli[peer]'") from None
+    torch.manual_seed(cfg.seed)
+    torch.set_num_threads(cfg.torch_threads)
+    env = RslRlEnv(cfg, cfg.seed)
+    runner = OnPolicyRunner(env, rsl_rl_config(cfg), log_dir=None, device="cpu")
+    started = time.perf_counter()
+    iterations = 0
+    while time.perf_counter() - started < budget_s:
+        runner.learn(1)
+        iterations += 1
+    wall = time.perf_counter() - started
+    env.close()
+    return RslRlActor(runner.get_inference_policy()), {"iterations": iterations, "wall_s": wall,
+                                                     "command_scale": env.sim.command_scale}
+
+
+def train_agile(cfg: TrainConfig, budget_s: float, run_dir: Path) -> tuple[Any, dict[str, Any]]:
+    from agile_cli.pipeline import runs
+
+    if run_dir.exists():
+        shutil.rmtree(run_dir)
+    started = time.perf_counter()
+    runs.start_training(cfg, run_dir, time_budget_s=budget_s)
+    wall = time.perf_counter() - started
+    actor, _, _ = runs.load_policy(run_dir)
+    from agile_cli.tracking.manifest import MetricsLog
+
+    records = MetricsLog.read(run_dir / "metrics.jsonl")
+    return actor, {"iterations": len(records), "wall_s": wall, "command_scale": records[-1].get("command_scale"),
+                   "run_dir": str(run_dir)}
+
+
+def evaluate_learner(actor, cfg: TrainConfig, seed: int = 0) -> dict[str, Any]:
+    quick = quick_evaluate(actor, cfg.env)
+    omni = omnidirectional_tracking(PolicyController(actor), cfg.env, seed)
+    return {"quick": quick, "omnidirectional": omni.summary}
+
+
+def bench_peer(budget_s: float, seed: int = 0, preset: str = "small", run_dir: Path | None = None) -> dict[str, Any]:
+    """Train both learners for `budget_s` each (rsl_rl first), then evaluate both."""
+    cfg = resolve_config(preset, seed=seed)
+    rsl_actor, rsl = train_rsl_rl(cfg, budget_s)
+    agile_actor, agile = train_agile(cfg, budget_s, Path(run_dir or Path("runs") / f"bench-peer-agile-s{seed}"))
+    out = {
+        "budget_s": budget_s, "seed": seed, "preset": preset,
+        "rsl_rl": {**rsl, **evaluate_learner(rsl_actor, cfg, seed)},
+        "agile": {**agile, **evaluate_learner(agile_actor, cfg, seed)},
+        "machine": {"cpus": os.cpu_count(), "processor": platform.processor() or platform.machine()},
+    }
+    a, r = out["agile"]["omnidirectional"]["xy_error_mps"], out["rsl_rl"]["omnidirectional"]["xy_error_mps"]
+    out["omnidirectional_error_ratio_agile_over_rsl_rl"] = a / r if a is not None and r else None
+    return out

@@ -1,0 +1,47 @@
+"""The PPO peer: rsl_rl's OnPolicyRunner drives our A1Batch through the VecEnv adapter."""
+
+import numpy as np
+import torch
+
+from agile_cli.bench.peer_bench import RslRlActor, RslRlEnv, bench_peer, rsl_rl_config
+from agile_cli.rl.config import resolve_config
+
+
+def smoke_cfg():
+    return resolve_config("smoke", overrides=["env.threads=2", "torch_threads=1", "env.commands.curriculum=true",
+                                              "env.commands.curriculum_threshold=0.01"], seed=0)
+
+
+def test_adapter_steps_resets_and_runs_the_command_curriculum():
+    cfg = smoke_cfg()
+    env = RslRlEnv(cfg, seed=0)
+    obs = env.get_observations()
+    assert obs["policy"].shape == (32, 48) and obs["policy"].dtype == torch.float32
+    scale = env.sim.command_scale
+    for _ in range(cfg.steps_per_env * 20):  # long enough for time-outs (2 s episodes) and curriculum steps
+        obs, reward, done, extras = env.step(torch.zeros(32, 12))
+        assert reward.shape == (32,) and done.shape == (32,) and extras["time_outs"].shape == (32,)
+        assert not (extras["time_outs"] & ~done).any()  # a time-out is a done
+        assert (env.episode_length_buf[done] == 0).all()  # finished envs were reset inside step
+    assert env.sim.command_scale > scale  # the curriculum moved, once per iteration of steps
+    env.close()
+
+
+def test_rsl_rl_learns_on_our_env_and_both_learners_are_evaluated_alike(tmp_path):
+    from rsl_rl.runners import OnPolicyRunner
+
+    cfg = smoke_cfg()
+    env = RslRlEnv(cfg, seed=0)
+    runner = OnPolicyRunner(env, rsl_rl_config(cfg), log_dir=None, device="cpu")
+    runner.learn(2)
+    actor = RslRlActor(runner.get_inference_policy())
+    action = actor.act(torch.zeros(5, 48))
+    assert action.shape == (5, 12) and torch.isfinite(action).all()
+    env.close()
+
+    out = bench_peer(0.5, seed=0, preset="smoke", run_dir=tmp_path / "agile")
+    for name in ("rsl_rl", "agile"):
+        assert out[name]["iterations"] >= 1
+        assert set(out[name]["quick"]) == {"0.5", "1.0", "1.5"}
+        assert np.isfinite(out[name]["omnidirectional"]["xy_error_mps"])
+    assert out["omnidirectional_error_ratio_agile_over_rsl_rl"] > 0
