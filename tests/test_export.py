@@ -93,7 +93,7 @@ def obs_with_roll(rolls: list[float]) -> np.ndarray:
     return obs
 
 
-@pytest.mark.parametrize("fmt", ["onnx", "torchscript"])
+@pytest.mark.parametrize("fmt", ["onnx", "pt2"])
 def test_composite_export_matches_pytorch_through_selector_switches(composite_run, fmt):
     needs(fmt)
     result = export_controller(composite_run, fmt)
@@ -109,7 +109,7 @@ def test_composite_export_matches_pytorch_through_selector_switches(composite_ru
     assert latency["calls"] == LATENCY_CALLS and 0 < latency["median_ms"] <= latency["p99_ms"]
 
 
-@pytest.mark.parametrize("fmt", ["onnx", "torchscript"])
+@pytest.mark.parametrize("fmt", ["onnx", "pt2"])
 def test_exported_model_carries_the_selector_state_explicitly(composite_run, fmt):
     """Right advantage: roll < -band is the weak side (mirror network), inside the band the
     state passed in decides, for any batch size."""
@@ -162,14 +162,14 @@ def test_metadata_states_the_deployment_constants(composite_run):
 
 def test_stage_skips_when_complete_and_keeps_one_model_per_folder(composite_run):
     needs("onnx")
-    export_controller(composite_run, "torchscript")
-    assert export_controller(composite_run, "torchscript", log=lambda _msg: None)["skipped"]
+    export_controller(composite_run, "pt2")
+    assert export_controller(composite_run, "pt2", log=lambda _msg: None)["skipped"]
     export_controller(composite_run, "onnx", log=lambda _msg: None)
     names = {p.name for p in stage_dir(composite_run, "export").iterdir()}
-    assert MODEL_FILES["onnx"] in names and MODEL_FILES["torchscript"] not in names
+    assert MODEL_FILES["onnx"] in names and MODEL_FILES["pt2"] not in names
 
 
-@pytest.mark.parametrize("fmt", ["onnx", "torchscript"])
+@pytest.mark.parametrize("fmt", ["onnx", "pt2"])
 def test_run_without_mirror_stage_exports_the_plain_policy(trained_run, tmp_path, fmt):
     needs(fmt)
     result = export_controller(trained_run, fmt, out_dir=tmp_path)
@@ -192,7 +192,7 @@ def test_clear_errors(trained_run, tmp_path):
     with pytest.raises(ExportError, match="unknown export format 'tflite'"):
         export_controller(trained_run, "tflite")
     with pytest.raises(ExportError, match="not a run directory"):
-        export_controller(tmp_path, "torchscript")
+        export_controller(tmp_path, "pt2")
 
 
 def test_composite_from_another_policy_is_refused(trained_run, tmp_path):
@@ -200,7 +200,7 @@ def test_composite_from_another_policy_is_refused(trained_run, tmp_path):
     shutil.copytree(trained_run, run)
     add_mirror_stage(run, actor_scale=0.5)
     with pytest.raises(ExportError, match="not the run's current policy"):
-        export_controller(run, "torchscript")
+        export_controller(run, "pt2")
 
 
 def test_cli_exports_checks_and_writes_parity(composite_run):
@@ -211,10 +211,10 @@ def test_cli_exports_checks_and_writes_parity(composite_run):
         """A group, so the single registered command keeps its name."""
 
     register(app)
-    done = CliRunner().invoke(app, ["export-controller", str(composite_run), "--format", "torchscript", "--json"])
+    done = CliRunner().invoke(app, ["export-controller", str(composite_run), "--format", "pt2", "--json"])
     assert done.exit_code == 0, done.output
     out = json.loads(done.output)
-    assert out["export"]["format"] == "torchscript" and out["parity"]["passed"]
+    assert out["export"]["format"] == "pt2" and out["parity"]["passed"]
     parity = json.loads((stage_dir(composite_run, "export") / PARITY_FILE).read_text())
     assert parity["switches"] == out["parity"]["switches"] >= 1
     assert parity["latency"]["exported"]["calls"] >= 1000

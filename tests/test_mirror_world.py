@@ -143,18 +143,23 @@ def test_selector_state_is_per_environment_and_resets(policy):
         assert controller(obs_with_roll([0.0, 0.0])).shape == (2, ACTION_SIZE)
 
 
-def test_composite_controller_scripts_with_torchscript(policy):
+def test_composite_controller_exports_with_torch_export(policy):
+    """The stateless form (selector state in and out) exports as one graph whose
+    selector logic matches the eager controller step by step."""
+    from agile_cli.export.controller import DeployedComposite
+
     eager = CompositeController(policy, "left", BAND, num_envs=4)
-    scripted = torch.jit.script(CompositeController(policy, "left", BAND, num_envs=4))
+    deployed = DeployedComposite(CompositeController(policy, "left", BAND, num_envs=4)).eval()
+    batch = torch.export.Dim("batch", min=1, max=64)
     with torch.no_grad():
+        exported = torch.export.export(deployed, (obs_with_roll([0.0] * 4), torch.zeros(4)),
+                                       dynamic_shapes=({0: batch}, {0: batch})).module()
+        state = torch.zeros(4)
         for rolls in ([0.0, 0.3, -0.3, 0.02], [0.02, 0.0, 0.0, 0.3], [-0.2, -0.01, 0.01, 0.0]):
             obs = obs_with_roll(rolls)
-            torch.testing.assert_close(scripted(obs), eager(obs))
-            assert torch.equal(scripted.mirror_active, eager.mirror_active)
-    scripted.reset_selector(torch.ones(4, dtype=torch.bool))
-    assert not scripted.mirror_active.any()
-    actions, state = scripted.act_with_state(obs_with_roll([0.3]), torch.zeros(1, dtype=torch.bool))
-    assert actions.shape == (1, ACTION_SIZE) and state.tolist() == [True]
+            action, state = exported(obs, state)
+            torch.testing.assert_close(action, eager(obs))
+            assert torch.equal(state.bool(), eager.mirror_active)
 
 
 class ConstantPolicy(torch.nn.Module):

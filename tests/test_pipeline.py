@@ -18,7 +18,7 @@ epochs_per_terrain = 1
 [pipeline]
 run_dir = "{run_dir}"
 stages = ["train", "curriculum", "impact-test", "mirror", "export"]
-export_format = "torchscript"
+export_format = "pt2"
 [pipeline.impact_test]
 replicas = 1
 pushes_per_test = 1
@@ -39,7 +39,7 @@ def test_pipeline_runs_stages_in_order_then_skips_them(tmp_path):
     assert first["curriculum"]["status"] == "incomplete"
     for stage in ("train", "impact-test", "mirror", "export"):
         assert require_complete(run_dir, stage)["stage"] == stage
-    assert (run_dir / "export" / "controller.ts").exists()
+    assert (run_dir / "export" / "controller.pt2").exists()
     second = run_pipeline(file, log=lambda m: None)
     assert second.pop("curriculum")["status"] == "incomplete"  # a rerun does not make it complete
     assert all(result["skipped"] for result in second.values()), second

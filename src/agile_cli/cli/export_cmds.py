@@ -1,6 +1,6 @@
 """CLI command of the export stage: `agile export-controller`.
 
-    agile export-controller RUN [--format onnx|torchscript] [--force] [--json]
+    agile export-controller RUN [--format onnx|pt2] [--force] [--json]
 
 Exports the run's deployable controller (composite if the mirror stage is complete,
 else the plain policy) into RUN/export/, checks the export against the PyTorch
@@ -29,7 +29,7 @@ def register(app: typer.Typer) -> None:
 
 def export_controller_cmd(
     run: Annotated[str, typer.Argument(help="A run whose train stage is complete (mirror stage optional).")],
-    fmt: Annotated[str, typer.Option("--format", help="Model format: onnx or torchscript.")] = "onnx",
+    fmt: Annotated[str, typer.Option("--format", help="Model format: onnx or pt2 (a torch.export program).")] = "onnx",
     force: Annotated[bool, typer.Option(help="Redo the export even if it is complete.")] = False,
     as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
 ) -> None:

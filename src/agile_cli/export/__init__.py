@@ -1,1 +1,1 @@
-"""Export of the deployable controller (ONNX, TorchScript) with its metadata and parity check."""
+"""Export of the deployable controller (ONNX, torch.export .pt2) with its metadata and parity check."""

@@ -6,7 +6,7 @@ with its hysteresis state. `export_controller` writes all of it as ONE model
 
     (obs [B, 48] float32, mirror_active [B] float32) -> (action [B, 12], mirror_active_next [B] float32)
 
-in ONNX (`RUN/export/controller.onnx`) or TorchScript (`RUN/export/controller.ts`).
+in ONNX (`RUN/export/controller.onnx`) or as a torch.export program (`RUN/export/controller.pt2`).
 The selector state is an explicit input and output: the model itself is stateless and
 deployment code carries `mirror_active` from one call to the next (0 at start and after
 a reset, 1 while the mirror-world network acts). The state is float rather than bool
@@ -29,19 +29,23 @@ recorded observations step by step through the PyTorch controller and the export
 model, each carrying its own selector state, and compares actions and states. It also
 times the exported model at batch 1 on the CPU (the target is below 1 ms per call).
 
-Exporter paths with torch 2.13: ONNX uses the TorchScript-based exporter
-(`torch.onnx.export(..., dynamo=False)`), since the torch.export-based default needs
-onnxscript, which is not a dependency; TorchScript uses `torch.jit.script`, which keeps
-the selector's tensor logic as written instead of a trace of one example.
+Exporter paths with torch 2.13: both go through `torch.export` (the TorchScript-based
+ONNX exporter and `torch.jit.script` are deprecated): ONNX with `torch.onnx.export(...,
+dynamo=True)` (onnxscript translates the exported graph), and `pt2` as the
+`torch.export.ExportedProgram` itself (`torch.export.save`; load it with
+`torch.export.load(path).module()`), a batch dimension dynamic in both. The selector's
+logic is tensor arithmetic (`torch.where`), so the exported graph keeps it as written.
 """
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import io
 import json
 import statistics
 import time
+import warnings
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -82,15 +86,15 @@ from agile_cli.tracking.manifest import (
     write_json_atomic,
 )
 
-Format = Literal["onnx", "torchscript"]
+Format = Literal["onnx", "pt2"]
 ControllerKind = Literal["policy", "composite"]
 
-FORMATS: tuple[str, ...] = ("onnx", "torchscript")
-MODEL_FILES: dict[str, str] = {"onnx": "controller.onnx", "torchscript": "controller.ts"}
+FORMATS: tuple[str, ...] = ("onnx", "pt2")
+MODEL_FILES: dict[str, str] = {"onnx": "controller.onnx", "pt2": "controller.pt2"}
 METADATA_FILE = "controller.json"
 PARITY_FILE = "parity.json"
 MANIFEST_FILE = "manifest.json"
-ONNX_OPSET = 17  # the lowest opset the brief allows: the widest runtime support
+ONNX_OPSET = 18  # the torch.export-based exporter's own opset (no version conversion); onnxruntime >= 1.14 runs it
 
 INPUT_NAMES = ("obs", "mirror_active")
 OUTPUT_NAMES = ("action", "mirror_active_next")
@@ -107,7 +111,7 @@ PARITY_DURATION_S = 4.0
 PUSH_INTERVAL_S = 1.0
 PUSH_SPEED = 1.0  # m/s lateral trunk velocity: tilts the trunk far beyond the band
 LATENCY_CALLS = 1000
-LATENCY_WARMUP_CALLS = 100  # TorchScript's profiling executor optimizes after the first calls
+LATENCY_WARMUP_CALLS = 100  # caches and allocators settle during the first calls
 
 ROLL_CONVENTION = (
     "roll = atan2(-g_y, -g_z) of the observation's body-frame gravity block; "
@@ -211,7 +215,7 @@ def load_run_controller(run_dir: Path) -> RunController:
 # ----------------------------------------------------------------------------- writing
 def export_controller(run_dir: Path, fmt: str = "onnx", out_dir: Path | None = None, *, force: bool = False,
                       log: Callable[[str], None] = print) -> dict[str, Any]:
-    """Export the run's controller as `fmt` ("onnx" or "torchscript") with its metadata.
+    """Export the run's controller as `fmt` ("onnx" or "pt2") with its metadata.
 
     Without `out_dir` this is the run's export stage (`RUN/export/`, with a stage marker;
     skipped when already complete for the same inputs unless `force`). With `out_dir` the
@@ -250,7 +254,7 @@ def write_export(controller: RunController, run_dir: Path, fmt: str, out: Path) 
     for stale in [out / name for other, name in MODEL_FILES.items() if other != fmt] + [out / PARITY_FILE]:
         stale.unlink(missing_ok=True)
     model_path = out / MODEL_FILES[fmt]
-    data = onnx_bytes(controller.module) if fmt == "onnx" else torchscript_bytes(controller.module)
+    data = onnx_bytes(controller.module) if fmt == "onnx" else pt2_bytes(controller.module)
     atomic_write_bytes(model_path, data)
     metadata_path = out / METADATA_FILE
     write_json_atomic(metadata_path, controller_metadata(controller, run_dir, fmt, model_path))
@@ -262,27 +266,42 @@ def _example_inputs() -> tuple[torch.Tensor, torch.Tensor]:
     return torch.zeros(2, OBS_SIZE), torch.tensor([0.0, 1.0])
 
 
+def _exported_program(module: nn.Module) -> torch.export.ExportedProgram:
+    """`torch.export` of the controller with a dynamic batch dimension shared by both inputs."""
+    batch = torch.export.Dim("batch", min=1, max=65536)
+    with torch.no_grad():
+        return torch.export.export(module, _example_inputs(), dynamic_shapes=({0: batch}, {0: batch}))
+
+
+@contextmanager
+def _quiet_exporter() -> Iterator[None]:
+    """Silence torch's own notices during export (internal deprecations, axis-name remarks)."""
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message=r".*LeafSpec.*", category=FutureWarning)
+        warnings.filterwarnings("ignore", message=r".*axis name.*", category=UserWarning)
+        yield
+
+
 def onnx_bytes(module: nn.Module) -> bytes:
     """The module as an ONNX model with a dynamic batch dimension (checked by onnx)."""
     import onnx  # optional dependency (the `export` extra): imported only when used
 
-    batch = {0: "batch"}
+    with _quiet_exporter(), contextlib.redirect_stdout(io.StringIO()):  # the exporter narrates its passes
+        program = torch.onnx.export(_exported_program(module), input_names=list(INPUT_NAMES),
+                                    output_names=list(OUTPUT_NAMES), opset_version=ONNX_OPSET, dynamo=True,
+                                    verbose=False)
     buffer = io.BytesIO()
-    with torch.no_grad():
-        torch.onnx.export(
-            module, _example_inputs(), buffer, input_names=list(INPUT_NAMES), output_names=list(OUTPUT_NAMES),
-            dynamic_axes={name: batch for name in INPUT_NAMES + OUTPUT_NAMES}, opset_version=ONNX_OPSET,
-            dynamo=False,
-        )
+    program.save(buffer)
     data = buffer.getvalue()
     onnx.checker.check_model(onnx.load_model_from_string(data))
     return data
 
 
-def torchscript_bytes(module: nn.Module) -> bytes:
-    """The module compiled by `torch.jit.script`, as `torch.jit.save` writes it."""
+def pt2_bytes(module: nn.Module) -> bytes:
+    """The module as a `torch.export` program file (`torch.export.save`)."""
     buffer = io.BytesIO()
-    torch.jit.save(torch.jit.script(module), buffer)
+    with _quiet_exporter():
+        torch.export.save(_exported_program(module), buffer)
     return buffer.getvalue()
 
 
@@ -361,8 +380,9 @@ class ExportedController:
             options.intra_op_num_threads = 1
             options.inter_op_num_threads = 1
             self._session = ort.InferenceSession(str(model_path), options, providers=["CPUExecutionProvider"])
-        elif fmt == "torchscript":
-            self._module = torch.jit.load(str(model_path), map_location="cpu").eval()
+        elif fmt == "pt2":
+            with _quiet_exporter():
+                self._module = torch.export.load(str(model_path)).module()
         else:
             raise ExportError(f"unknown export format {fmt!r}; formats: {', '.join(FORMATS)}")
 

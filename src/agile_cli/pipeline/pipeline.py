@@ -11,7 +11,7 @@ The file is a training config (preset, [env], [ppo], ...) plus a `[pipeline]` ta
     curriculum_epochs = 600            # optional, default: per-terrain budget x terrains
     mirror_band = 0.05                 # rad, selector hysteresis
     evaluate_controller = "composite"  # policy | composite
-    export_format = "onnx"             # onnx | torchscript
+    export_format = "onnx"             # onnx | pt2
     [pipeline.impact_test]             # any ImpactTestConfig field
     replicas = 4
 """
@@ -37,7 +37,7 @@ class PipelineConfig(Strict):
     impact_test: dict[str, Any] = Field(default_factory=dict)
     mirror_band: float = Field(0.05, ge=0)
     evaluate_controller: Literal["policy", "composite"] = "composite"
-    export_format: Literal["onnx", "torchscript"] = "onnx"
+    export_format: Literal["onnx", "pt2"] = "onnx"
 
 
 def load_pipeline(path: Path) -> tuple[PipelineConfig, Any]:

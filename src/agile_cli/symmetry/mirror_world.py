@@ -36,8 +36,8 @@ weak side.
 
 Mirror layers are the dense signed permutation matrices of `symmetry.mirror` (built from
 the observation layout, not typed by hand), frozen `nn.Linear` layers without bias, as
-in Fig. 8. Everything here is tensor code, so the controller can be TorchScript-compiled
-and exported to ONNX; `CompositeController.act_with_state` is the stateless form (the
+in Fig. 8. Everything here is tensor code, so the controller exports with torch.export
+(to ONNX or a .pt2 program); `CompositeController.act_with_state` is the stateless form (the
 selector state as explicit input and output) an exporter can wrap.
 
 This module also holds the `mirror` pipeline stage, which turns a run's impact-test
@@ -166,12 +166,10 @@ class CompositeController(nn.Module):
         self.mirror_active.copy_(active)
         return actions
 
-    @torch.jit.export
     def reset_selector(self, mask: torch.Tensor) -> None:
         """Back to the original network where `mask` (N,) bool is True (new episodes)."""
         self.mirror_active.masked_fill_(mask, False)
 
-    @torch.jit.export
     def resize(self, num_envs: int) -> None:
         """A fresh selector state (all on the original network) for `num_envs` robots."""
         self.mirror_active = torch.zeros(num_envs, dtype=torch.bool, device=self.mirror_active.device)
