@@ -14,8 +14,9 @@ from mcap.reader import make_reader
 
 from agile_cli.env.config import EnvConfig
 from agile_cli.env.observation import ACTION_SIZE, OBS_LAYOUT, OBS_SIZE
+from agile_cli.errors import AgileError
 from agile_cli.evaluation import experiments as ex
-from agile_cli.evaluation.controllers import COMPOSITE_PATH, ControllerError, make_controller
+from agile_cli.evaluation.controllers import ControllerError, make_controller
 from agile_cli.evaluation.foxglove import SCHEMAS
 from agile_cli.evaluation.report import write_report
 from agile_cli.evaluation.signals import first_sustained, slip_speed, stepping_frequency, touchdown_speeds, touchdowns, turn_time
@@ -27,6 +28,7 @@ from agile_cli.rl.checkpoint import save_checkpoint
 from agile_cli.rl.config import resolve_config
 from agile_cli.robot import a1
 from agile_cli.robot.layout import LEGS, joint_index
+from agile_cli.run.run import COMPOSITE_FILE
 
 PHYSICS_DT = 0.005
 SETTLE = dict(settle_s=0.5)
@@ -360,11 +362,19 @@ def test_composite_controller_errors_and_loading(tmp_path, monkeypatch):
     with pytest.raises(ControllerError, match="unknown controller"):
         make_controller(run, "mpc")
 
+    from agile_cli.run.stages import mark_complete
     from agile_cli.symmetry.mirror_world import composite_payload
 
-    (run / COMPOSITE_PATH).parent.mkdir()
+    composite_file = run / "mirror" / COMPOSITE_FILE
+    composite_file.parent.mkdir()
+    stale = ActorMean(OBS_SIZE, ACTION_SIZE, tuple(cfg.network.hidden), cfg.ppo.init_noise_std)  # another policy
+    torch.save(composite_payload(stale, "left", 0.05, resolved_dict(cfg), policy_source="old", impact_test={}),
+               composite_file)
+    mark_complete(run, "mirror", "test", "test", [composite_file])
+    with pytest.raises(AgileError, match="not the run's current policy"):  # refused as export refuses it
+        make_controller(run, "composite")
     torch.save(composite_payload(actor, "left", 0.05, resolved_dict(cfg), policy_source="test", impact_test={}),
-               run / COMPOSITE_PATH)
+               composite_file)
     composite, _, source = make_controller(run, "composite")
     policy, _, _ = make_controller(run, "policy")
     assert source.endswith("mirror/composite.pt")

@@ -30,10 +30,10 @@ from agile_cli.export.controller import (
     verify_export,
 )
 from agile_cli.pipeline.runs import load_policy, read_run_config, resolved_dict, start_training
-from agile_cli.pipeline.stages import mark_complete, marker_path, stage_dir
 from agile_cli.rl.config import resolve_config
 from agile_cli.robot import a1
 from agile_cli.robot.layout import JOINT_NAMES
+from agile_cli.run.stages import mark_complete, marker_path, stage_dir
 from agile_cli.symmetry.mirror_world import COMPOSITE_FILE, MirrorWorldPolicy, composite_payload, deterministic_policy
 from agile_cli.tracking.manifest import RunManifest
 

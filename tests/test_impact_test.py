@@ -22,8 +22,8 @@ from agile_cli.env.core import body_frame_quantities
 from agile_cli.evaluation.quick import evaluation_env_config
 from agile_cli.evaluation.symmetry_eval import wilson_interval
 from agile_cli.pipeline import runs
-from agile_cli.pipeline.stages import mark_complete, stage_dir
 from agile_cli.rl.config import resolve_config
+from agile_cli.run.stages import mark_complete, stage_dir
 from agile_cli.symmetry.impact_test import (
     ImpactTestConfig,
     ImpactTestResult,

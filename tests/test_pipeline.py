@@ -3,8 +3,8 @@
 import pytest
 
 from agile_cli.pipeline.pipeline import load_pipeline, run_pipeline
-from agile_cli.pipeline.stages import require_complete
 from agile_cli.rl.config import ConfigError
+from agile_cli.run.stages import require_complete
 
 PIPELINE = """
 preset = "smoke"

@@ -4,8 +4,8 @@ import torch
 from tensordict import TensorDict
 
 from agile_cli.rl.actor_critic import ActorMean
-from agile_cli.rl.ppo import AUGMENT_KEYS, linear_lr_ceiling, mirror_minibatch, symmetry_loss
 from agile_cli.rl.config import resolve_config
+from agile_cli.rl.ppo import AUGMENT_KEYS, linear_lr_ceiling, mirror_minibatch, symmetry_loss
 from agile_cli.symmetry.mirror import ACTION_MIRROR, OBS_MIRROR
 
 

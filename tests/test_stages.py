@@ -1,4 +1,4 @@
-"""Tests for agile_cli.pipeline.stages: markers, skipping, staleness, --force, prerequisites."""
+"""Tests for agile_cli.run.stages: markers, skipping, staleness, --force, prerequisites."""
 
 import json
 import re
@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from agile_cli.pipeline.stages import (
+from agile_cli.run.stages import (
     MARKER_NAME,
     StageError,
     clear_stage,

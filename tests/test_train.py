@@ -12,9 +12,9 @@ import pytest
 import torch
 
 from agile_cli.pipeline import runs
-from agile_cli.pipeline.stages import StageError, require_complete
 from agile_cli.rl.checkpoint import load_checkpoint
 from agile_cli.rl.config import ConfigError, resolve_config
+from agile_cli.run.stages import StageError, require_complete
 from agile_cli.tracking.manifest import MetricsLog, RunManifest
 from agile_cli.tracking.mcap_log import read_run_log
 

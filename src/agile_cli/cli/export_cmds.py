@@ -36,7 +36,7 @@ def export_controller_cmd(
     """Export the deployable controller (normalizer + policy + mirror network + selector) and check it."""
     from agile_cli.cli.main import resolve_run
     from agile_cli.export.controller import PARITY_FILE, export_controller, verify_export
-    from agile_cli.pipeline.stages import stage_dir
+    from agile_cli.run.stages import stage_dir
     from agile_cli.tracking.manifest import write_json_atomic
 
     path = resolve_run(run)

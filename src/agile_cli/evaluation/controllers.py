@@ -25,10 +25,10 @@ from torch import nn
 from agile_cli.env.config import EnvConfig
 from agile_cli.errors import AgileError
 from agile_cli.evaluation.quick import policy_actions
+from agile_cli.run.run import COMPOSITE_FILE, Run
 
 ControllerKind = Literal["policy", "composite"]
 CONTROLLER_KINDS: tuple[str, ...] = ("policy", "composite")
-COMPOSITE_PATH = Path("mirror") / "composite.pt"  # relative to the run directory
 
 
 class Controller(Protocol):
@@ -79,29 +79,26 @@ class CompositeControllerAdapter:
 
 
 def make_controller(run_dir: Path, kind: ControllerKind = "policy") -> tuple[Controller, EnvConfig, str]:
-    """The run's controller of `kind`, the run's environment config and the file it came from."""
-    from agile_cli.pipeline.runs import RunError, load_policy, read_run_config
-
-    run_dir = Path(run_dir)
+    """The run's controller of `kind`, the run's environment config and the file it came from.
+    The composite is checked against the run's current policy (`Run.composite_payload`),
+    as the export does: a stale composite is refused, never evaluated."""
+    run = Run(Path(run_dir))
     if kind not in CONTROLLER_KINDS:
         raise ControllerError(f"unknown controller {kind!r}; choose one of {', '.join(CONTROLLER_KINDS)}")
-    try:
-        if kind == "policy":
-            actor, cfg, source = load_policy(run_dir)
-            return PolicyController(actor), cfg.env, source
-        env_cfg = read_run_config(run_dir).env
-    except RunError as e:
-        raise ControllerError(str(e)) from None
-    path = run_dir / COMPOSITE_PATH
-    if not path.exists():
+    if kind == "policy":
+        actor, cfg, source = run.load_policy()
+        return PolicyController(actor), cfg.env, source
+    env_cfg = run.config().env
+    path = run.stage_dir("mirror") / COMPOSITE_FILE
+    if not run.is_complete("mirror"):
         raise ControllerError(
-            f"{path} does not exist: the mirror stage has not been run for {run_dir.name}; "
+            f"{path} does not exist: the mirror stage has not been run for {run.name}; "
             "run the impact test and the mirror stage first, or evaluate with --controller policy"
         )
     try:
-        from agile_cli.symmetry.mirror_world import load_composite
+        from agile_cli.symmetry.mirror_world import composite_from_payload
     except ImportError as e:
         raise ControllerError(f"the composite controller is not available in this installation ({e})") from None
-    module, _payload = load_composite(path)
+    module = composite_from_payload(run.composite_payload())
     module.eval()
     return CompositeControllerAdapter(module), env_cfg, str(path)

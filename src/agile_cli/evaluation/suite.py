@@ -85,7 +85,7 @@ def run_suite(run_dir: Path, controller_kind: ControllerKind = "policy", only: S
     Raises SuiteError (unknown experiment) or controllers.ControllerError (no policy, no
     composite controller) before any simulation starts.
     """
-    from agile_cli.pipeline.stages import clear_stage, inputs_hash, mark_complete, stage_dir, stage_status
+    from agile_cli.run.stages import clear_stage, inputs_hash, mark_complete, stage_dir, stage_status
     from agile_cli.tracking.manifest import code_version, config_hash
 
     run_dir = Path(run_dir)

@@ -30,10 +30,11 @@ import torch
 from torch import nn
 
 from agile_cli.env.batched import A1Batch
-from agile_cli.pipeline.stages import require_complete, stage_dir
 from agile_cli.rl.config import TrainConfig
+from agile_cli.run.run import Run
+from agile_cli.run.stages import require_complete, stage_dir
 from agile_cli.symmetry.impact_test import ImpactTestConfig, Policy, push_test_env_config, read_result, run_push_tests
-from agile_cli.symmetry.mirror_world import COMPOSITE_FILE, CompositeController, load_composite
+from agile_cli.symmetry.mirror_world import CompositeController, composite_from_payload
 from agile_cli.tracking.manifest import write_json_atomic
 
 REPORT_FILE = "symmetry.json"
@@ -93,7 +94,8 @@ def evaluate_symmetry(run_dir: Path, *, tests_per_side: int = 60, v_max: float |
     run_dir = Path(run_dir)
     require_complete(run_dir, "mirror")
     n = 2 * tests_per_side
-    composite, payload = load_composite(stage_dir(run_dir, "mirror") / COMPOSITE_FILE, num_envs=n)
+    payload = Run(run_dir).composite_payload()  # refused if stale
+    composite = composite_from_payload(payload, num_envs=n)
     impact = read_result(run_dir)
     protocol = ImpactTestConfig.model_validate({**impact.config.model_dump(), "seed": seed})
     v_max = impact.v_max if v_max is None else v_max

@@ -62,20 +62,14 @@ from agile_cli.env.config import EnvConfig
 from agile_cli.env.observation import ACTION_SIZE, OBS_LAYOUT, OBS_SIZE
 from agile_cli.errors import AgileError
 from agile_cli.evaluation.quick import evaluation_env_config, policy_actions
-from agile_cli.pipeline.runs import load_policy
-from agile_cli.pipeline.stages import inputs_hash, marker_path, require_complete, run_stage, stage_dir
 from agile_cli.rl.actor_critic import ActorMean
 from agile_cli.rl.config import TrainConfig
 from agile_cli.robot import a1
 from agile_cli.robot.layout import JOINT_NAMES
+from agile_cli.run.run import COMPOSITE_FILE, Run, RunError
+from agile_cli.run.stages import inputs_hash, marker_path, run_stage, stage_dir
 from agile_cli.symmetry.impact_test import set_lateral_velocity
-from agile_cli.symmetry.mirror_world import (
-    COMPOSITE_FILE,
-    SIDE_SIGN,
-    CompositeController,
-    deterministic_policy,
-    load_composite,
-)
+from agile_cli.symmetry.mirror_world import SIDE_SIGN, CompositeController, composite_from_payload, deterministic_policy
 from agile_cli.tracking.manifest import (
     RunManifest,
     atomic_write_bytes,
@@ -192,21 +186,17 @@ def load_run_controller(run_dir: Path) -> RunController:
     for required in ("config.toml", MANIFEST_FILE):
         if not (run_dir / required).exists():
             raise ExportError(f"{run_dir}: not a run directory (no {required}); pass the folder `agile train` wrote")
-    actor, cfg, source = load_policy(run_dir)
+    run = Run(run_dir)
+    actor, cfg, source = run.load_policy()
     if not marker_path(run_dir, "mirror").exists():
         return RunController("policy", DeployedPolicy(deterministic_policy(actor)).eval(), None, actor, cfg,
                              Path(source), None)
-    require_complete(run_dir, "mirror")
     composite_path = stage_dir(run_dir, "mirror") / COMPOSITE_FILE
-    composite, payload = load_composite(composite_path)
-    current = actor.state_dict()
-    if payload["actor"].keys() != current.keys() or not all(
-        torch.equal(payload["actor"][key], current[key]) for key in current
-    ):
-        raise ExportError(
-            f"run {run_dir.name}: the mirror stage was built from {payload['policy_source']}, which is not the run's "
-            f"current policy {source}; rerun `agile impact-test --force` and `agile mirror --force`"
-        )
+    try:
+        payload = run.composite_payload()  # the stale check lives in the run layer
+    except RunError as e:
+        raise ExportError(str(e)) from None
+    composite = composite_from_payload(payload)
     composite.eval()
     return RunController("composite", DeployedComposite(composite).eval(), composite, actor, cfg, Path(source),
                          composite_path)

@@ -26,8 +26,8 @@ from typing import Any, Literal
 from pydantic import Field, ValidationError
 
 from agile_cli.env.config import Strict
-from agile_cli.pipeline.stages import STAGES
 from agile_cli.rl.config import ConfigError, format_validation_error, read_toml, resolve_config
+from agile_cli.run.stages import STAGES
 
 
 class PipelineConfig(Strict):

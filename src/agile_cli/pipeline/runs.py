@@ -1,22 +1,11 @@
-"""Run directories: create, resume and continue training runs, and load their policies.
-
-Layout of `runs/<run>/`:
-  manifest.json      how the run was produced (config, hash, seed, git, versions, host, threads)
-  config.toml        the fully resolved configuration
-  checkpoints/       train-stage checkpoints (atomic), `latest` pointer
-  metrics.jsonl      one line per epoch
-  rollouts*.mcap     episode and epoch messages (one segment per start/resume)
-  train/             stage marker COMPLETE.json and the final `policy.pt`
-  curriculum/        the curriculum stage: its own checkpoints, metrics, MCAP and policy.pt
-                     (policy-incomplete.pt and INCOMPLETE.json if it never reached the last terrain)
+"""Run directories, written: create, resume and continue training runs (the train and
+curriculum stages). Reading a run (config, policy, markers) is `agile_cli.run`'s job;
+its names are imported here so `pipeline.runs` stays one place for the training side.
 """
 
 from __future__ import annotations
 
-import json
-import logging
 import sys
-import tomllib
 from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
@@ -24,30 +13,21 @@ from typing import Any
 import tomli_w
 import torch
 
-from agile_cli.env.observation import ACTION_SIZE, OBS_SIZE
-from agile_cli.errors import AgileError
-from agile_cli.pipeline.stages import clear_stage, inputs_hash, mark_complete, require_complete, stage_dir, stage_status
-from agile_cli.rl.actor_critic import ActorMean
-from agile_cli.rl.checkpoint import latest_checkpoint, load_checkpoint, save_checkpoint
+from agile_cli.rl.checkpoint import load_checkpoint, save_checkpoint
 from agile_cli.rl.config import TrainConfig
 from agile_cli.rl.runner import Reporter, Trainer
+from agile_cli.run.run import (  # noqa: F401  (re-exported: the read side of a run, for callers of pipeline.runs)
+    INCOMPLETE_FILE, INCOMPLETE_POLICY_FILE, POLICY_FILE, Run, RunError, curriculum_incomplete, load_policy,
+    read_run_config, resolved_dict,
+)
+from agile_cli.run.stages import clear_stage, inputs_hash, mark_complete, require_complete, stage_dir, stage_status
 from agile_cli.tracking.manifest import MetricsLog, RunManifest, code_version, config_hash, write_json_atomic
 
-POLICY_FILE = "policy.pt"
-log = logging.getLogger(__name__)  # unconfigured, warnings reach stderr as bare lines
-
-
-class RunError(AgileError):
-    """A run cannot be started, resumed or read; the message says why."""
 
 
 def default_run_name(cfg: TrainConfig) -> str:
     stamp = datetime.now(timezone.utc).strftime("%Y%m%d-%H%M%S")
     return f"{cfg.preset}-s{cfg.seed}-{stamp}"
-
-
-def resolved_dict(cfg: TrainConfig) -> dict[str, Any]:
-    return cfg.model_dump(mode="json")
 
 
 def write_config_toml(path: Path, cfg: TrainConfig) -> None:
@@ -61,16 +41,6 @@ def _drop_none(d: Any) -> Any:
     if isinstance(d, dict):
         return {k: _drop_none(v) for k, v in d.items() if v is not None}
     return d
-
-
-def read_run_config(run_dir: Path) -> TrainConfig:
-    path = Path(run_dir) / "config.toml"
-    try:
-        return TrainConfig.model_validate(tomllib.loads(path.read_text()))
-    except FileNotFoundError:
-        raise RunError(f"{path}: not a run directory (no config.toml)") from None
-    except Exception as e:  # noqa: BLE001 - report any parse/validation problem with the file name
-        raise RunError(f"{path}: unreadable run config: {e}") from None
 
 
 def _threads(cfg: TrainConfig) -> dict[str, int]:
@@ -157,10 +127,6 @@ def save_policy(path: Path, trainer: Trainer, cfg: TrainConfig) -> None:
                     update_latest=False)
 
 
-INCOMPLETE_FILE = "INCOMPLETE.json"
-INCOMPLETE_POLICY_FILE = "policy-incomplete.pt"
-
-
 def run_curriculum(run_dir: Path, *, force: bool = False, reporter: Reporter | None = None, epochs: int | None = None) -> dict:
     """Continue a trained flat-ground policy through slopes and steps (Fig. 5C) as its own stage.
 
@@ -222,17 +188,6 @@ def _record_stage_in_manifest(run_dir: Path, stage: str, entry: dict) -> None:
     manifest.save(path)
 
 
-def curriculum_incomplete(run_dir: Path) -> dict | None:
-    """What an incomplete curriculum stage reached (its INCOMPLETE.json), else None."""
-    path = stage_dir(run_dir, "curriculum") / INCOMPLETE_FILE
-    try:
-        return json.loads(path.read_text())
-    except FileNotFoundError:
-        return None
-    except ValueError:
-        raise RunError(f"{path}: damaged (not JSON); rerun `agile curriculum --force`") from None
-
-
 def curriculum_threshold(run_dir: Path, cfg: TrainConfig) -> float:
     """The reward per step the curriculum asks for on each terrain (see CurriculumConfig)."""
     if cfg.curriculum.reward_threshold is not None:
@@ -241,30 +196,3 @@ def curriculum_threshold(run_dir: Path, cfg: TrainConfig) -> float:
     if not recent:
         raise RunError(f"{run_dir}/metrics.jsonl: no training epochs to derive the curriculum threshold from")
     return cfg.curriculum.relative_threshold * sum(recent) / len(recent)
-
-
-def load_policy(run_dir: Path, stage: str | None = None) -> tuple[ActorMean, TrainConfig, str]:
-    """The trained actor of a run (curriculum's if finished, else train's, else the latest
-    checkpoint), its config and the source it came from."""
-    run_dir = Path(run_dir)
-    cfg = read_run_config(run_dir)
-    candidates = [stage] if stage else ["curriculum", "train"]
-    path = None
-    for name in candidates:
-        p = stage_dir(run_dir, name) / POLICY_FILE
-        if p.exists():
-            path = p
-            break
-    if path is None:
-        path = latest_checkpoint(run_dir / "checkpoints")
-    if path is None:
-        raise RunError(f"{run_dir}: no trained policy (no train/policy.pt and no checkpoint)")
-    weights = load_checkpoint(path)
-    actor = ActorMean(OBS_SIZE, ACTION_SIZE, cfg.network.hidden, cfg.ppo.init_noise_std)
-    actor.load_state_dict(weights["actor"])
-    actor.eval()
-    incomplete = curriculum_incomplete(run_dir) if stage is None else None
-    if incomplete is not None:  # say so: this is not a curriculum policy
-        log.warning(f"warning: {run_dir}: the curriculum stage is incomplete (it reached {incomplete['terrain_reached']} "
-                    f"of {', '.join(incomplete['terrains'])}); using {path}")
-    return actor, cfg, str(path)

@@ -53,8 +53,8 @@ from agile_cli.env.batched import A1Batch
 from agile_cli.env.config import EnvConfig
 from agile_cli.env.core import STATE_QPOS, STATE_QVEL, quat_to_rotmat
 from agile_cli.evaluation.quick import evaluation_env_config, policy_actions
-from agile_cli.pipeline.runs import load_policy
-from agile_cli.pipeline.stages import inputs_hash, require_complete, run_stage, stage_dir
+from agile_cli.run.run import load_policy
+from agile_cli.run.stages import inputs_hash, require_complete, run_stage, stage_dir
 from agile_cli.tracking.manifest import code_version, config_hash, write_json_atomic
 from agile_cli.tracking.mcap_log import McapLogWriter
 from agile_cli.tracking.schemas import EVENT_TOPIC, IMPACT_TEST_TOPIC

@@ -55,10 +55,10 @@ import torch
 from torch import nn
 
 from agile_cli.env.observation import ACTION_SIZE, OBS_LAYOUT, OBS_SIZE, ObservationLayout
-from agile_cli.pipeline.runs import load_policy, resolved_dict
-from agile_cli.pipeline.stages import StageError, inputs_hash, require_complete, run_stage, stage_dir
 from agile_cli.rl.actor_critic import ActorMean
 from agile_cli.rl.config import TrainConfig
+from agile_cli.run.run import COMPOSITE_FILE, load_policy, resolved_dict
+from agile_cli.run.stages import StageError, inputs_hash, require_complete, run_stage, stage_dir
 from agile_cli.symmetry.impact_test import RESULT_FILE, read_result
 from agile_cli.symmetry.mirror import ACTION_MIRROR, SignedPermutation, observation_mirror
 from agile_cli.tracking.manifest import atomic_write_bytes, code_version, config_hash
@@ -67,7 +67,6 @@ Side = Literal["left", "right"]
 SIDE_SIGN: dict[str, float] = {"left": 1.0, "right": -1.0}  # the code base's side convention
 DEFAULT_BAND = 0.05  # rad (~2.9 deg); the paper gives no value, see `mirror_stage`
 
-COMPOSITE_FILE = "composite.pt"
 
 
 # ----------------------------------------------------------------------------- layers
@@ -192,14 +191,19 @@ def composite_payload(actor: ActorMean, advantage: Side, band: float, train_conf
 
 
 def load_composite(path: Path, num_envs: int = 1) -> tuple[CompositeController, dict[str, Any]]:
-    """The composite controller saved by the mirror stage, and the file's payload."""
+    """The composite controller saved by the mirror stage, and the file's payload (no check
+    against the run's current policy: `run.Run.composite_payload` does that)."""
     payload = torch.load(Path(path), weights_only=True, map_location="cpu")
+    return composite_from_payload(payload, num_envs), payload
+
+
+def composite_from_payload(payload: dict[str, Any], num_envs: int = 1) -> CompositeController:
+    """The composite controller a `composite_payload` describes."""
     cfg = TrainConfig.model_validate(payload["config"])
     actor = ActorMean(OBS_SIZE, ACTION_SIZE, tuple(cfg.network.hidden), cfg.ppo.init_noise_std)
     actor.load_state_dict(payload["actor"])
     actor.eval()
-    controller = CompositeController(deterministic_policy(actor), payload["advantage"], payload["band"], num_envs)
-    return controller, payload
+    return CompositeController(deterministic_policy(actor), payload["advantage"], payload["band"], num_envs)
 
 
 # ----------------------------------------------------------------------------- stage

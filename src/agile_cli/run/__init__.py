@@ -1,0 +1,1 @@
+"""The run layer: run directories read (`run.Run`) and stage markers (`run.stages`)."""
