@@ -168,10 +168,13 @@ def test_a_fall_counts_on_the_side_of_the_command_in_force():
 
     sim = A1Batch(small_cfg(num_envs=32, commands={"resample_interval_s": 0.06}, random_initial_episode_step=False), seed=4)
     rng = np.random.default_rng(0)
+    falls = 0
     for _ in range(150):
         r = sim.step(rng.normal(0, 1.5, (32, 12)))  # wild actions: many falls
         np.testing.assert_array_equal(sim.episode_side, core.command_side(sim.command, 0.0))
-        sim.reset(r.terminated | r.truncated)
-    episodes = sim.drain_finished()
-    assert episodes.fell.sum() >= 10
-    np.testing.assert_array_equal(episodes.side, core.command_side(episodes.command, 0.0))
+        ended = r.terminated | r.truncated
+        episode = r.info["episode"]  # how each episode stood when this step ended
+        np.testing.assert_array_equal(episode["side"][ended], core.command_side(episode["command"][ended], 0.0))
+        falls += int(r.info["fell"].sum())
+        sim.reset(ended)
+    assert falls >= 10

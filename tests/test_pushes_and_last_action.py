@@ -23,31 +23,31 @@ def test_pushes_fire_every_interval_within_an_episode():
     sim = A1Batch(push_cfg(interval_s=0.5), seed=0)  # 25 control steps
     assert sim.push_every == 25
     steps = 100
-    for _ in range(steps):
-        sim.step(np.zeros((8, 12)))
+    pushed = np.stack([sim.step(np.zeros((8, 12))).info["pushed"] for _ in range(steps)])
     # each env is pushed once per 25 steps, from its own random phase: 4 pushes in 100 steps
-    assert sim.drain_step_stats()["pushes"] == 8 * steps // 25
-    assert sim.drain_step_stats()["pushes"] == 0  # drained
+    assert (pushed.sum(axis=0) == steps // 25).all()
+    gaps = [np.diff(np.flatnonzero(pushed[:, e])) for e in range(8)]
+    assert all((g == 25).all() for g in gaps)
 
 
 def test_interval_as_long_as_the_episode_still_pushes_every_episode():
     """The bug this replaces: the push clock was the episode step, so a 15 s interval in a
     15 s episode never fired before the time-out."""
     sim = A1Batch(push_cfg(interval_s=1.0, episode_s=1.0, n=16), seed=1)
+    pushes = 0
     for _ in range(sim.max_steps):
         r = sim.step(np.zeros((16, 12)))
+        pushes += int(r.info["pushed"].sum())
         sim.reset(r.terminated | r.truncated)
     assert r.truncated.all()  # one whole episode each...
-    assert sim.drain_step_stats()["pushes"] == 16  # ...and one push in each
+    assert pushes == 16  # ...and one push in each
 
 
 def test_no_pushes_when_disabled():
     cfg = push_cfg(interval_s=0.1)
     cfg.randomization.push.enabled = False
     sim = A1Batch(cfg, seed=0)
-    for _ in range(20):
-        sim.step(np.zeros((8, 12)))
-    assert sim.drain_step_stats()["pushes"] == 0
+    assert not any(sim.step(np.zeros((8, 12))).info["pushed"].any() for _ in range(20))
 
 
 def _one_step(last_action: str) -> np.ndarray:

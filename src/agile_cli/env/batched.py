@@ -60,17 +60,6 @@ class FinishedEpisodes:
     ret: np.ndarray
     terms: dict[str, np.ndarray]
 
-    @staticmethod
-    def concat(parts: list["FinishedEpisodes"]) -> "FinishedEpisodes":
-        if not parts:
-            empty = np.zeros(0)
-            return FinishedEpisodes(empty.astype(int), np.zeros((0, 3)), empty.astype(np.int8), empty.astype(int),
-                                    empty.astype(bool), empty.astype(bool), empty, {k: empty for k in REWARD_TERMS})
-        return FinishedEpisodes(
-            *(np.concatenate([getattr(p, f) for p in parts]) for f in ("env", "command", "side", "length", "fell", "timed_out", "ret")),
-            terms={k: np.concatenate([p.terms[k] for p in parts]) for k in REWARD_TERMS},
-        )
-
 
 def randomized_models(base: mujoco.MjModel, cfg: EnvConfig, rng: np.random.Generator) -> list[mujoco.MjModel]:
     """One model copy per environment with its domain-randomized parameters."""
@@ -154,14 +143,8 @@ class A1Batch:
         self.push_clock = np.random.default_rng([seed, 2]).integers(0, max(self.push_every, 1), size=n)
         self.xy_offset = np.zeros((n, 2))  # wrapped-away displacement, for unwrapped positions
         self.obs = np.zeros((n, OBS_SIZE))
-        # counters for the logs (read and cleared by the trainer)
-        self.side_steps = np.zeros(3, dtype=np.int64)  # right, none, left (index side + 1)
-        self.diverged_total = 0
-        self._pushes = 0  # pushes applied since the last drain_step_stats()
-        self._term_sums = np.zeros(len(REWARD_TERMS))
-        self._tracking_error_sums = np.zeros(3)  # |vx - cx|, |vy - cy|, |wz - cwz|, true (noise-free) values
-        self._stat_steps = 0
-        self._finished: list[FinishedEpisodes] = []
+        self.diverged_total = 0  # simulations reset after a blow-up, since construction
+        self._pushed = np.zeros(n, dtype=bool)  # pushed during the current step
         # preallocated rollout buffers
         self._control_spec = mujoco.mjtState.mjSTATE_CTRL.value
         ncontrol = self.model.nu
@@ -289,13 +272,10 @@ class A1Batch:
         self.episode_step += 1
         self.steps_since_scale_change += 1
         truncated = (self.episode_step >= self.episode_limit) & ~terminated
-        self.side_steps += np.bincount(core.command_side(self.command, cfg.commands.side_deadband) + 1, minlength=3)
+        side = core.command_side(self.command, cfg.commands.side_deadband)  # the command in force during the step
+        tracking_error = np.abs(np.stack([body["lin_vel"][:, 0], body["lin_vel"][:, 1], body["ang_vel"][:, 2]], 1)
+                                - self.command)  # true (noise-free) |vx - cx|, |vy - cy|, |wz - cwz|
         self.episode_return += reward
-        self._term_sums += [terms[k].mean() for k in REWARD_TERMS]
-        self._tracking_error_sums += np.abs(
-            np.stack([body["lin_vel"][:, 0], body["lin_vel"][:, 1], body["ang_vel"][:, 2]], 1) - self.command
-        ).mean(axis=0)
-        self._stat_steps += 1
         self.episode_terms += np.stack([terms[k] for k in REWARD_TERMS], axis=1)
         self.last_action = output
 
@@ -312,22 +292,27 @@ class A1Batch:
                 # the episode's side is the side of the command in force: a later fall counts there
                 self.episode_side[due] = core.command_side(self.command[due], cfg.commands.side_deadband)
         self.obs = self._observe(None, body)
-        done = terminated | truncated
-        if done.any():
-            self._record_finished(np.flatnonzero(done), fell, truncated)
-        info = {"fell": fell, "diverged": diverged, "knee_contact": knee, "side": self.episode_side.copy()}
+        info = {
+            "fell": fell, "diverged": diverged, "knee_contact": knee, "side": side, "pushed": self._pushed.copy(),
+            "tracking_error": tracking_error,
+            # how each episode stands after this step: read them where the episode ended (done)
+            "episode": {"command": self.command.copy(), "side": self.episode_side.copy(),
+                        "length": self.episode_step.copy(), "return": self.episode_return.copy(),
+                        "terms": self.episode_terms.copy()},
+        }
         return StepResult(self.obs, reward, terms, terminated, truncated, info)
 
     def _apply_pushes(self) -> None:
         push = self.cfg.randomization.push
         if not (self.cfg.randomization.enabled and push.enabled and self.push_every > 0):
+            self._pushed = np.zeros(self.num_envs, dtype=bool)
             return
         self.push_clock += 1
         due = self.push_clock >= self.push_every
+        self._pushed = due
         if due.any():
             self.push_clock[due] = 0
             k = int(due.sum())
-            self._pushes += k
             self.state[due, STATE_QVEL.start : STATE_QVEL.start + 2] += self.rng.uniform(-push.max_velocity, push.max_velocity, size=(k, 2))
 
     def refresh_observation(self) -> np.ndarray:
@@ -349,41 +334,6 @@ class A1Batch:
             obs = obs + self.rng.uniform(-1.0, 1.0, size=obs.shape) * scale
         return obs
 
-    def _record_finished(self, idx: np.ndarray, fell: np.ndarray, truncated: np.ndarray) -> None:
-        self._finished.append(
-            FinishedEpisodes(
-                env=idx.copy(), command=self.command[idx].copy(), side=self.episode_side[idx].copy(),
-                length=self.episode_step[idx].copy(), fell=fell[idx].copy(), timed_out=truncated[idx].copy(),
-                ret=self.episode_return[idx].copy(),
-                terms={k: self.episode_terms[idx, j].copy() for j, k in enumerate(REWARD_TERMS)},
-            )
-        )
-
-    # ------------------------------------------------------------------ bookkeeping
-    def drain_finished(self) -> FinishedEpisodes:
-        """Episodes finished since the last call (and forget them)."""
-        out = FinishedEpisodes.concat(self._finished)
-        self._finished = []
-        return out
-
-    def drain_side_steps(self) -> dict[str, int]:
-        right, none, left = (int(x) for x in self.side_steps)
-        self.side_steps[:] = 0
-        return {"left": left, "right": right, "none": none}
-
-    def drain_step_stats(self) -> dict[str, float]:
-        """Mean reward terms and true tracking errors per env-step, and the number of pushes,
-        since the last call."""
-        k = max(self._stat_steps, 1)
-        out = {f"term_{name}": float(v / k) for name, v in zip(REWARD_TERMS, self._term_sums)}
-        out.update(zip(("err_vx", "err_vy", "err_wz"), (float(v / k) for v in self._tracking_error_sums)))
-        out["pushes"] = self._pushes
-        self._pushes = 0
-        self._term_sums[:] = 0.0
-        self._tracking_error_sums[:] = 0.0
-        self._stat_steps = 0
-        return out
-
     def sensors(self) -> np.ndarray:
         """(N, substeps, nsensordata): every physics step's sensor readings of the last
         control step (slices: `robot.a1.SENSOR_SLICES`). A view: copy it to keep it."""
@@ -399,32 +349,21 @@ class A1Batch:
     def unwrapped_xy(self) -> np.ndarray:
         return self.state[:, 1:3] + self.xy_offset
 
+    # Everything `state_dict` saves, named once: arrays (copied) and scalars.
+    _STATE_ARRAYS = ("state", "command", "last_action", "episode_step", "episode_limit", "episode_return",
+                     "episode_terms", "episode_side", "xy_offset", "obs", "push_clock")
+    _STATE_SCALARS = ("diverged_total", "command_scale", "steps_since_scale_change")
+
     def state_dict(self) -> dict:
         """Everything needed to continue bit-identically (physics, commands, counters, RNG)."""
-        return {
-            "state": self.state.copy(), "command": self.command.copy(), "last_action": self.last_action.copy(),
-            "episode_step": self.episode_step.copy(), "episode_limit": self.episode_limit.copy(), "episode_return": self.episode_return.copy(),
-            "episode_terms": self.episode_terms.copy(), "episode_side": self.episode_side.copy(),
-            "xy_offset": self.xy_offset.copy(), "obs": self.obs.copy(), "side_steps": self.side_steps.copy(),
-            "diverged_total": self.diverged_total, "rng": self.rng.bit_generator.state,
-            "term_sums": self._term_sums.copy(), "tracking_error_sums": self._tracking_error_sums.copy(),
-            "stat_steps": self._stat_steps, "command_scale": self.command_scale,
-            "steps_since_scale_change": self.steps_since_scale_change,
-            "push_clock": self.push_clock.copy(), "pushes": self._pushes,
-        }
+        return {**{k: getattr(self, k).copy() for k in self._STATE_ARRAYS},
+                **{k: getattr(self, k) for k in self._STATE_SCALARS}, "rng": self.rng.bit_generator.state}
 
     def load_state_dict(self, d: dict) -> None:
-        for key in ("state", "command", "last_action", "episode_step", "episode_limit", "episode_return", "episode_terms",
-                    "episode_side", "xy_offset", "obs", "side_steps"):
+        for key in self._STATE_ARRAYS:
             getattr(self, key)[...] = np.asarray(d[key])
-        self.diverged_total = int(d["diverged_total"])
-        self._term_sums[:] = np.asarray(d["term_sums"])
-        self._tracking_error_sums[:] = np.asarray(d["tracking_error_sums"])
-        self._stat_steps = int(d["stat_steps"])
-        self.command_scale = float(d["command_scale"])
-        self.steps_since_scale_change = int(d["steps_since_scale_change"])
-        self.push_clock[...] = np.asarray(d["push_clock"])
-        self._pushes = int(d["pushes"])
+        for key in self._STATE_SCALARS:
+            setattr(self, key, type(getattr(self, key))(d[key]))
         self.rng.bit_generator.state = d["rng"]
 
     def close(self) -> None:

@@ -28,7 +28,7 @@ from torchrl.collectors import Collector
 from agile_cli.env.batched import FinishedEpisodes
 from agile_cli.env.core import REWARD_TERMS, SIDE_NAMES
 from agile_cli.env.observation import ACTION_SIZE, OBS_SIZE
-from agile_cli.env.torchrl_env import AgileEnv
+from agile_cli.env.torchrl_env import AgileEnv, finished_episodes, step_statistics
 from agile_cli.rl.actor_critic import build_actor_critic
 from agile_cli.rl.checkpoint import (
     CheckpointError, checkpoint_path, find_resume_checkpoint, load_checkpoint, prune_checkpoints, restore_rng_state,
@@ -132,12 +132,13 @@ class Trainer:
         self.ppo = PPO(cfg, self.actor, self.critic, self.actor_net)
         self.start_epoch = 0
         self.events: list[dict[str, Any]] = []  # what happened on the way in (checkpoint fallbacks), for the logs
+        self.diverged_total = 0  # simulations reset after a blow-up, over the whole run
         sim_state = None
         if resume:
             sim_state = self._load_latest()
         self.env = self._make_env(self.curriculum.terrain, sim_state)
         if initial_command_scale is not None and sim_state is None:
-            self.env.sim.command_scale = initial_command_scale  # continue where the previous stage got to
+            self.env.command_scale = initial_command_scale  # continue where the previous stage got to
         self.collector = self._make_collector()
         self._stop_requested = False
 
@@ -172,6 +173,7 @@ class Trainer:
         self.curriculum.load_state_dict(ckpt["curriculum"])
         restore_rng_state(ckpt["rng"])
         self.start_epoch = int(ckpt["epoch"]) + 1
+        self.diverged_total = int(ckpt["diverged_total"])
         MetricsLog.truncate_after(self.out_dir / "metrics.jsonl", int(ckpt["epoch"]))
         return from_checkpointable(ckpt["env"])
 
@@ -183,7 +185,8 @@ class Trainer:
             "ppo": self.ppo.state_dict(),
             "curriculum": self.curriculum.state_dict(),
             "terrain": self.curriculum.terrain,
-            "env": to_checkpointable(self.env.sim.state_dict()),
+            "env": to_checkpointable(self.env.state_dict()),
+            "diverged_total": self.diverged_total,
             "rng": rng_state_dict(),
             "config": self.cfg.model_dump(mode="json"),
         }
@@ -224,8 +227,8 @@ class Trainer:
                 self.actor_net.normalizer.update(batch.get("observation"))
                 t2 = time.perf_counter()
                 record, episodes = self._record(epoch, batch, stats, t1 - t0, t2 - t1)
-                record["command_scale"] = self.env.sim.command_scale
-                self.env.sim.update_command_curriculum(record["term_lin_vel"])
+                record["command_scale"] = self.env.command_scale
+                self.env.update_command_curriculum(record["term_lin_vel"])
                 next_terrain = self.curriculum.observe(record["mean_reward"])
                 if next_terrain is not None:
                     record["curriculum_transition"] = next_terrain
@@ -253,19 +256,20 @@ class Trainer:
         return record
 
     def _switch_terrain(self, terrain: str) -> None:
-        scale = self.env.sim.command_scale  # the command curriculum carries over to the new ground
+        scale = self.env.command_scale  # the command curriculum carries over to the new ground
         self.collector.shutdown()
         self.env.close()
         self.env = self._make_env(terrain)
-        self.env.sim.command_scale = scale
+        self.env.command_scale = scale
         self.collector = self._make_collector()
 
     def _record(self, epoch: int, batch, stats, t_collect: float, t_update: float) -> tuple[dict[str, Any], FinishedEpisodes]:
-        """The epoch's metrics record, and the episodes that finished during it."""
-        sim = self.env.sim
-        episodes = sim.drain_finished()
-        sides = sim.drain_side_steps()
-        step_stats = sim.drain_step_stats()
+        """The epoch's metrics record, and the episodes that finished during it, from the
+        collected batch alone (the env returns each step's statistics with the step)."""
+        episodes = finished_episodes(batch)
+        step_stats = step_statistics(batch)
+        self.diverged_total += step_stats.pop("diverged")
+        sides = {side: step_stats.pop(f"samples_{side}") for side in ("left", "right", "none")}
         falls = {name: int((episodes.fell & (episodes.side == code)).sum()) for code, name in SIDE_NAMES.items()}
         n = self.cfg.samples_per_epoch
         return {
@@ -288,7 +292,7 @@ class Trainer:
             "time_collect": t_collect, "time_update": t_update,
             "steps_per_s": n / max(t_collect + t_update, 1e-9),
             "collect_steps_per_s": n / max(t_collect, 1e-9),
-            "diverged_total": sim.diverged_total,
+            "diverged_total": self.diverged_total,
         }, episodes
 
     def _log_mcap(self, mcap: McapLogWriter, epoch: int, record: dict[str, Any], e: FinishedEpisodes) -> None:
