@@ -48,7 +48,6 @@ def play(run_dir: Path, terrain: str = "flat") -> None:
     import mujoco.viewer
 
     from agile_cli.env.batched import A1Batch
-    from agile_cli.env.core import STATE_QPOS, STATE_QVEL
     from agile_cli.evaluation.quick import evaluation_env_config, policy_actions
     from agile_cli.pipeline.runs import load_policy
 
@@ -71,8 +70,8 @@ def play(run_dir: Path, terrain: str = "flat") -> None:
             obs = r.obs
             if r.terminated[0] or r.truncated[0]:
                 obs = sim.reset(np.ones(1, dtype=bool))
-            data.qpos[:] = sim.state[0, STATE_QPOS]
-            data.qvel[:] = sim.state[0, STATE_QVEL]
+            data.qpos[:] = sim.qpos[0]
+            data.qvel[:] = sim.qvel[0]
             mujoco.mj_forward(sim.model, data)
             viewer.sync()
             time.sleep(max(0.0, PHYSICS_DT * sim.substeps - (time.perf_counter() - start)))

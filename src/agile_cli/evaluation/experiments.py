@@ -28,13 +28,12 @@ from typing import Any
 import numpy as np
 
 from agile_cli.env.config import EnvConfig
-from agile_cli.env.core import STATE_QPOS, STATE_QVEL
 from agile_cli.env.observation import OBS_LAYOUT
 from agile_cli.env.terrain import EVALUATION_TERRAINS, TRAINING_TERRAINS
 from agile_cli.evaluation.controllers import Controller
 from agile_cli.evaluation.rollout import EpisodeLog, Rollout, Trace
 from agile_cli.evaluation.signals import (
-    first_sustained, net_yaw_change, slip_speed, stepping_frequency, touchdown_speeds, turn_time, yaw_of,
+    first_sustained, net_yaw_change, slip_speed, stepping_frequency, touchdown_speeds, turn_time,
 )
 from agile_cli.robot import a1
 from agile_cli.robot.layout import LEGS
@@ -430,16 +429,6 @@ def _disturbances(push_speeds: Sequence[float], force_n: float, force_s: float) 
     return cases
 
 
-def _hold_in_air(rollout: Rollout, idx: np.ndarray, xy: np.ndarray, yaw: np.ndarray, height: float) -> None:
-    """Hold the trunks of robots `idx` still at `height`, upright with heading `yaw`; the legs move freely."""
-    q0, v0 = STATE_QPOS.start, STATE_QVEL.start
-    state = rollout.sim.state
-    state[idx, q0:q0 + 2] = xy
-    state[idx, q0 + 2] = height
-    state[idx, q0 + 3:q0 + 7] = np.stack([np.cos(yaw / 2), np.zeros_like(yaw), np.zeros_like(yaw), np.sin(yaw / 2)], 1)
-    state[idx, v0:v0 + 6] = 0.0
-
-
 def recovery_ok(trace: Trace) -> np.ndarray:
     """(T, N) bool: the robot is standing balanced at this step (see RECOVERY_* constants)."""
     speed_xy = np.linalg.norm(trace.velocity[..., :2], axis=-1)
@@ -467,8 +456,7 @@ def anti_disturbance(controller: Controller, env_cfg: EnvConfig, seed: int = 0, 
     sim = rollout.sim
     push, force = (np.flatnonzero(kind == k) for k in ("push", "force"))
     force_steps = rollout.steps_for(force_s)
-    sim.state[push, STATE_QVEL.start:STATE_QVEL.start + 2] += magnitude[push, None] * direction[push, :2]
-    rollout.state_edited()
+    sim.add_trunk_velocity(magnitude[push, None] * direction[push, :2], kind == "push")
     for k in range(rollout.steps_for(longest + observe_s)):
         sim.trunk_force[force] = (magnitude[force, None] * direction[force]) if k < force_steps else 0.0
         rollout.step()
@@ -566,12 +554,10 @@ def drop_test(controller: Controller, env_cfg: EnvConfig, seed: int = 0, *, envs
     walk, held = rollout.steps_for(walk_s), rollout.steps_for(lift_s)
     for _ in range(walk):
         rollout.step()
-    everyone = np.arange(n)
-    lift_xy = sim.state[:, STATE_QPOS.start:STATE_QPOS.start + 2].copy()
-    lift_yaw = yaw_of(sim.state[:, STATE_QPOS.start + 3:STATE_QPOS.start + 7])
+    everyone = np.ones(n, dtype=bool)
+    lift_xy, lift_yaw = sim.qpos[:, :2].copy(), sim.trunk_yaw()
     for _ in range(held):
-        _hold_in_air(rollout, everyone, lift_xy, lift_yaw, height)
-        rollout.state_edited()
+        sim.hold_trunk(everyone, lift_xy, height, lift_yaw)
         rollout.step()
     for _ in range(rollout.steps_for(observe_s)):
         rollout.step()
@@ -909,7 +895,7 @@ def rope_guidance(controller: Controller, env_cfg: EnvConfig, seed: int = 0, *, 
     settle = _settle(rollout, settle_s)
     sim = rollout.sim
     start_xy = sim.unwrapped_xy().copy()
-    heading = yaw_of(sim.state[:, STATE_QPOS.start + 3:STATE_QPOS.start + 7])
+    heading = sim.trunk_yaw()
     first_leg = np.stack([np.cos(heading), np.sin(heading)], 1)
     second_leg = np.stack([np.cos(heading + turn), np.sin(heading + turn)], 1)
 

@@ -21,7 +21,6 @@ import numpy as np
 from agile_cli.env import core
 from agile_cli.env.batched import A1Batch, StepResult
 from agile_cli.env.config import EnvConfig
-from agile_cli.env.core import STATE_QPOS, STATE_QVEL
 from agile_cli.evaluation.controllers import Controller
 from agile_cli.evaluation.quick import evaluation_env_config
 from agile_cli.evaluation.signals import tilt_deg, yaw_of
@@ -151,10 +150,6 @@ class Rollout:
     def set_command(self, command: np.ndarray, mask: np.ndarray | None = None) -> None:
         self.sim.set_command(command, mask)
 
-    def state_edited(self) -> None:
-        """Refresh the observations after editing `sim.state` by hand (lift, push)."""
-        self.sim.refresh_observation()
-
     def step(self) -> StepResult:
         result = self.sim.step(self.controller.act(self.sim.obs))
         self.alive &= ~result.terminated
@@ -163,7 +158,7 @@ class Rollout:
 
     def _record(self, result: StepResult) -> None:
         sim = self.sim
-        qpos, qvel = sim.state[:, STATE_QPOS], sim.state[:, STATE_QVEL]
+        qpos, qvel = sim.qpos, sim.qvel
         body = core.body_frame_quantities(qpos, qvel)
         sensors = sim.sensors()  # (N, substeps, nsensordata) of this control step
         n, substeps = self.num_envs, sim.substeps

@@ -51,7 +51,6 @@ from pydantic import BaseModel, ConfigDict, NonNegativeFloat, PositiveFloat, Pos
 
 from agile_cli.env.batched import A1Batch
 from agile_cli.env.config import EnvConfig
-from agile_cli.env.core import STATE_QPOS, STATE_QVEL, quat_to_rotmat
 from agile_cli.evaluation.quick import evaluation_env_config, policy_actions
 from agile_cli.run.run import load_policy
 from agile_cli.run.stages import inputs_hash, require_complete, run_stage, stage_dir
@@ -155,14 +154,11 @@ def set_lateral_velocity(sim: A1Batch, vy: np.ndarray, mask: np.ndarray) -> None
     idx = np.flatnonzero(mask)
     if len(idx) == 0:
         return
-    rot = quat_to_rotmat(sim.state[idx, STATE_QPOS][:, 3:7])
-    yaw = np.arctan2(rot[:, 1, 0], rot[:, 0, 0])  # heading of the trunk's forward axis
+    yaw = sim.trunk_yaw()[idx]  # heading of the trunk's forward axis
     lateral = np.stack([-np.sin(yaw), np.cos(yaw), np.zeros_like(yaw)], axis=1)
-    lin = slice(STATE_QVEL.start, STATE_QVEL.start + 3)  # world-frame trunk velocity
-    v = sim.state[idx, lin]
+    v = sim.qvel[idx, :3]  # world-frame trunk velocity
     current = np.einsum("ni,ni->n", v, lateral)
-    sim.state[idx, lin] = v + (vy[idx] - current)[:, None] * lateral
-    sim.refresh_observation()
+    sim.set_trunk_velocity(v + (vy[idx] - current)[:, None] * lateral, mask)
 
 
 def push_test_env_config(base: EnvConfig, cfg: ImpactTestConfig, num_envs: int) -> EnvConfig:
