@@ -124,6 +124,20 @@ def _settle(rollout: Rollout, settle_s: float) -> int:
     return steps
 
 
+def _constant_command_trace(controller: Controller, env_cfg: EnvConfig, seed: int, command: np.ndarray, *,
+                            duration_s: float, settle_s: float, terrain: str = "flat") -> tuple[Trace, int]:
+    """Settle at zero command, then hold `command` (N, 3) for `duration_s`: the trace and
+    the number of settling steps."""
+    rollout = Rollout(controller, env_cfg, len(command), seed, duration_s=settle_s + duration_s, terrain=terrain)
+    settle = _settle(rollout, settle_s)
+    rollout.set_command(command)
+    for _ in range(rollout.steps_for(duration_s)):
+        rollout.step()
+    trace = rollout.trace()
+    rollout.close()
+    return trace, settle
+
+
 def _commands(vx: np.ndarray | float, num_envs: int, wz: np.ndarray | float = 0.0) -> np.ndarray:
     command = np.zeros((num_envs, 3))
     command[:, 0] = vx
@@ -638,14 +652,9 @@ def terrain_traversal(controller: Controller, env_cfg: EnvConfig, seed: int = 0,
     groups, episodes = [], []
     mean_vx, time = [], None
     for terrain in terrains:  # one batch per terrain: the ground is part of the model
-        rollout = Rollout(controller, env_cfg, envs_per_terrain, seed, duration_s=settle_s + duration_s, terrain=terrain)
-        settle = _settle(rollout, settle_s)
-        rollout.set_command(_commands(speed, envs_per_terrain))
-        for _ in range(rollout.steps_for(duration_s)):
-            rollout.step()
-        trace = rollout.trace()
-        rollout.close()
-        measured = slice(settle + rollout.steps_for(accelerate_s), trace.steps)
+        trace, settle = _constant_command_trace(controller, env_cfg, seed, _commands(speed, envs_per_terrain),
+                                                duration_s=duration_s, settle_s=settle_s, terrain=terrain)
+        measured = slice(settle + int(round(accelerate_s / trace.dt)), trace.steps)
         alive = trace.alive[measured]
         v, c = trace.lin_vel[measured], trace.command[measured]
         error_xy = _masked_mean(np.linalg.norm(v[..., :2] - c[..., :2], axis=-1), alive, axis=0)
@@ -711,15 +720,8 @@ def omnidirectional_tracking(controller: Controller, env_cfg: EnvConfig, seed: i
     rng = np.random.default_rng([seed, 3])
     lo, hi = np.array([c.vx[0], c.vy[0], c.wz[0]]), np.array([c.vx[1], c.vy[1], c.wz[1]])
     command = rng.uniform(lo, hi, size=(envs, 3))
-    rollout = Rollout(controller, env_cfg, envs, seed, duration_s=settle_s + duration_s)
-    settle = _settle(rollout, settle_s)
-    rollout.set_command(command)
-    for _ in range(rollout.steps_for(duration_s)):
-        rollout.step()
-    trace = rollout.trace()
-    rollout.close()
-
-    measured = slice(settle + rollout.steps_for(accelerate_s), trace.steps)
+    trace, settle = _constant_command_trace(controller, env_cfg, seed, command, duration_s=duration_s, settle_s=settle_s)
+    measured = slice(settle + int(round(accelerate_s / trace.dt)), trace.steps)
     alive = trace.alive[measured]
     v, w = trace.lin_vel[measured], trace.ang_vel[measured, :, 2]
     xy_error = _masked_mean(np.linalg.norm(v[..., :2] - command[:, :2], axis=-1), alive, axis=0)

@@ -66,6 +66,7 @@ import numpy as np
 from scipy import stats
 
 from agile_cli.errors import AgileError
+from agile_cli.tracking.compare import flatten
 from agile_cli.tracking.manifest import MetricsLog, RunFileError, RunManifest
 from agile_cli.tracking.mcap_log import McapLogError, read_run_log, segment_paths
 from agile_cli.tracking.schemas import EPOCH_TOPIC, EVENT_TOPIC
@@ -336,18 +337,6 @@ def config_field(config: dict[str, Any], dotted: str) -> Any:
             raise KeyError(dotted)
         node = node[part]
     return node
-
-
-def flatten(config: dict[str, Any], prefix: str = "") -> dict[str, Any]:
-    """{"env": {"num_envs": 8}} -> {"env.num_envs": 8}."""
-    flat: dict[str, Any] = {}
-    for key, value in config.items():
-        name = f"{prefix}{key}"
-        if isinstance(value, dict):
-            flat.update(flatten(value, name + "."))
-        else:
-            flat[name] = value
-    return flat
 
 
 def _run_specific(name: str) -> bool:
