@@ -36,13 +36,13 @@ def test_pipeline_runs_stages_in_order_then_skips_them(tmp_path):
     assert list(first) == ["train", "curriculum", "impact-test", "mirror", "export"]
     # one epoch per terrain cannot hold the reward threshold: the curriculum ends incomplete,
     # and the later stages go on with the train policy
-    assert first["curriculum"]["status"] == "incomplete"
+    assert first["curriculum"].status == "incomplete"
     for stage in ("train", "impact-test", "mirror", "export"):
         assert require_complete(run_dir, stage)["stage"] == stage
     assert (run_dir / "export" / "controller.pt2").exists()
     second = run_pipeline(file, log=lambda m: None)
-    assert second.pop("curriculum")["status"] == "incomplete"  # a rerun does not make it complete
-    assert all(result["skipped"] for result in second.values()), second
+    assert second.pop("curriculum").status == "incomplete"  # a rerun does not make it complete
+    assert all(outcome.skipped for outcome in second.values()), second
 
 
 def test_pipeline_file_errors_name_the_problem(tmp_path):
@@ -88,3 +88,28 @@ def test_bench_pipeline_times_every_stage_and_reads_the_targets(tmp_path, monkey
     assert {"linear_speed.fastest_measured_speed_mps", "omnidirectional.xy_error_mps", "disturbance.push_survival",
             "angular_speed.ratio_to_command_median", "terrains.flat_tracking_error_mps"} <= failed
     assert rows["linear_speed.knee_contact_step_share_up_to_2_mps"]["met"]  # standing never touches a knee
+
+
+def test_every_stage_runs_through_the_registry_with_the_same_rules(tmp_path):
+    import pytest as _pytest
+
+    from agile_cli.pipeline.registry import STAGES, StageOptions, run_stage
+    from agile_cli.run.stages import STAGES as MARKER_ORDER
+    from agile_cli.run.stages import StageError
+
+    assert tuple(STAGES) == MARKER_ORDER
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    for name, stage in STAGES.items():
+        for required in stage.requires:  # a stage whose prerequisite is missing says what to run first
+            with _pytest.raises(StageError, match=f"run `agile {required}` first"):
+                run_stage(name, empty)
+
+    run_dir = tmp_path / "run"
+    file = tmp_path / "pipe.toml"
+    file.write_text(PIPELINE.format(run_dir=run_dir))
+    run_pipeline(file, log=lambda m: None)
+    again = run_stage("export", run_dir, StageOptions(export_format="pt2"), log=lambda m: None)
+    assert again.skipped and again.status == "skipped"
+    forced = run_stage("export", run_dir, StageOptions(export_format="pt2"), force=True, log=lambda m: None)
+    assert forced.status == "complete" and not forced.skipped

@@ -85,14 +85,15 @@ def bench_pipeline(file: Path, run_dir: Path | None = None, log=print) -> dict[s
     bench_file = run_dir.parent / f"{run_dir.name}.toml"
     bench_file.write_text(tomli_w.dumps(data))
     timings: dict[str, float] = {}
-    summary = run_pipeline(bench_file, log=log, timings=timings)
+    outcomes = run_pipeline(bench_file, log=log, timings=timings)
+    curriculum = outcomes["curriculum"].detail if "curriculum" in outcomes else {}
     metrics_file = run_dir / "evaluate" / "metrics.json"
     targets = read_targets(metrics_file) if metrics_file.exists() else []
     total = sum(timings.values())
     result = {
         "file": str(file), "run_dir": str(run_dir), "stage_seconds": timings, "total_seconds": round(total, 1),
         "budget_seconds": PIPELINE_BUDGET_S, "within_budget": total <= PIPELINE_BUDGET_S,
-        "curriculum": {k: summary.get("curriculum", {}).get(k) for k in ("status", "terrain_reached", "transitions")},
+        "curriculum": {k: curriculum.get(k) for k in ("status", "terrain_reached", "transitions")},
         "targets": targets, "targets_met": sum(r["met"] for r in targets), "machine": {
             "cpus": os.cpu_count(), "processor": platform.processor() or platform.machine()},
     }

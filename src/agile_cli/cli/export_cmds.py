@@ -35,13 +35,14 @@ def export_controller_cmd(
 ) -> None:
     """Export the deployable controller (normalizer + policy + mirror network + selector) and check it."""
     from agile_cli.cli.main import resolve_run
-    from agile_cli.export.controller import PARITY_FILE, export_controller, verify_export
+    from agile_cli.export.controller import PARITY_FILE, verify_export
+    from agile_cli.pipeline.registry import StageOptions, run_stage
     from agile_cli.run.stages import stage_dir
     from agile_cli.tracking.manifest import write_json_atomic
 
     path = resolve_run(run)
     log = (lambda _msg: None) if as_json else console.print
-    export = export_controller(path, fmt, force=force, log=log)
+    export = run_stage("export", path, StageOptions(export_format=fmt), force=force, log=log).detail
     if not as_json:
         console.print(f"{export['controller']} controller -> {export['model']} (+ {export['metadata']}); "
                       "checking parity and latency ...", highlight=False)

@@ -68,6 +68,7 @@ def train(
     """Train a PPO locomotion policy on flat ground (the train stage of a run)."""
     from agile_cli.cli.display import TrainDisplay
     from agile_cli.pipeline import runs
+    from agile_cli.pipeline.registry import StageOptions, run_stage
     from agile_cli.rl.config import resolve_config
 
     if resume:
@@ -75,7 +76,7 @@ def train(
         cfg = runs.read_run_config(path)
         done = _last_epoch(path) + 1
         with TrainDisplay(cfg.epochs, done, quiet) as display:
-            result = runs.resume_training(path, force=force, reporter=display)
+            outcome = run_stage("train", path, StageOptions(train=None, reporter=display), force=force)
     else:
         overrides = list(set_) + ([f'symmetry="{symmetry}"'] if symmetry else [])
         cfg = resolve_config(preset, config, overrides, seed=seed)
@@ -85,11 +86,11 @@ def train(
         console.print(f"run [bold]{path}[/]: preset {cfg.preset}, seed {cfg.seed}, {cfg.env.num_envs} envs x "
                       f"{cfg.steps_per_env} steps = {cfg.samples_per_epoch:,} samples/epoch, {cfg.epochs} epochs")
         with TrainDisplay(cfg.epochs, 0, quiet) as display:
-            result = runs.start_training(cfg, path, force=force, reporter=display)
-    if result.get("skipped"):
+            outcome = run_stage("train", path, StageOptions(train=cfg, reporter=display), force=force)
+    if outcome.skipped:
         console.print(f"{path}: train stage already complete with the same inputs; skipped (use --force to redo)")
     else:
-        console.print(f"{path}: {result['status']}")
+        console.print(f"{path}: {outcome.detail['status']}")
 
 
 def _last_epoch(run_dir: Path) -> int:
@@ -110,13 +111,15 @@ def curriculum(
     """Continue a trained flat-ground policy through slopes and then steps (Fig. 5C)."""
     from agile_cli.cli.display import TrainDisplay
     from agile_cli.pipeline import runs
+    from agile_cli.pipeline.registry import StageOptions, run_stage
 
     path = resolve_run(run)
     cfg = runs.read_run_config(path)
     total = epochs or cfg.curriculum.epochs_per_terrain * max(len([t for t in cfg.curriculum.terrains if t != "flat"]), 1)
     with TrainDisplay(total, 0, quiet) as display:
-        result = runs.run_curriculum(path, force=force, reporter=display, epochs=epochs)
-    if result.get("skipped"):
+        outcome = run_stage("curriculum", path, StageOptions(reporter=display, curriculum_epochs=epochs), force=force)
+    result = outcome.detail
+    if outcome.skipped:
         console.print("curriculum stage skipped (already complete)")
     elif result["status"] == "incomplete":
         err_console.print(f"[bold yellow]warning:[/] curriculum stage incomplete: the budget of {result['epochs']} epochs ran out "
@@ -139,15 +142,13 @@ def pipeline(
 
     _, cfg = load_pipeline(file)
     with TrainDisplay(cfg.epochs, 0, quiet=True) as display:
-        summary = run_pipeline(file, force=force, reporter=display if quiet else None, log=console.print)
-    for stage, result in summary.items():
-        skipped = isinstance(result, dict) and result.get("skipped")
-        status = result.get("status") if isinstance(result, dict) else None
-        if status == "incomplete":
-            console.print(f"{stage}: [bold yellow]incomplete[/] (reached {result['terrain_reached']} "
-                          f"in {result['epochs']} epochs; later stages used the train policy)", highlight=False)
+        outcomes = run_pipeline(file, force=force, reporter=display if quiet else None, log=console.print)
+    for stage, outcome in outcomes.items():
+        if outcome.status == "incomplete":
+            console.print(f"{stage}: [bold yellow]incomplete[/] (reached {outcome.detail['terrain_reached']} in "
+                          f"{outcome.detail['epochs']} epochs; later stages used the train policy)", highlight=False)
         else:
-            console.print(f"{stage}: {'skipped (complete)' if skipped else 'done'}")
+            console.print(f"{stage}: {'skipped (complete)' if outcome.skipped else outcome.status}")
 
 
 # ------------------------------------------------------------------------------- evaluate
@@ -160,6 +161,7 @@ def evaluate(
     quick: Annotated[bool, typer.Option(help="Only forward-speed tracking and falls on flat ground (0.5/1.0/1.5 m/s).")] = False,
     as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
     envs_per_command: Annotated[int, typer.Option(help="--quick: robots per command.")] = 32,
+    force: Annotated[bool, typer.Option(help="Redo the evaluate stage even if it is complete with the same inputs.")] = False,
 ) -> None:
     """Replay the paper's experiments in simulation; writes RUN/evaluate/report.md, plots, metrics.json, episodes.mcap."""
     from agile_cli.pipeline import runs
@@ -180,11 +182,20 @@ def evaluate(
             table.add_row(speed, "-" if r["abs_vx_err"] is None else f"{r['abs_vx_err']:.3f}", f"{r['fall_rate']:.0%}")
         console.print(table)
         return
-    from agile_cli.evaluation.suite import run_suite
+    from agile_cli.evaluation.suite import EXPERIMENTS, read_metrics, run_suite
+    from agile_cli.pipeline.registry import StageOptions, run_stage
 
     if controller not in ("policy", "composite"):
         fail(f"--controller: unknown controller {controller!r}; choose policy or composite")
-    out = run_suite(path, controller, only or None, video, None, log=(lambda m: None) if as_json else console.print)
+    log = (lambda m: None) if as_json else console.print
+    if only and sorted(set(only)) != sorted(EXPERIMENTS):  # a part of the suite: not the stage, always run
+        out = run_suite(path, controller, only, video, None, log=log)
+    else:  # the evaluate stage: skipped when complete with the same inputs, unless --force
+        options = StageOptions(evaluate_controller=controller, evaluate_video=video)
+        out = run_stage("evaluate", path, options, force=force, log=log).detail
+        if out.get("skipped"):
+            log(f"evaluate: already complete with the same inputs (use --force to redo): {path}/evaluate/report.md")
+            out = {"report": str(path / "evaluate" / "report.md"), "metrics": read_metrics(path)}
     if as_json:
         print(json.dumps(out["metrics"]))
     else:

@@ -16,7 +16,7 @@ import typer
 from rich.table import Table
 
 from agile_cli.cli.console import console
-from agile_cli.tracking.compare import FINAL_METRICS, STAGE_NAMES, compare_runs, discover_runs, filter_runs, load_run
+from agile_cli.run.compare import FINAL_METRICS, STAGE_NAMES, compare_runs, discover_runs, filter_runs, load_run
 
 runs_app = typer.Typer(help="List, inspect, compare and plot runs.", no_args_is_help=True)
 STAGE_MARK = {"complete": "[green]✓[/]", "incomplete": "[yellow]~[/]", "missing": "[dim]·[/]"}

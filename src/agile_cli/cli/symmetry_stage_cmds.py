@@ -46,7 +46,8 @@ def impact_test(
 ) -> None:
     """Push the trained policy left and right (paper S4) to find its advantage side."""
     from agile_cli.cli.main import fail, resolve_run
-    from agile_cli.symmetry.impact_test import ImpactTestConfig, RoundRecord, impact_test_stage
+    from agile_cli.pipeline.registry import StageOptions, run_stage
+    from agile_cli.symmetry.impact_test import ImpactTestConfig, ImpactTestResult, RoundRecord
 
     path = resolve_run(run)
     try:
@@ -62,7 +63,9 @@ def impact_test(
                           f"right {r.falls_right} of {r.tests} tests (p = {r.p_value:.3g})", highlight=False)
 
     log = (lambda _msg: None) if as_json else console.print
-    skipped, result = impact_test_stage(path, cfg, force=force, on_round=progress, log=log)
+    outcome = run_stage("impact-test", path, StageOptions(impact_test=cfg.model_dump(), on_round=progress),
+                        force=force, log=log)
+    skipped, result = outcome.skipped, ImpactTestResult.model_validate(outcome.detail)
     if as_json:
         print(json.dumps({"skipped": skipped, **result.model_dump(mode="json")}))
         return
@@ -88,12 +91,12 @@ def mirror(
 ) -> None:
     """Build the composite controller: trained policy + mirror-world network + roll selector."""
     from agile_cli.cli.main import fail, resolve_run
-    from agile_cli.symmetry.mirror_world import mirror_stage
+    from agile_cli.pipeline.registry import StageOptions, run_stage
 
     path = resolve_run(run)
     if band < 0:
         fail(f"--band must be >= 0 rad, got {band}")
-    out = mirror_stage(path, band, force=force, log=console.print)
+    out = run_stage("mirror", path, StageOptions(mirror_band=band), force=force, log=console.print).detail
     style = _SIDE_STYLE[out["advantage"]]
     console.print(f"composite controller: original network on the [{style}]{out['advantage']}[/] side, "
                   f"mirror-world network on the other, band {out['band']} rad -> {out['path']}")

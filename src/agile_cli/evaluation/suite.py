@@ -119,3 +119,16 @@ def run_suite(run_dir: Path, controller_kind: ControllerKind = "policy", only: S
     log(f"evaluate: report {paths['report']}")
     return {"skipped": False, "out_dir": out, **paths, "videos": videos,
             "metrics": {r.name: r.metrics() for r in results}, "seconds": seconds}
+
+
+def read_metrics(run_dir: Path) -> dict[str, Any]:
+    """The experiments' numbers of a run's finished evaluate stage (`RUN/evaluate/metrics.json`)."""
+    import json
+
+    from agile_cli.evaluation.report import METRICS_FILE
+
+    path = Path(run_dir) / STAGE / METRICS_FILE
+    try:
+        return json.loads(path.read_text())["experiments"]
+    except (FileNotFoundError, ValueError, KeyError):
+        raise SuiteError(f"{path}: no readable evaluation metrics; rerun `agile evaluate --force`") from None

@@ -23,21 +23,30 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any, Literal
 
-from pydantic import Field, ValidationError
+from pydantic import Field, ValidationError, field_validator
 
 from agile_cli.env.config import Strict
+from agile_cli.pipeline.registry import StageOptions, StageOutcome, run_stage
 from agile_cli.rl.config import ConfigError, format_validation_error, read_toml, resolve_config
 from agile_cli.run.stages import STAGES
 
 
 class PipelineConfig(Strict):
     run_dir: Path
-    stages: tuple[Literal["train", "curriculum", "impact-test", "mirror", "evaluate", "export"], ...] = STAGES  # type: ignore[assignment]
+    stages: tuple[str, ...] = STAGES
     curriculum_epochs: int | None = Field(None, gt=0)
     impact_test: dict[str, Any] = Field(default_factory=dict)
     mirror_band: float = Field(0.05, ge=0)
     evaluate_controller: Literal["policy", "composite"] = "composite"
     export_format: Literal["onnx", "pt2"] = "onnx"
+
+    @field_validator("stages")
+    @classmethod
+    def _known_stages(cls, stages: tuple[str, ...]) -> tuple[str, ...]:
+        unknown = [s for s in stages if s not in STAGES]
+        if unknown:
+            raise ValueError(f"unknown stage(s) {', '.join(unknown)}; stages are {', '.join(STAGES)}")
+        return stages
 
 
 def load_pipeline(path: Path) -> tuple[PipelineConfig, Any]:
@@ -63,43 +72,19 @@ def load_pipeline(path: Path) -> tuple[PipelineConfig, Any]:
 
 
 def run_pipeline(path: Path, *, force: bool = False, log: Callable[[str], None] = print,
-                 reporter: Callable[[dict], None] | None = None, timings: dict[str, float] | None = None) -> dict[str, Any]:
-    """Run the stages listed in the file; returns a summary per stage (and fills `timings`
-    with each stage's wall-clock seconds, if given)."""
-    from agile_cli.pipeline import runs
-
+                 reporter: Callable[[dict], None] | None = None,
+                 timings: dict[str, float] | None = None) -> dict[str, StageOutcome]:
+    """Run the stages listed in the file through the stage registry; returns each stage's
+    outcome (and fills `timings` with each stage's wall-clock seconds, if given)."""
     pipe, cfg = load_pipeline(path)
-    run_dir = pipe.run_dir
-    summary: dict[str, Any] = {}
-    seconds: dict[str, float] = {}
+    options = StageOptions(train=cfg, reporter=reporter, curriculum_epochs=pipe.curriculum_epochs,
+                           impact_test=pipe.impact_test, mirror_band=pipe.mirror_band,
+                           evaluate_controller=pipe.evaluate_controller, export_format=pipe.export_format)
+    outcomes: dict[str, StageOutcome] = {}
     for stage in pipe.stages:
         log(f"== stage {stage}")
         started = time.perf_counter()
-        if stage == "train":
-            if (run_dir / "manifest.json").exists() and not force:
-                summary[stage] = runs.resume_training(run_dir, reporter=reporter)
-            else:
-                summary[stage] = runs.start_training(cfg, run_dir, force=force, reporter=reporter)
-        elif stage == "curriculum":
-            summary[stage] = runs.run_curriculum(run_dir, force=force, reporter=reporter, epochs=pipe.curriculum_epochs)
-        elif stage == "impact-test":
-            from agile_cli.symmetry.impact_test import ImpactTestConfig, impact_test_stage
-
-            skipped, result = impact_test_stage(run_dir, ImpactTestConfig(**pipe.impact_test), force=force, log=log)
-            summary[stage] = {"skipped": skipped, "result": result.result}
-        elif stage == "mirror":
-            from agile_cli.symmetry.mirror_world import mirror_stage
-
-            summary[stage] = mirror_stage(run_dir, pipe.mirror_band, force=force, log=log)
-        elif stage == "evaluate":
-            from agile_cli.evaluation.suite import run_suite
-
-            summary[stage] = run_suite(run_dir, pipe.evaluate_controller, force=force, log=log)
-        elif stage == "export":
-            from agile_cli.export.controller import export_controller
-
-            summary[stage] = export_controller(run_dir, pipe.export_format, force=force, log=log)
-        seconds[stage] = round(time.perf_counter() - started, 2)
-    if timings is not None:
-        timings.update(seconds)
-    return summary
+        outcomes[stage] = run_stage(stage, pipe.run_dir, options, force=force, log=log)
+        if timings is not None:
+            timings[stage] = round(time.perf_counter() - started, 2)
+    return outcomes

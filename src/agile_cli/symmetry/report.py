@@ -66,7 +66,7 @@ import numpy as np
 from scipy import stats
 
 from agile_cli.errors import AgileError
-from agile_cli.tracking.compare import flatten
+from agile_cli.run.compare import flatten
 from agile_cli.tracking.manifest import MetricsLog, RunFileError, RunManifest
 from agile_cli.tracking.mcap_log import McapLogError, read_run_log, segment_paths
 from agile_cli.tracking.schemas import EPOCH_TOPIC, EVENT_TOPIC

@@ -11,9 +11,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from agile_cli.run.run import INCOMPLETE_FILE
+from agile_cli.run.stages import MARKER_NAME
+from agile_cli.run.stages import STAGES as STAGE_NAMES
 from agile_cli.tracking.manifest import MetricsLog, RunFileError, RunManifest
 
-STAGE_NAMES = ("train", "curriculum", "impact-test", "mirror", "evaluate", "export")
 FINAL_METRICS = ("mean_reward", "err_vx", "err_vy", "err_wz", "fall_rate", "left_right_ratio")
 
 
@@ -60,9 +62,9 @@ class RunSummary:
         out = {}
         for stage in STAGE_NAMES:
             folder = self.path / stage
-            if (folder / "COMPLETE.json").exists():
+            if (folder / MARKER_NAME).exists():
                 out[stage] = "complete"
-            elif (folder / "INCOMPLETE.json").exists():
+            elif (folder / INCOMPLETE_FILE).exists():
                 out[stage] = "incomplete"
             else:
                 out[stage] = "missing"

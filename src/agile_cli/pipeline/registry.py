@@ -1,0 +1,135 @@
+"""The stages of a run, declared once: train, curriculum, impact-test, mirror, evaluate, export.
+
+Each `Stage` names what it requires (stages that must be complete first), what its inputs
+hash covers (the stage skips itself when a marker with the same hash exists), and the
+function that does the work. `run_stage` is the one way to run a stage: the CLI commands
+and `agile pipeline` both call it, so prerequisites, skipping and `--force` behave the
+same for every stage, and every stage answers with a `StageOutcome`.
+
+    outcome = run_stage("mirror", run_dir, StageOptions(mirror_band=0.1))
+    outcome.status   # "complete", "skipped", "incomplete" or "interrupted"
+    outcome.detail   # what the stage reports (its result), JSON-able
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+from agile_cli.rl.config import TrainConfig
+from agile_cli.run.stages import STAGES as STAGE_ORDER
+from agile_cli.run.stages import require_complete
+
+Status = Literal["complete", "skipped", "incomplete", "interrupted"]
+Log = Callable[[str], None]
+
+
+@dataclass
+class StageOptions:
+    """Every stage's settings; each stage reads its own (defaults are the CLI's)."""
+
+    train: TrainConfig | None = None  # train: the config of a new run (None: resume the run)
+    reporter: Callable[[dict], None] | None = None  # train, curriculum: called with every epoch's record
+    curriculum_epochs: int | None = None  # curriculum: total epochs (default: per-terrain budget x terrains)
+    impact_test: dict[str, Any] = field(default_factory=dict)  # impact-test: ImpactTestConfig fields
+    on_round: Callable[[Any], None] | None = None  # impact-test: called with every round's record
+    mirror_band: float = 0.05  # mirror: selector hysteresis (rad)
+    evaluate_controller: str = "composite"  # evaluate: policy | composite
+    evaluate_video: bool = False  # evaluate: render clips too
+    export_format: str = "onnx"  # export: onnx | pt2
+
+
+@dataclass(frozen=True)
+class StageOutcome:
+    """What running a stage did, the same shape for every stage."""
+
+    stage: str
+    status: Status
+    detail: dict[str, Any]
+
+    @property
+    def skipped(self) -> bool:
+        return self.status == "skipped"
+
+
+@dataclass(frozen=True)
+class Stage:
+    name: str
+    requires: tuple[str, ...]
+    inputs: str  # what the stage's inputs hash covers
+    work: Callable[[Path, StageOptions, bool, Log], StageOutcome]
+
+
+# ----------------------------------------------------------------------------- the stages
+def _train(run_dir: Path, o: StageOptions, force: bool, log: Log) -> StageOutcome:
+    from agile_cli.pipeline import runs
+
+    if o.train is None or ((run_dir / "manifest.json").exists() and not force):
+        result = runs.resume_training(run_dir, force=force, reporter=o.reporter)
+    else:
+        result = runs.start_training(o.train, run_dir, force=force, reporter=o.reporter)
+    status = "skipped" if result.get("skipped") else ("complete" if result["status"] == "finished" else "interrupted")
+    return StageOutcome("train", status, result)
+
+
+def _curriculum(run_dir: Path, o: StageOptions, force: bool, log: Log) -> StageOutcome:
+    from agile_cli.pipeline import runs
+
+    result = runs.run_curriculum(run_dir, force=force, reporter=o.reporter, epochs=o.curriculum_epochs)
+    status = "skipped" if result.get("skipped") else result["status"]
+    return StageOutcome("curriculum", status, result)
+
+
+def _impact_test(run_dir: Path, o: StageOptions, force: bool, log: Log) -> StageOutcome:
+    from agile_cli.symmetry.impact_test import ImpactTestConfig, impact_test_stage
+
+    skipped, result = impact_test_stage(run_dir, ImpactTestConfig(**o.impact_test), force=force,
+                                        on_round=o.on_round, log=log)
+    return StageOutcome("impact-test", "skipped" if skipped else "complete", result.model_dump(mode="json"))
+
+
+def _mirror(run_dir: Path, o: StageOptions, force: bool, log: Log) -> StageOutcome:
+    from agile_cli.symmetry.mirror_world import mirror_stage
+
+    result = mirror_stage(run_dir, o.mirror_band, force=force, log=log)
+    return StageOutcome("mirror", "skipped" if result["skipped"] else "complete", result)
+
+
+def _evaluate(run_dir: Path, o: StageOptions, force: bool, log: Log) -> StageOutcome:
+    from agile_cli.evaluation.suite import run_suite
+
+    result = run_suite(run_dir, o.evaluate_controller, video=o.evaluate_video, force=force, log=log)  # type: ignore[arg-type]
+    return StageOutcome("evaluate", "skipped" if result.get("skipped") else "complete",
+                        {k: str(v) if isinstance(v, Path) else v for k, v in result.items()})
+
+
+def _export(run_dir: Path, o: StageOptions, force: bool, log: Log) -> StageOutcome:
+    from agile_cli.export.controller import export_controller
+
+    result = export_controller(run_dir, o.export_format, force=force, log=log)
+    return StageOutcome("export", "skipped" if result["skipped"] else "complete", result)
+
+
+STAGES: dict[str, Stage] = {stage.name: stage for stage in (
+    Stage("train", (), "the resolved config and the code version", _train),
+    Stage("curriculum", ("train",), "the config, the epoch budget, the train policy, the terrains, the code", _curriculum),
+    Stage("impact-test", ("train",), "the test settings, the served policy, the code", _impact_test),
+    Stage("mirror", ("impact-test",), "the band, the served policy, the impact-test result, the code", _mirror),
+    # evaluate and export read the served policy, which may be a run's latest checkpoint:
+    # a run in progress can be evaluated and exported
+    Stage("evaluate", (), "the controller's file, the suite settings, the code", _evaluate),
+    Stage("export", (), "the format, the policy, the composite (if any), the manifest, the code", _export),
+)}
+assert tuple(STAGES) == STAGE_ORDER  # one order: the markers' (run.stages) and the registry's
+
+
+def run_stage(name: str, run_dir: Path, options: StageOptions | None = None, *, force: bool = False,
+              log: Log = print) -> StageOutcome:
+    """Run stage `name` of the run in `run_dir` (after checking what it requires)."""
+    stage = STAGES[name]
+    run_dir = Path(run_dir)
+    for required in stage.requires:
+        require_complete(run_dir, required)  # StageError naming the command to run first
+    return stage.work(run_dir, options or StageOptions(), force, log)
