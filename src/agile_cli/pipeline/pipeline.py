@@ -87,4 +87,7 @@ def run_pipeline(path: Path, *, force: bool = False, log: Callable[[str], None] 
         outcomes[stage] = run_stage(stage, pipe.run_dir, options, force=force, log=log)
         if timings is not None:
             timings[stage] = round(time.perf_counter() - started, 2)
+        if outcomes[stage].status == "interrupted":  # Ctrl-C (or a time budget): the later stages wait for a rerun
+            log(f"{stage}: interrupted after its last checkpoint; rerun the pipeline to continue")
+            break
     return outcomes
