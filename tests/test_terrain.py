@@ -44,3 +44,49 @@ def test_every_step_edge_rises_5_cm_or_is_level(seed):
     np.testing.assert_allclose(edges, TerrainParams().step_height)
     # blocks are 0.4-1 m, so an edge every ~14 cells per row; about half of them are steps
     assert len(edges) > 0.5 * (2 * h.shape[0] * h.shape[1]) / 14 / 2
+
+
+def test_graded_training_terrains():
+    from agile_cli.env.config import EnvConfig
+    from agile_cli.env.terrain import parse_terrain
+
+    gentle = np.asarray(make_ground("slopes:5", 0).heights)[0]
+    x = _axis(make_ground("slopes:5", 0))
+    assert np.degrees(np.arctan(np.abs(np.diff(gentle)).max() / (x[1] - x[0]))) <= 5.0 + 1e-9
+    low = np.asarray(make_ground("steps:0.02", 0).heights)
+    rises = np.abs(np.diff(low, axis=1))
+    np.testing.assert_allclose(rises[rises > 1e-9], 0.02)
+    assert parse_terrain("slopes") == ("slopes", None) and parse_terrain("steps:0.03") == ("steps", 0.03)
+    for bad, why in [("flat:3", "takes no difficulty"), ("slopes:x", "not a number"), ("slopes:-1", "positive"),
+                     ("moon", "unknown terrain")]:
+        with pytest.raises(ValueError, match=why):
+            parse_terrain(bad)
+    assert EnvConfig(terrain="slopes:7.5").terrain == "slopes:7.5"
+
+
+def test_training_terrains_are_boxes_that_hold_a_foot_up():
+    """The training terrains are boxes, not a height field: MuJoCo's height-field collider
+    lets the A1's 2 cm feet sink in (mujoco#2883). A foot-sized sphere dropped on a step
+    block or a ramp comes to rest on its surface, not inside it."""
+    import mujoco
+
+    from agile_cli.env.terrain import ground_height
+    from agile_cli.robot.a1 import _ground_xml
+
+    for name in ("steps", "slopes"):
+        ground = make_ground(name, 0)
+        assert ground.kind == "boxes" and len(ground.boxes) > 0
+        asset, geoms = _ground_xml(ground)
+        x, y = 0.31, -0.42
+        top = float(ground_height(ground, np.array([x]), np.array([y]))[0])
+        xml = (f'<mujoco><option timestep="0.005"/><asset>{asset}</asset><default><default class="ground">'
+               f'<geom contype="0" conaffinity="1"/></default></default><worldbody>{geoms}'
+               f'<body pos="{x} {y} {top + 0.1}"><freejoint/><geom type="sphere" size="0.02" mass="0.5"/></body>'
+               '</worldbody></mujoco>')
+        model = mujoco.MjModel.from_xml_string(xml)
+        data = mujoco.MjData(model)
+        for _ in range(400):
+            mujoco.mj_step(model, data)
+        # resting on the surface (a ramp lets it roll a little, so compare with the height below it)
+        below = float(ground_height(ground, np.array([data.qpos[0]]), np.array([data.qpos[1]]))[0])
+        assert abs(data.qpos[2] - (below + 0.02)) < 0.01, (name, data.qpos[:3], below)

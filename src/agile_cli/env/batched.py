@@ -170,7 +170,7 @@ class A1Batch:
             xy = rng.uniform(-4.0, 4.0, size=(k, 2))
             yaw = rng.uniform(-np.pi, np.pi, size=k)
             qpos[:, 0:2] = xy
-            qpos[:, 2] += ground_height(self.ground, xy[:, 0], xy[:, 1]) + (0.05 if self.ground.kind == "hfield" else 0.0)
+            qpos[:, 2] += ground_height(self.ground, xy[:, 0], xy[:, 1]) + (0.05 if self.ground.heights is not None else 0.0)
             qpos[:, 3] = np.cos(yaw / 2)
             qpos[:, 6] = np.sin(yaw / 2)
             qpos[:, 7:19] += rng.uniform(-0.1, 0.1, size=(k, NUM_JOINTS))

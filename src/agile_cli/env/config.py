@@ -12,7 +12,7 @@ from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, PositiveFloat, PositiveInt, field_validator, model_validator
 
-from agile_cli.env.terrain import TERRAINS
+from agile_cli.env.terrain import parse_terrain
 from agile_cli.robot.a1 import PHYSICS_DT
 
 Range = tuple[float, float]
@@ -170,8 +170,7 @@ class EnvConfig(Strict):
     @field_validator("terrain")
     @classmethod
     def _known_terrain(cls, name: str) -> str:
-        if name not in TERRAINS:
-            raise ValueError(f"unknown terrain {name!r}; choose one of {', '.join(TERRAINS)}")
+        parse_terrain(name)  # ValueError naming the problem
         return name
 
     @model_validator(mode="after")

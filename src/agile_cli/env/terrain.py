@@ -14,6 +14,7 @@ friction), soft, slopes20, slippery.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -24,6 +25,9 @@ PERIOD = 8.0  # m
 MARGIN = 1.0  # m beyond the period on every side
 
 TRAINING_TERRAINS: tuple[str, ...] = ("flat", "slopes", "steps")
+# A training terrain may name its difficulty: "slopes:5" (inclinations up to 5 deg),
+# "steps:0.02" (rises of 2 cm); plain "slopes" and "steps" are the paper's 15 deg and 5 cm.
+GRADED_TERRAINS: tuple[str, ...] = ("slopes", "steps")
 EVALUATION_TERRAINS: tuple[str, ...] = ("rough", "tiles", "soft", "slopes20", "slippery")
 TERRAINS: tuple[str, ...] = TRAINING_TERRAINS + EVALUATION_TERRAINS
 
@@ -48,7 +52,22 @@ def _grid(resolution: float) -> np.ndarray:
     return np.linspace(-half, half, n)
 
 
-def _slopes(rng: np.random.Generator, max_slope_deg: float, ramp_length: float = 0.5, resolution: float = 0.05) -> np.ndarray:
+def _ramp_profile(rng: np.random.Generator, max_slope_deg: float, ramp_length: float) -> np.ndarray:
+    """Heights at the ends of the ramps of one period (n_ramps + 1 values, the first at
+    the start of the period), lowest 0; see `_slopes`."""
+    n_ramps = int(round(PERIOD / ramp_length))
+    pairs = n_ramps // 2
+    strata = max_slope_deg / pairs
+    angles = (np.arange(pairs) + rng.uniform(0.0, 1.0, size=pairs)) * strata
+    grades = np.tan(np.radians(np.concatenate([angles, rng.permutation(angles)])))
+    signs = np.concatenate([np.ones(pairs), -np.ones(n_ramps - pairs)])
+    order = rng.permutation(n_ramps)
+    corners = np.concatenate([[0.0], np.cumsum(signs[order] * grades[order] * ramp_length)])
+    return corners - corners.min()
+
+
+def _slopes(rng: np.random.Generator, max_slope_deg: float, ramp_length: float = 0.5,
+            resolution: float = 0.05) -> tuple[np.ndarray, np.ndarray]:
     """Continuous slopes (Fig. 5C): ramps `ramp_length` long across x, one plane each, whose
     inclinations are spread evenly over [0, max_slope_deg].
 
@@ -57,26 +76,34 @@ def _slopes(rng: np.random.Generator, max_slope_deg: float, ramp_length: float =
     PERIOD / ramp_length / 2 equal bins of [0, max]) and shuffled, so every seed spans the
     whole range: the inclination of a random point is uniform on [0, max_slope_deg].
     Robots spawn with random headings, so they climb these ramps at every angle.
+    Returns the surface sampled on the grid (rows along y) and one tilted box per ramp.
     """
-    n_ramps = int(round(PERIOD / ramp_length))
-    pairs = n_ramps // 2
-    strata = max_slope_deg / pairs
-    angles = (np.arange(pairs) + rng.uniform(0.0, 1.0, size=pairs)) * strata
-    grades = np.tan(np.radians(np.concatenate([angles, rng.permutation(angles)])))
-    signs = np.concatenate([np.ones(pairs), -np.ones(n_ramps - pairs)])
-    order = rng.permutation(n_ramps)
-    grades, signs = grades[order], signs[order]
-    corners = np.concatenate([[0.0], np.cumsum(signs * grades * ramp_length)])  # heights at ramp ends
+    corners = _ramp_profile(rng, max_slope_deg, ramp_length)
+    ends = np.arange(len(corners)) * ramp_length  # along the period, [0, PERIOD]
     xs = _grid(resolution)
-    along = np.mod(xs + PERIOD / 2, PERIOD)  # position inside the period, [0, PERIOD)
-    profile = np.interp(along, np.arange(n_ramps + 1) * ramp_length, corners)
-    return np.tile(profile - profile.min(), (len(xs), 1))  # rows along y: the same profile in every row
+    profile = np.interp(np.mod(xs + PERIOD / 2, PERIOD), ends, corners)
+    half = PERIOD / 2 + MARGIN
+    thickness = 0.1  # half thickness of a ramp's box: its top face is the ramp
+    boxes = []
+    for offset in (-PERIOD, 0.0, PERIOD):
+        for i in range(len(corners) - 1):
+            x0, x1 = ends[i] - PERIOD / 2 + offset, ends[i + 1] - PERIOD / 2 + offset
+            if x1 < -half or x0 > half:
+                continue
+            dz = corners[i + 1] - corners[i]
+            theta = np.arctan2(dz, ramp_length)
+            normal = np.array([-np.sin(theta), np.cos(theta)])  # (x, z) of the top face's normal
+            cx, cz = np.array([(x0 + x1) / 2, (corners[i] + corners[i + 1]) / 2]) - thickness * normal
+            length = np.hypot(ramp_length, dz)
+            # a little longer than the ramp, so neighbours overlap below the surface, no cracks
+            boxes.append([cx, 0.0, cz, length / 2 + 0.005, half, thickness, -theta])
+    return np.tile(profile, (len(xs), 1)), np.array(boxes)
 
 
-def _periodic_blocks(rng: np.random.Generator, size: tuple[float, float], height: float, resolution: float) -> np.ndarray:
-    """Irregular steps (Fig. 5C): a periodic grid of blocks of random side lengths in `size`,
-    each at level 0 or `height` (a fair coin per block), so every step edge rises exactly
-    `height` (the paper's "the height is 5 cm"), or is level."""
+def _step_blocks(rng: np.random.Generator, size: tuple[float, float], height: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Irregular steps (Fig. 5C) over one period: block edges along x and y (random side
+    lengths in `size`) and each block's level, 0 or `height` (a fair coin), so every step
+    edge rises exactly `height` (the paper's "the height is 5 cm"), or is level."""
     def edges() -> np.ndarray:
         cuts = [0.0]
         while cuts[-1] < PERIOD - size[0]:
@@ -85,11 +112,32 @@ def _periodic_blocks(rng: np.random.Generator, size: tuple[float, float], height
         return np.array(cuts)
 
     ex, ey = edges(), edges()
-    levels = height * rng.integers(0, 2, size=(len(ey) - 1, len(ex) - 1))
+    return ex, ey, height * rng.integers(0, 2, size=(len(ey) - 1, len(ex) - 1))
+
+
+def _periodic_blocks(rng: np.random.Generator, size: tuple[float, float], height: float,
+                     resolution: float) -> tuple[np.ndarray, np.ndarray]:
+    """The steps sampled on the grid (rows along y), and one box per raised block (over a
+    plane at 0), repeated to cover the margin."""
+    ex, ey, levels = _step_blocks(rng, size, height)
     xs = _grid(resolution)
     ix = np.searchsorted(ex, np.mod(xs + PERIOD / 2, PERIOD), side="right") - 1
     iy = np.searchsorted(ey, np.mod(xs + PERIOD / 2, PERIOD), side="right") - 1
-    return levels[np.ix_(iy, ix)]
+    half = PERIOD / 2 + MARGIN
+    below = 0.05  # boxes reach this far below the plane, so nothing slips under an edge
+    boxes = []
+    for oy in (-PERIOD, 0.0, PERIOD):
+        for ox in (-PERIOD, 0.0, PERIOD):
+            for r in range(len(ey) - 1):
+                for c in range(len(ex) - 1):
+                    level = levels[r, c]
+                    x0, x1 = max(ex[c] - PERIOD / 2 + ox, -half), min(ex[c + 1] - PERIOD / 2 + ox, half)
+                    y0, y1 = max(ey[r] - PERIOD / 2 + oy, -half), min(ey[r + 1] - PERIOD / 2 + oy, half)
+                    if level <= 0 or x1 <= x0 or y1 <= y0:
+                        continue
+                    boxes.append([(x0 + x1) / 2, (y0 + y1) / 2, (level - below) / 2,
+                                  (x1 - x0) / 2, (y1 - y0) / 2, (level + below) / 2, 0.0])
+    return levels[np.ix_(iy, ix)], np.array(boxes).reshape(-1, 7)
 
 
 def _rough(rng: np.random.Generator, amplitude: float, resolution: float = 0.05) -> np.ndarray:
@@ -102,8 +150,33 @@ def _rough(rng: np.random.Generator, amplitude: float, resolution: float = 0.05)
     return base[np.ix_(idx, idx)]
 
 
+def parse_terrain(name: str) -> tuple[str, float | None]:
+    """"slopes:5" -> ("slopes", 5.0); "flat" -> ("flat", None). ValueError for a bad name."""
+    base, sep, level = name.partition(":")
+    if base not in TERRAINS:
+        raise ValueError(f"unknown terrain {base!r}; choose one of {', '.join(TERRAINS)}")
+    if not sep:
+        return base, None
+    if base not in GRADED_TERRAINS:
+        raise ValueError(f"terrain {base!r} takes no difficulty (only {', '.join(GRADED_TERRAINS)} do)")
+    try:
+        value = float(level)
+    except ValueError:
+        raise ValueError(f"terrain {name!r}: difficulty {level!r} is not a number") from None
+    if value <= 0:
+        raise ValueError(f"terrain {name!r}: difficulty must be positive")
+    return base, value
+
+
 def make_ground(name: str, seed: int, params: TerrainParams = TerrainParams()) -> Ground:
-    """The ground called `name`, generated deterministically from `seed`."""
+    """The ground called `name` (optionally with its difficulty, see `parse_terrain`),
+    generated deterministically from `seed`."""
+    name, level = parse_terrain(name)
+    if level is not None:  # the graded variants of the training terrains
+        if name == "slopes":
+            params = dataclasses.replace(params, max_slope_deg=level)
+        else:
+            params = dataclasses.replace(params, step_height=level)
     rng = np.random.default_rng(seed)
     half = PERIOD / 2 + MARGIN
     if name == "flat":
@@ -113,13 +186,12 @@ def make_ground(name: str, seed: int, params: TerrainParams = TerrainParams()) -
     if name == "soft":
         # a compliant contact (long time constant, low impedance at small depth): feet sink a few cm
         return Ground(kind="plane", solref=(0.08, 1.0), solimp=(0.2, 0.9, 0.05))
-    if name == "slopes":
-        return Ground(kind="hfield", heights=_slopes(rng, params.max_slope_deg), half_x=half, half_y=half)
-    if name == "slopes20":
-        return Ground(kind="hfield", heights=_slopes(rng, 20.0), half_x=half, half_y=half)
+    if name in ("slopes", "slopes20"):
+        heights, boxes = _slopes(rng, params.max_slope_deg if name == "slopes" else 20.0)
+        return Ground(kind="boxes", heights=heights, boxes=boxes, half_x=half, half_y=half)
     if name == "steps":
-        h = _periodic_blocks(rng, params.step_size, params.step_height, 0.05)
-        return Ground(kind="hfield", heights=h, half_x=half, half_y=half)
+        heights, boxes = _periodic_blocks(rng, params.step_size, params.step_height, 0.05)
+        return Ground(kind="boxes", heights=heights, boxes=boxes, with_plane=True, half_x=half, half_y=half)
     if name == "rough":
         return Ground(kind="hfield", heights=_rough(rng, params.rough_amplitude), half_x=half, half_y=half)
     if name == "tiles":
@@ -133,7 +205,7 @@ def make_ground(name: str, seed: int, params: TerrainParams = TerrainParams()) -
 def ground_height(ground: Ground, x: np.ndarray, y: np.ndarray) -> np.ndarray:
     """Ground height under the points (x, y), vectorized (bilinear on a height field)."""
     x = np.asarray(x, dtype=float)
-    if ground.kind != "hfield":
+    if ground.heights is None:
         return np.zeros_like(x)
     h = np.asarray(ground.heights)
     nrow, ncol = h.shape

@@ -14,10 +14,10 @@ import tomllib
 from pathlib import Path
 from typing import Any, Literal
 
-from pydantic import Field, PositiveFloat, PositiveInt, ValidationError, model_validator
+from pydantic import Field, PositiveFloat, PositiveInt, ValidationError, field_validator, model_validator
 
 from agile_cli.env.config import EnvConfig, Strict
-from agile_cli.env.terrain import TRAINING_TERRAINS
+from agile_cli.env.terrain import TRAINING_TERRAINS, parse_terrain
 from agile_cli.errors import AgileError
 
 
@@ -58,11 +58,18 @@ class CurriculumConfig(Strict):
     the last 10 epochs of the stage before (the paper: "after the robot reaches a stable
     reward"; an absolute number would depend on the reward scale of each preset)."""
 
-    terrains: tuple[str, ...] = TRAINING_TERRAINS
+    terrains: tuple[str, ...] = TRAINING_TERRAINS  # graded steps allowed: "slopes:5", "steps:0.02"
     reward_threshold: float | None = None
     relative_threshold: float = Field(0.8, gt=0)
     patience_epochs: PositiveInt = 20
     epochs_per_terrain: PositiveInt = 300  # budget of `agile curriculum` per terrain
+
+    @field_validator("terrains")
+    @classmethod
+    def _known_terrains(cls, terrains: tuple[str, ...]) -> tuple[str, ...]:
+        for name in terrains:
+            parse_terrain(name)  # ValueError naming the problem
+        return terrains
 
 
 class LogConfig(Strict):

@@ -103,7 +103,13 @@ class Ground:
 
     kind "plane": an infinite plane. kind "hfield": a height field of `heights`
     (nrow x ncol, metres) spanning [-half_x, half_x] x [-half_y, half_y]. kind "tiles": a
-    grid of flat boxes with per-tile friction (`tile_friction`, nrow x ncol).
+    grid of flat boxes with per-tile friction (`tile_friction`, nrow x ncol). kind "boxes":
+    static boxes (`boxes`, rows x, y, z, half x, half y, half z, pitch about y in rad), over
+    a plane at z = 0 if `with_plane`; `heights` then only samples the surface (spawn heights).
+    Boxes, not height fields, carry the training terrains: MuJoCo's height-field collider
+    lets small spheres (the A1's 2 cm feet) sink in (google-deepmind/mujoco#2883; measured
+    here: on a height field with 0.1 mm steps every walking robot sank and fell within 0.5 s,
+    while on the plane none fell).
     """
 
     kind: str = "plane"
@@ -112,6 +118,8 @@ class Ground:
     half_x: float = 10.0
     half_y: float = 10.0
     tile_friction: np.ndarray | None = None
+    boxes: np.ndarray | None = None
+    with_plane: bool = False
     solref: tuple[float, float] = (0.02, 1.0)
     solimp: tuple[float, float, float] = (0.9, 0.95, 0.001)
     extra: dict = field(default_factory=dict)
@@ -173,6 +181,12 @@ def _ground_xml(ground: Ground) -> tuple[str, str]:
         )
         # elevation data is set after compilation (see build_model); geom sits at z = lo
         return asset, f'<geom name="floor" type="hfield" hfield="terrain" pos="0 0 {lo:.9g}" {common}/>'
+    if ground.kind == "boxes":
+        geoms = ['<geom name="floor" type="plane" size="0 0 0.05" ' + common + "/>"] if ground.with_plane else []
+        for i, (x, y, z, hx, hy, hz, pitch) in enumerate(np.asarray(ground.boxes, dtype=float)):
+            geoms.append(f'<geom name="block_{i}" type="box" size="{hx:.9g} {hy:.9g} {hz:.9g}" pos="{x:.9g} {y:.9g} {z:.9g}" '
+                         f'euler="0 {pitch:.9g} 0" {common}/>')
+        return "", "\n    ".join(geoms)
     if ground.kind == "tiles":
         f = np.asarray(ground.tile_friction, dtype=float)
         nr, nc = f.shape
