@@ -115,6 +115,11 @@ PRESETS: dict[str, dict[str, Any]] = {
         "epochs": 350, "steps_per_env": 24,
         "env": {"num_envs": 1024, "commands": {"curriculum": True, "resample_interval_s": 5.0}},
         "ppo": {"epochs": 5, "minibatches": 4},
+        # On box slopes (0-15 deg) the flat policy's training reward settles at ~0.6 of its flat
+        # reward (0.095-0.10 against 0.162 over curriculum epochs 40-65, seed 3, with pushes and
+        # randomization), so 0.8 is never held and the stage never reaches steps; 0.55 moves on
+        # once slopes are walked as well as that.
+        "curriculum": {"relative_threshold": 0.55},
     },
     "paper": {
         "epochs": 1500, "steps_per_env": 24,
