@@ -188,7 +188,7 @@ def evaluate(
     if controller not in ("policy", "composite"):
         fail(f"--controller: unknown controller {controller!r}; choose policy or composite")
     log = (lambda m: None) if as_json else console.print
-    if only and sorted(set(only)) != sorted(EXPERIMENTS):  # a part of the suite: not the stage, always run
+    if only and set(only) != set(EXPERIMENTS):  # a part of the suite: not the stage, always run
         out = run_suite(path, controller, only, video, None, log=log)
     else:  # the evaluate stage: skipped when complete with the same inputs, unless --force
         options = StageOptions(evaluate_controller=controller, evaluate_video=video)

@@ -348,9 +348,7 @@ class A1Batch:
 
     def trunk_yaw(self) -> np.ndarray:
         """(N,) heading of each trunk's forward axis, rad."""
-        q = self.qpos[:, 3:7]
-        w, x, y, z = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
-        return np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+        return core.yaw_of(self.qpos[:, 3:7])
 
     def add_trunk_velocity(self, delta: np.ndarray, mask: np.ndarray) -> None:
         """Add `delta` (k, 2 horizontal or 3) to the world-frame trunk velocity of the envs in `mask` (a push)."""

@@ -31,6 +31,13 @@ REWARD_TERMS: tuple[str, ...] = (
 )
 
 
+def yaw_of(quat: np.ndarray) -> np.ndarray:
+    """Heading angle (rad) of unit quaternions (..., 4) in (w, x, y, z) order: the direction
+    of the body's forward axis in the horizontal plane."""
+    w, x, y, z = quat[..., 0], quat[..., 1], quat[..., 2], quat[..., 3]
+    return np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+
+
 def quat_to_rotmat(q: np.ndarray) -> np.ndarray:
     """(N, 4) unit quaternions (w, x, y, z) -> (N, 3, 3) body-to-world rotation matrices."""
     w, x, y, z = q[:, 0], q[:, 1], q[:, 2], q[:, 3]

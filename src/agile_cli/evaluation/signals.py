@@ -23,6 +23,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from agile_cli.env.core import yaw_of  # noqa: F401  (the suite's analyses use it from here)
+
 MIN_AIR_S = 0.05  # s; a trot's swing lasts 0.1-0.3 s; a planted foot chatters or bounces for less
 
 
@@ -109,12 +111,6 @@ def net_yaw_change(yaw: np.ndarray, alive: np.ndarray) -> np.ndarray:
     last = np.maximum(alive.shape[0] - 1 - alive[::-1].argmax(axis=0), 0)
     last = np.where(alive.any(axis=0), last, 0)
     return unwrapped[last, np.arange(yaw.shape[1])]
-
-
-def yaw_of(quat: np.ndarray) -> np.ndarray:
-    """Heading angle (rad) of unit quaternions (..., 4) in (w, x, y, z) order."""
-    w, x, y, z = quat[..., 0], quat[..., 1], quat[..., 2], quat[..., 3]
-    return np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
 
 
 def tilt_deg(gravity_body: np.ndarray) -> np.ndarray:

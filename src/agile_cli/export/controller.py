@@ -187,13 +187,14 @@ def load_run_controller(run_dir: Path) -> RunController:
         if not (run_dir / required).exists():
             raise ExportError(f"{run_dir}: not a run directory (no {required}); pass the folder `agile train` wrote")
     run = Run(run_dir)
-    actor, cfg, source = run.load_policy()
+    served = run.load_policy()
+    actor, cfg, source = served
     if not marker_path(run_dir, "mirror").exists():
         return RunController("policy", DeployedPolicy(deterministic_policy(actor)).eval(), None, actor, cfg,
                              Path(source), None)
     composite_path = stage_dir(run_dir, "mirror") / COMPOSITE_FILE
     try:
-        payload = run.composite_payload()  # the stale check lives in the run layer
+        payload = run.composite_payload(served)  # the stale check lives in the run layer
     except RunError as e:
         raise ExportError(str(e)) from None
     composite = composite_from_payload(payload)

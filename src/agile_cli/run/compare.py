@@ -7,6 +7,7 @@ What `agile runs list` and `agile runs compare` print. A run is a folder with a
 from __future__ import annotations
 
 import fnmatch
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -128,16 +129,17 @@ def flatten(config: dict[str, Any], prefix: str = "") -> dict[str, Any]:
 _MISSING = object()
 
 
-def config_differences(configs: list[dict[str, Any]]) -> dict[str, list[Any]]:
-    """The dotted config keys whose values are not the same in every config, with each
-    config's value (None where a config lacks the key), in key order."""
+def config_differences(configs: list[dict[str, Any]], missing: Any = None,
+                       ignore: Callable[[str], bool] = lambda key: False) -> dict[str, list[Any]]:
+    """The dotted config keys (not `ignore`d) whose values are not the same in every
+    config, with each config's value (`missing` where a config lacks the key), in key order."""
     flat = [flatten(c) for c in configs]
-    keys = sorted(set().union(*flat)) if flat else []
+    keys = sorted(k for k in set().union(*flat) if not ignore(k)) if flat else []
     diff = {}
     for key in keys:
         values = [f.get(key, _MISSING) for f in flat]
         if any(v != values[0] for v in values[1:]):
-            diff[key] = [None if v is _MISSING else v for v in values]
+            diff[key] = [missing if v is _MISSING else v for v in values]
     return diff
 
 

@@ -132,14 +132,14 @@ class Run:
                         f"{incomplete['terrain_reached']} of {', '.join(incomplete['terrains'])}); using {path}")
         return actor, cfg, str(path)
 
-    def composite_payload(self) -> dict[str, Any]:
+    def composite_payload(self, served: tuple[ActorMean, TrainConfig, str] | None = None) -> dict[str, Any]:
         """The mirror stage's composite controller payload, checked against the run's
-        current policy: a composite built from another policy (a later curriculum or a
-        retraining) is stale, and is refused rather than evaluated or exported."""
+        current policy (`served`: what `load_policy()` returned, if the caller has it): a
+        composite built from another policy (a later curriculum or a retraining) is stale,
+        and is refused rather than evaluated or exported."""
         self.require("mirror")
-        file = self.stage_dir("mirror") / COMPOSITE_FILE
-        payload = load_checkpoint(file)
-        actor, _, source = self.load_policy()
+        payload = load_checkpoint(self.stage_dir("mirror") / COMPOSITE_FILE)
+        actor, _, source = served or self.load_policy()
         current = actor.state_dict()
         stored = payload["actor"]
         if stored.keys() != current.keys() or not all(torch.equal(stored[k], current[k]) for k in current):

@@ -66,7 +66,7 @@ import numpy as np
 from scipy import stats
 
 from agile_cli.errors import AgileError
-from agile_cli.run.compare import flatten
+from agile_cli.run.compare import config_differences
 from agile_cli.tracking.manifest import MetricsLog, RunFileError, RunManifest
 from agile_cli.tracking.mcap_log import McapLogError, read_run_log, segment_paths
 from agile_cli.tracking.schemas import EPOCH_TOPIC, EVENT_TOPIC
@@ -345,15 +345,8 @@ def _run_specific(name: str) -> bool:
 
 def differing_fields(runs: Sequence[RunData]) -> dict[str, list[tuple[Path, Any]]]:
     """Config fields (other than run-specific ones) whose value is not the same in every run."""
-    flats = [flatten(r.config) for r in runs]
-    names = sorted({name for flat in flats for name in flat if not _run_specific(name)})
-    missing = object()
-    out = {}
-    for name in names:
-        values = [flat.get(name, missing) for flat in flats]
-        if any(v != values[0] for v in values):
-            out[name] = [(r.path, "<missing>" if v is missing else v) for r, v in zip(runs, values)]
-    return out
+    diff = config_differences([r.config for r in runs], missing="<missing>", ignore=_run_specific)
+    return {name: list(zip((r.path for r in runs), values)) for name, values in diff.items()}
 
 
 def _value_text(value: Any) -> str:
