@@ -19,6 +19,10 @@ from agile_cli.cli.console import console, fail
 
 
 
+def _group_text(value) -> str:
+    return value if isinstance(value, str) else json.dumps(value)
+
+
 def _num(value: float | None, fmt: str = "{:.3f}") -> str:
     return "-" if value is None else fmt.format(value)
 
@@ -55,7 +59,11 @@ def symmetry_report(
     table = Table(title=f"left/right data samples by {group_by}", header_style="bold cyan")
     for col in ("group", "runs (sig.)", "epochs", "final L/R", "95% CI", "|ln L/R| [95% CI]", "drift L/R (p)",
                 "vs other groups p", "1st sig.", "falls L/R", "p"):
-        table.add_column(col, justify="right", overflow="fold")  # narrow terminal: wrap numbers, never cut them
+        if col == "group":  # the group's name is never cut: it says what the row is
+            table.add_column(col, justify="right", no_wrap=True,
+                             min_width=max((len(_group_text(g.value)) for g in report.groups), default=5))
+        else:
+            table.add_column(col, justify="right", overflow="fold")  # narrow terminal: wrap numbers, never cut them
     for g in report.groups:
         counts = sorted({r.epochs for r in g.runs})
         epochs = str(counts[0]) if len(counts) == 1 else f"{counts[0]}-{counts[-1]}"
@@ -63,7 +71,7 @@ def symmetry_report(
         if g.final_ratio is not None:
             final = f"{g.final_ratio.mean:.3f}"
             interval = f"[{_num(g.final_ratio.low, '{:.2f}')}, {_num(g.final_ratio.high, '{:.2f}')}]"
-        value = g.value if isinstance(g.value, str) else json.dumps(g.value)
+        value = _group_text(g.value)
         size = g.abs_log_ratio
         drift = "-" if size is None else f"{size['mean']:.3f} [{_num(size['low'])}, {_num(size['high'])}]"
         versus = ", ".join(f"{label}: {'-' if p is None else _p_value(p)}" for label, p in g.comparisons.items()) or "-"
