@@ -28,6 +28,16 @@ class PPOConfig(Strict):
     min_learning_rate: PositiveFloat = 1e-6  # floor of the decay (Table S3)
     desired_kl: PositiveFloat = 0.008  # KL-d threshold (Table S3)
     kl_factor: float = Field(1.5, gt=1.0)
+    # What the KL-adaptive rule reads. "analytic": the exact KL between the behaviour and the
+    # current diagonal Gaussians over the minibatch (rsl_rl's choice; one extra no-grad actor
+    # forward per minibatch, ~+25% update time). "sample": TorchRL's kl_approx,
+    # |mean(log pi_old(a) - log pi(a))| over the sampled actions: noisy around 0 and, once the
+    # policy has moved, 5-25% above the exact value (measured side by side on the same
+    # minibatches: 0.0223 vs 0.0176, 0.0089 vs 0.0082), so it crosses 2 x desired_kl and cuts
+    # the rate more often. Measured, small preset, seed 0, 600 s each, alone: "sample" median
+    # lr 1.8e-5 (50% of epochs below 2e-5), omnidirectional error 0.215 m/s; "analytic" median
+    # lr 1.5e-4 (30% below 2e-5), 0.132 m/s.
+    kl_estimator: Literal["analytic", "sample"] = "analytic"
     clip: PositiveFloat = 0.2
     gamma: float = Field(0.99, gt=0, le=1)
     lam: float = Field(0.95, ge=0, le=1)
@@ -36,6 +46,12 @@ class PPOConfig(Strict):
     entropy_coef: float = Field(0.01, ge=0)
     value_coef: float = Field(1.0, ge=0)
     max_grad_norm: PositiveFloat = 1.0
+    # "per_network": the actor's and the critic's gradients are clipped to max_grad_norm each
+    # (rsl_rl). "joint": one norm over both, so a large value-loss gradient also shrinks the
+    # policy's step. Measured (small preset, seed 0, 600 s, analytic KL): omnidirectional
+    # error 0.122 m/s per network against 0.132 joint: within one seed's noise, so the
+    # default stays joint.
+    clip_gradients: Literal["per_network", "joint"] = "joint"
     init_noise_std: PositiveFloat = 1.0
     normalize_advantage: bool = True
 

@@ -2,8 +2,9 @@
 
 Read top to bottom: GAE advantages -> for each epoch, shuffled minibatches -> ClipPPOLoss
 -> gradient step -> KL-adaptive learning rate. The learning rate follows TorchRL's
-`KLAdaptiveLR` (rsl_rl's rule, threshold 0.008 in Table S3) under a ceiling that decays
-linearly from 3e-4 to 1e-6 over training (Table S3's dynamic learning rate).
+`KLAdaptiveLR` (rsl_rl's rule, threshold 0.008 in Table S3), fed the analytic Gaussian KL of
+each minibatch (`ppo.kl_estimator`), under a ceiling that decays linearly from 3e-4 to 1e-6
+over training (Table S3's dynamic learning rate).
 
 Symmetry options (beyond the paper, see `agile train --symmetry`):
   augment  every minibatch is doubled with its mirror image (Mittal et al. 2024, rsl_rl)
@@ -62,6 +63,12 @@ class PPO:
             normalize_advantage=p.normalize_advantage,
         )
         self.optimizer = torch.optim.Adam(self.loss.parameters(), lr=p.learning_rate)
+        if p.clip_gradients == "joint":
+            self.clip_groups = [list(self.loss.parameters())]
+        else:
+            self.clip_groups = [list(actor.parameters()), list(critic.parameters())]
+            trained = {id(t) for t in self.loss.parameters()}
+            assert {id(t) for group in self.clip_groups for t in group} == trained, "loss trains other tensors"
         self.scheduler = KLAdaptiveLR(
             self.optimizer, target_kl=p.desired_kl, factor=p.kl_factor,
             min_lr=p.min_learning_rate, max_lr=p.learning_rate,
@@ -89,6 +96,7 @@ class PPO:
                     mb = mb.select(*AUGMENT_KEYS)
                     mb = torch.cat([mb, mirror_minibatch(mb)], 0)
                 out = self.loss(mb)
+                kl = self._kl(mb, out)
                 loss = out["loss_objective"] + out["loss_critic"] + out["loss_entropy"]
                 sym = None
                 if cfg.symmetry == "loss":
@@ -96,10 +104,10 @@ class PPO:
                     loss = loss + cfg.symmetry_coef * sym
                 self.optimizer.zero_grad(set_to_none=True)
                 loss.backward()
-                torch.nn.utils.clip_grad_norm_(self.loss.parameters(), p.max_grad_norm)
+                for group in self.clip_groups:
+                    torch.nn.utils.clip_grad_norm_(group, p.max_grad_norm)
                 self.optimizer.step()
-                kl = out["kl_approx"].detach()
-                self.scheduler.step(kl=kl.abs())
+                self.scheduler.step(kl=kl)
                 sums["loss_policy"] += float(out["loss_objective"].detach())
                 sums["loss_value"] += float(out["loss_critic"].detach())
                 sums["entropy"] += float(out["entropy"].detach())
@@ -114,12 +122,26 @@ class PPO:
             symmetry_loss=avg["sym"] if cfg.symmetry == "loss" else None,
         )
 
+    def _kl(self, mb: TensorDictBase, out: TensorDictBase) -> torch.Tensor:
+        """KL(behaviour || current policy) on this minibatch, before its gradient step."""
+        if self.cfg.ppo.kl_estimator == "sample":
+            return out["kl_approx"].detach().abs()
+        with torch.no_grad():
+            loc, scale = self.actor_net(mb.get("observation"))
+            return gaussian_kl(mb.get("loc"), mb.get("scale"), loc.float(), scale.float()).mean()
+
     def state_dict(self) -> dict:
         return {"optimizer": self.optimizer.state_dict(), "scheduler": self.scheduler.state_dict()}
 
     def load_state_dict(self, d: dict) -> None:
         self.optimizer.load_state_dict(d["optimizer"])
         self.scheduler.load_state_dict(d["scheduler"])
+
+
+def gaussian_kl(loc_p: torch.Tensor, scale_p: torch.Tensor, loc_q: torch.Tensor, scale_q: torch.Tensor) -> torch.Tensor:
+    """KL(p || q) of diagonal Gaussians, summed over the last (action) dimension."""
+    var_p, var_q = scale_p**2, scale_q**2
+    return (torch.log(scale_q / scale_p) + (var_p + (loc_p - loc_q) ** 2) / (2 * var_q) - 0.5).sum(-1)
 
 
 AUGMENT_KEYS = ("observation", "action", "loc", "scale", "action_log_prob", "advantage", "value_target", "state_value")
