@@ -422,6 +422,9 @@ def test_drift_size_direction_and_group_comparison_by_hand(tmp_path):
     assert calm.abs_log_ratio["mean"] == pytest.approx(math.log(1.05), rel=0.1)
     assert drift.final_ratio.mean == pytest.approx((2 + 0.5 + 2 + 0.5) / 4, rel=0.01)
     assert (drift.drift_left, drift.drift_right) == (2, 2) and drift.sign_consistency_p == 1.0  # ... no shared side
+    # rewards 0, 0.01, 0.02, 0.03 per epoch: the final reward (last <= 10 epochs) is their mean, every seed alike
+    assert [r.final_reward for r in drift.runs] == pytest.approx([0.015] * 4)
+    assert drift.final_reward["mean"] == pytest.approx(0.015) and drift.final_reward["n"] == 4
     # 4 vs 4 seeds, completely separated: exact permutation p = 2 / C(8, 4) = 2 / 70
     assert drift.comparisons["calm"] == pytest.approx(2 / 70, abs=1e-9)
     data = report.to_dict()

@@ -43,7 +43,7 @@ def symmetry_report(
 ) -> None:
     """Left/right data-sample ratio per epoch across seeds, with 95% CIs, and falls by side (Fig. 6)."""
     from agile_cli.symmetry.fig6 import plot_fig6
-    from agile_cli.symmetry.report import CSV_COLUMNS, PERSIST_EPOCHS, build_report
+    from agile_cli.symmetry.report import CSV_COLUMNS, FINAL_REWARD_EPOCHS, PERSIST_EPOCHS, build_report
 
     report = build_report(runs, group_by=group_by, allow_mixed=allow_mixed)
     figure = plot_fig6(report, out / "fig6.png")
@@ -58,7 +58,7 @@ def symmetry_report(
         return
     table = Table(title=f"left/right data samples by {group_by}", header_style="bold cyan")
     for col in ("group", "runs (sig.)", "epochs", "final L/R", "95% CI", "|ln L/R| [95% CI]", "drift L/R (p)",
-                "vs other groups p", "1st sig.", "falls L/R", "p"):
+                "vs other groups p", "1st sig.", "falls L/R", "p", "final reward"):
         if col == "group":  # the group's name is never cut: it says what the row is
             table.add_column(col, justify="right", no_wrap=True,
                              min_width=max((len(_group_text(g.value)) for g in report.groups), default=5))
@@ -77,7 +77,8 @@ def symmetry_report(
         versus = ", ".join(f"{label}: {'-' if p is None else _p_value(p)}" for label, p in g.comparisons.items()) or "-"
         table.add_row(value, f"{len(g.runs)} ({g.significant_runs})", epochs, final, interval, drift,
                       f"{g.drift_left}/{g.drift_right} ({_p_value(g.sign_consistency_p)})", versus,
-                      _num(g.first_significant_epoch, "{}"), f"{g.falls_left} / {g.falls_right}", _p_value(g.falls_p_value))
+                      _num(g.first_significant_epoch, "{}"), f"{g.falls_left} / {g.falls_right}", _p_value(g.falls_p_value),
+                      "-" if g.final_reward is None else f"{g.final_reward['mean']:.3f}")
     console.print(table)
     console.print(f"final L/R: mean over seeds at the last epoch all runs reached. 1st sig.: first epoch from which "
                   f"the 95% CI excludes 1.0 on one side for {PERSIST_EPOCHS} epochs in a row (t over seeds); (sig.): "
@@ -85,6 +86,7 @@ def symmetry_report(
                   f"(the drift's size, whatever its side). drift L/R: seeds leaning left/right over that half, with the "
                   f"binomial test that they agree more than chance. vs other groups: permutation test of the seeds' |ln L/R|. "
                   f"p: two-sided sign test of left vs right falls (a fall counts on the side of the command in force). "
+                  f"final reward: reward per step over each run's last {FINAL_REWARD_EPOCHS} epochs, mean over seeds. "
                   f"Definitions and per-run values: --json.", highlight=False)
     console.print(f"figure: [bold]{figure}[/]" + (f", series: {csv_path}" if csv_path else ""))
 

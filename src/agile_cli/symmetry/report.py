@@ -75,6 +75,7 @@ DEFAULT_GROUP_BY = "env.randomization.enabled"
 GROUP_BY_NAME = "name"  # group by the sweep group in the run folder's name (<group>-s<seed>)
 CONFIDENCE = 0.95
 PERSIST_EPOCHS = 3
+FINAL_REWARD_EPOCHS = 10  # a run's final reward: its mean reward per step over this many last epochs
 # z for a two-sided 95% normal interval (the per-run interval).
 Z_95 = 1.959963984540054
 
@@ -98,6 +99,8 @@ DEFINITIONS = {
                           "the second half) against those drifting right",
     "vs_<group>_p": "two-sided permutation test of the seeds' abs_log_ratio between this group and <group>",
     "falls_side": "a fall counts on the side of the command in force when it happened",
+    "final_reward": f"run: mean reward per step over its last {FINAL_REWARD_EPOCHS} epochs; group: mean over "
+                    f"seeds with a 95% t interval (did the policies learn to walk?)",
 }
 
 
@@ -419,6 +422,7 @@ class RunStats:
     falls_p_value: float
     abs_log_ratio: float | None  # mean |ln(L/R)| over the second half of the run's epochs
     log_ratio: float | None  # mean ln(L/R) over that half: its sign is the drift direction
+    final_reward: float | None  # mean reward per step over the last FINAL_REWARD_EPOCHS epochs
 
 
 def _side_of_one(interval: tuple[float, float] | None) -> int:
@@ -448,7 +452,12 @@ def run_stats(run: RunData) -> RunStats:
         falls_p_value=binomial_sign_test(falls_left, falls_left + falls_right),
         abs_log_ratio=sum(abs(v) for v in half) / len(half) if half else None,
         log_ratio=sum(half) / len(half) if half else None,
+        final_reward=_mean([e.mean_reward for e in run.epochs[-FINAL_REWARD_EPOCHS:] if e.mean_reward is not None]),
     )
+
+
+def _mean(values: list[float]) -> float | None:
+    return sum(values) / len(values) if values else None
 
 
 @dataclass
@@ -505,6 +514,7 @@ class GroupStats:
     drift_left: int  # seeds whose second half leans left (mean ln(L/R) > 0) ...
     drift_right: int  # ... and right
     sign_consistency_p: float  # two-sided binomial test of drift_left vs drift_right
+    final_reward: dict[str, Any] | None  # mean over seeds of their final_reward, 95% t interval
     comparisons: dict[str, float | None] = field(default_factory=dict)  # other group -> permutation p
 
 
@@ -520,6 +530,8 @@ def group_stats(group: RunGroup) -> GroupStats:
     size = mean_ci(drift) if drift else None
     leans = [r.log_ratio for r in runs if r.log_ratio is not None and r.log_ratio != 0.0]
     left, right = sum(v > 0 for v in leans), sum(v < 0 for v in leans)
+    rewards = [r.final_reward for r in runs if r.final_reward is not None]
+    reward_ci = mean_ci(rewards) if rewards else None
     return GroupStats(
         label=group.label, value=group.value,
         samples_per_epoch=sorted({r.samples_per_epoch for r in group.runs}),
@@ -534,6 +546,8 @@ def group_stats(group: RunGroup) -> GroupStats:
         falls_p_value=binomial_sign_test(falls_left, falls_left + falls_right),
         abs_log_ratio=None if size is None else {"mean": size.mean, "low": size.low, "high": size.high, "n": size.n},
         drift_left=left, drift_right=right, sign_consistency_p=binomial_sign_test(left, left + right),
+        final_reward=None if reward_ci is None else {"mean": reward_ci.mean, "low": reward_ci.low,
+                                                     "high": reward_ci.high, "n": reward_ci.n},
     )
 
 
