@@ -297,6 +297,31 @@ def test_standing_robot_has_no_knee_contacts_and_no_leg_collisions(results):
     assert r.summary["leg_collision"] == 0.0 and r.summary["feet_too_close"] == 0.0
 
 
+class Kneel(StandStill):
+    """Thighs turned straight down (0.9 -> 0.1 rad), calves kept folded at the standing
+    angle: the knees become the lowest points and the trunk rests on them."""
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        action = np.zeros((obs.shape[0], ACTION_SIZE))
+        for leg in LEGS:
+            action[:, joint_index(leg, "thigh")] = -3.2  # x action scale 0.25 = -0.8 rad
+        return action
+
+
+def test_a_kneeling_robot_fails_the_knee_contact_share():
+    """Negative control of `knee_contact_step_share_up_to_2_mps` (target <= 0.02)."""
+    r = ex.linear_speed_tracking(Kneel(), EnvConfig(threads=2), **TINY["linear_speed"])
+    assert r.summary["knee_contact_step_share_up_to_2_mps"] > 0.5 and r.summary["fallen"] == 0.0
+
+
+def test_a_stiff_standing_robot_does_not_survive_the_strong_pushes():
+    """Negative control of `push_survival` (target >= 0.9): the zero-action drive holds its
+    pose but does not step, so the 2 m/s pushes of the experiment topple it."""
+    r = ex.anti_disturbance(StandStill(), EnvConfig(threads=2), envs_per_case=4, push_speeds=(2.0,),
+                                 force_s=0.5, observe_s=2.0, settle_s=0.5)
+    assert r.summary["push_survival"] < 0.9
+
+
 def test_leg_distance_sensors_see_crossing_legs():
     """Front and rear thighs swung toward each other until they touch: the sensors read <= 0
     while the model's legs, which collide only with the ground, pass through each other."""
