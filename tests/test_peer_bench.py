@@ -3,7 +3,7 @@
 import numpy as np
 import torch
 
-from agile_cli.bench.peer_bench import RslRlActor, RslRlEnv, bench_peer, rsl_rl_config
+from agile_cli.bench.peer_bench import RslRlActor, RslRlEnv, bench_peer, learner_differences, rsl_rl_config
 from agile_cli.rl.config import resolve_config
 
 
@@ -45,3 +45,17 @@ def test_rsl_rl_learns_on_our_env_and_both_learners_are_evaluated_alike(tmp_path
         assert set(out[name]["quick"]) == {"0.5", "1.0", "1.5"}
         assert np.isfinite(out[name]["omnidirectional"]["xy_error_mps"])
     assert out["omnidirectional_error_ratio_agile_over_rsl_rl"] > 0
+    assert {row["setting"] for row in out["differences"]} >= {"learning rate", "gradient clipping"}
+
+
+def test_the_bench_names_exactly_the_settings_in_which_the_learners_differ():
+    settings = lambda cfg: {row["setting"]: (row["rsl_rl"], row["agile"]) for row in learner_differences(cfg)}
+    default = settings(resolve_config("small", overrides=["network.bf16=false"]))
+    assert default["gradient clipping"] == ("per_network", "joint")
+    assert default["desired KL"] == ("0.01", "0.008")
+    assert "KL the rule reads" not in default and "matmul precision" not in default  # both analytic, both fp32
+    assert "entropy coefficient" not in default and "epochs x minibatches" not in default
+    closer = settings(resolve_config("small", overrides=["network.bf16=true", "ppo.clip_gradients=per_network",
+                                                          "ppo.kl_estimator=sample", "ppo.desired_kl=0.01"]))
+    assert closer["matmul precision"] == ("fp32", "bf16") and closer["KL the rule reads"] == ("analytic", "sample")
+    assert "gradient clipping" not in closer and "desired KL" not in closer

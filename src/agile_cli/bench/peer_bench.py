@@ -10,7 +10,9 @@ the same simulator, rewards, termination, randomization and command curriculum.
 Both learners then face the same evaluations on the nominal model: the quick forward
 check (|vx error| and falls at 0.5 / 1 / 1.5 m/s) and the omnidirectional experiment
 (commands over the full training ranges, 8 s each). They run one after the other in
-this process, so the machine is the same and nothing else shares it.
+this process, so the machine is the same and nothing else shares it. The output also
+lists the PPO settings in which the two learners differ (`learner_differences`), read from
+both configs, so a gap can be traced to a setting and ablated with `agile train --set`.
 """
 
 from __future__ import annotations
@@ -56,6 +58,39 @@ def rsl_rl_config(cfg: TrainConfig) -> dict[str, Any]:
         },
         "check_for_nan": True,
     }
+
+
+# What rsl-rl-lib 5.5.1's PPO does without a setting for it (read in its algorithms/ppo.py).
+RSL_RL_FIXED = {
+    "kl_estimator": "analytic",  # get_kl_divergence of the old and new Gaussians
+    "clip_gradients": "per_network",  # clip_grad_norm_ on the actor, then on the critic
+    "advantage_normalization": "batch",  # normalize_advantage_per_mini_batch defaults to False
+    "learning_rate_bounds": (1e-5, 1e-2),  # the adaptive rule's clamp
+    "precision": "fp32",  # use_mixed_precision off by default
+}
+
+
+def learner_differences(cfg: TrainConfig) -> list[dict[str, Any]]:
+    """The PPO settings in which the two learners differ: one row per setting, with the
+    value of each. Read from `rsl_rl_config(cfg)` and `cfg.ppo`; what rsl_rl fixes in code
+    comes from RSL_RL_FIXED."""
+    p, alg = cfg.ppo, rsl_rl_config(cfg)["algorithm"]
+    bf16 = cfg.network.bf16 is True
+    rows = [
+        ("learning rate", f"{alg['learning_rate']:g}, adaptive in [{RSL_RL_FIXED['learning_rate_bounds'][0]:g}, "
+                          f"{RSL_RL_FIXED['learning_rate_bounds'][1]:g}]",
+         f"{p.learning_rate:g} -> {p.min_learning_rate:g} linear ceiling, adaptive under it"),
+        ("desired KL", f"{alg['desired_kl']:g}", f"{p.desired_kl:g}"),
+        ("KL the rule reads", RSL_RL_FIXED["kl_estimator"], p.kl_estimator),
+        ("gradient clipping", RSL_RL_FIXED["clip_gradients"], p.clip_gradients),
+        ("value loss", "clipped" if alg["use_clipped_value_loss"] else "plain", "plain"),
+        ("advantage normalization", RSL_RL_FIXED["advantage_normalization"],
+         "minibatch" if p.normalize_advantage else "none"),
+        ("matmul precision", RSL_RL_FIXED["precision"], "bf16" if bf16 else "fp32"),
+        ("entropy coefficient", f"{alg['entropy_coef']:g}", f"{p.entropy_coef:g}"),
+        ("epochs x minibatches", f"{alg['num_learning_epochs']} x {alg['num_mini_batches']}", f"{p.epochs} x {p.minibatches}"),
+    ]
+    return [{"setting": name, "rsl_rl": theirs, "agile": ours} for name, theirs, ours in rows if theirs != ours]
 
 
 class RslRlEnv:
@@ -174,6 +209,7 @@ def bench_peer(budget_s: float, seed: int = 0, preset: str = "small", run_dir: P
         "rsl_rl": {**rsl, **evaluate_learner(rsl_actor, cfg, seed)},
         "agile": {**agile, **evaluate_learner(agile_actor, cfg, seed)},
         "machine": {"cpus": os.cpu_count(), "processor": platform.processor() or platform.machine()},
+        "differences": learner_differences(cfg),
     }
     a, r = out["agile"]["omnidirectional"]["xy_error_mps"], out["rsl_rl"]["omnidirectional"]["xy_error_mps"]
     out["omnidirectional_error_ratio_agile_over_rsl_rl"] = a / r if a is not None and r else None

@@ -317,6 +317,12 @@ def bench_peer_cmd(
         table.add_row(name, str(row["iterations"]), errs, f"{quick['1.5']['fall_rate']:.0%}",
                       f"{omni['xy_error_mps']:.3f}", f"{omni['fall_rate']:.1%}")
     console.print(table)
+    differences = Table(title="where the two PPOs differ (same env, network, batch)", header_style="bold cyan")
+    for col in ("setting", "rsl_rl", "agile"):
+        differences.add_column(col)
+    for row in r["differences"]:
+        differences.add_row(row["setting"], row["rsl_rl"], row["agile"])
+    console.print(differences)
     ratio = r["omnidirectional_error_ratio_agile_over_rsl_rl"]
     console.print(f"omnidirectional error ratio agile / rsl_rl: {'-' if ratio is None else f'{ratio:.2f}'} (target <= 1.0)")
 
