@@ -36,7 +36,8 @@ class PPOConfig(Strict):
     # minibatches: 0.0223 vs 0.0176, 0.0089 vs 0.0082), so it crosses 2 x desired_kl and cuts
     # the rate more often. Measured, small preset, seed 0, 600 s each, alone: "sample" median
     # lr 1.8e-5 (50% of epochs below 2e-5), omnidirectional error 0.215 m/s; "analytic" median
-    # lr 1.5e-4 (30% below 2e-5), 0.132 m/s.
+    # lr 1.5e-4 (30% below 2e-5), 0.132 m/s. For every preset, the paper's included: it trained
+    # in Isaac Gym with the massively parallel PPO of its ref. 43 (rsl_rl), which reads this KL.
     kl_estimator: Literal["analytic", "sample"] = "analytic"
     clip: PositiveFloat = 0.2
     gamma: float = Field(0.99, gt=0, le=1)
