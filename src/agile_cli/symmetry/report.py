@@ -450,14 +450,22 @@ def run_stats(run: RunData) -> RunStats:
         first_significant_epoch=first_persistent_epoch([e.epoch for e in run.epochs], sides),
         falls_left=falls_left, falls_right=falls_right,
         falls_p_value=binomial_sign_test(falls_left, falls_left + falls_right),
-        abs_log_ratio=sum(abs(v) for v in half) / len(half) if half else None,
-        log_ratio=sum(half) / len(half) if half else None,
+        abs_log_ratio=_mean([abs(v) for v in half]),
+        log_ratio=_mean(half),
         final_reward=_mean([e.mean_reward for e in run.epochs[-FINAL_REWARD_EPOCHS:] if e.mean_reward is not None]),
     )
 
 
 def _mean(values: list[float]) -> float | None:
     return sum(values) / len(values) if values else None
+
+
+def _ci_dict(values: list[float]) -> dict[str, Any] | None:
+    """Mean over seeds with its 95% t interval, as the JSON carries it (None without values)."""
+    if not values:
+        return None
+    ci = mean_ci(values)
+    return {"mean": ci.mean, "low": ci.low, "high": ci.high, "n": ci.n}
 
 
 @dataclass
@@ -527,11 +535,9 @@ def group_stats(group: RunGroup) -> GroupStats:
     logs = [r.max_abs_log_ratio for r in runs if r.max_abs_log_ratio is not None]
     falls_left, falls_right = sum(r.falls_left for r in runs), sum(r.falls_right for r in runs)
     drift = [r.abs_log_ratio for r in runs if r.abs_log_ratio is not None]
-    size = mean_ci(drift) if drift else None
     leans = [r.log_ratio for r in runs if r.log_ratio is not None and r.log_ratio != 0.0]
     left, right = sum(v > 0 for v in leans), sum(v < 0 for v in leans)
     rewards = [r.final_reward for r in runs if r.final_reward is not None]
-    reward_ci = mean_ci(rewards) if rewards else None
     return GroupStats(
         label=group.label, value=group.value,
         samples_per_epoch=sorted({r.samples_per_epoch for r in group.runs}),
@@ -539,15 +545,14 @@ def group_stats(group: RunGroup) -> GroupStats:
         run_ratios=[{"path": str(r.path), "seed": r.seed, "epoch": [e.epoch for e in r.epochs],
                      "ratio": [e.ratio for e in r.epochs]} for r in group.runs],
         final_epoch=final_epoch, final_ratio=ratio_cis.get(final_epoch) if final_epoch is not None else None,
-        max_abs_log_ratio=sum(logs) / len(logs) if logs else None,
+        max_abs_log_ratio=_mean(logs),
         first_significant_epoch=first_persistent_epoch(ratio.epoch, [ratio_cis[e].excludes(1.0) for e in ratio.epoch]),
         significant_runs=sum(r.first_significant_epoch is not None for r in runs),
         falls_left=falls_left, falls_right=falls_right,
         falls_p_value=binomial_sign_test(falls_left, falls_left + falls_right),
-        abs_log_ratio=None if size is None else {"mean": size.mean, "low": size.low, "high": size.high, "n": size.n},
+        abs_log_ratio=_ci_dict(drift),
         drift_left=left, drift_right=right, sign_consistency_p=binomial_sign_test(left, left + right),
-        final_reward=None if reward_ci is None else {"mean": reward_ci.mean, "low": reward_ci.low,
-                                                     "high": reward_ci.high, "n": reward_ci.n},
+        final_reward=_ci_dict(rewards),
     )
 
 
