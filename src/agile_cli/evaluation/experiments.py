@@ -642,9 +642,13 @@ TERRAIN_SET: tuple[str, ...] = TRAINING_TERRAINS + EVALUATION_TERRAINS  # the tr
 TERRAIN_SPEED = 1.0  # m/s forward command
 TERRAIN_DURATION_S = 8.0
 TERRAIN_ACCELERATE_S = 1.0  # excluded from the tracking error: the robot is still speeding up
+# Robots per terrain. The survival targets of issue 8 are 0.95 (training terrains) and 0.8 (unseen):
+# with 8 robots a survival can only read 0, 0.125, ..., 1, so one fall of 8 (0.875) already failed
+# 0.95; 32 robots resolve 1/32 = 0.03 and cost ~4x the (batched) terrain experiment's seconds.
+TERRAIN_ROBOTS = 32
 
 
-def terrain_traversal(controller: Controller, env_cfg: EnvConfig, seed: int = 0, *, envs_per_terrain: int = 8,
+def terrain_traversal(controller: Controller, env_cfg: EnvConfig, seed: int = 0, *, envs_per_terrain: int = TERRAIN_ROBOTS,
                       terrains: Sequence[str] = TERRAIN_SET, speed: float = TERRAIN_SPEED,
                       duration_s: float = TERRAIN_DURATION_S, accelerate_s: float = TERRAIN_ACCELERATE_S,
                       settle_s: float = SETTLE_S) -> ExperimentResult:
@@ -667,7 +671,8 @@ def terrain_traversal(controller: Controller, env_cfg: EnvConfig, seed: int = 0,
         start = settle - 1
         progress = _in_start_frame(trace.position[-1:], trace.position[start, :, :2], trace.yaw[start])[0, :, 0]
         groups.append({
-            "terrain": terrain, "survived": _fraction(survived), "tracking_error_mps": _mean(error_xy),
+            "terrain": terrain, "robots": envs_per_terrain, "survived": _fraction(survived),
+            "tracking_error_mps": _mean(error_xy),
             "vx_error_mps": _mean(error_vx), "abs_yaw_rate_radps": _mean(yaw_rate),
             "distance_m": _median(np.where(survived, progress, np.nan)), "stepping_frequency_hz": _median(frequency),
             "foot_slip_mps": _median(slip),
