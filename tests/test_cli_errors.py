@@ -67,6 +67,8 @@ CASES = [
     ("pipeline {root}/unknown.toml", "ppo.nope"),
     ("pipeline {root}/types.toml", "[pipeline]"),
     ("pipeline {root}/missing.toml", "not found"),
+    ("bench peer --budget-s 1 --learner ppo2", "--learner"),
+    ("bench peer --budget-s 1 --learner agile --set ppo.clip", "expected section.key=value"),
 ]
 
 

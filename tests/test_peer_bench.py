@@ -3,7 +3,8 @@
 import numpy as np
 import torch
 
-from agile_cli.bench.peer_bench import RslRlActor, RslRlEnv, bench_peer, learner_differences, rsl_rl_config
+from agile_cli.bench.peer_bench import (RslRlActor, RslRlEnv, bench_peer, bench_peer_seeds, learner_differences,
+                                        rsl_rl_config)
 from agile_cli.rl.config import resolve_config
 
 
@@ -59,3 +60,17 @@ def test_the_bench_names_exactly_the_settings_in_which_the_learners_differ():
                                                           "ppo.kl_estimator=sample", "ppo.desired_kl=0.01"]))
     assert closer["matmul precision"] == ("fp32", "bf16") and closer["KL the rule reads"] == ("analytic", "sample")
     assert "gradient clipping" not in closer and "desired KL" not in closer
+
+
+def test_an_ablation_trains_agile_alone_on_each_seed_with_its_overrides(tmp_path):
+    out = bench_peer_seeds(0.5, [0, 1], "smoke", overrides=["ppo.desired_kl=0.01", "ppo.clip_gradients=per_network"],
+                           learners=["agile"], run_root=tmp_path)
+    assert [run["seed"] for run in out["runs"]] == [0, 1]
+    assert all("rsl_rl" not in run and run["agile"]["iterations"] >= 1 for run in out["runs"])
+    errors = [run["agile"]["omnidirectional"]["xy_error_mps"] for run in out["runs"]]
+    assert out["omnidirectional_error_mean_mps"] == {"agile": np.mean(errors)}
+    assert out["omnidirectional_error_ratio_of_means"] is None  # no peer trained: no ratio
+    settings = {row["setting"] for row in out["differences"]}
+    assert "desired KL" not in settings and "gradient clipping" not in settings  # the overrides reached agile's PPO
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["agile-s0", "agile-s1"]
+

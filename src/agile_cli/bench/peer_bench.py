@@ -22,7 +22,7 @@ import platform
 import shutil
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, Sequence
 
 import numpy as np
 import torch
@@ -199,18 +199,59 @@ def evaluate_learner(actor, cfg: TrainConfig, seed: int = 0) -> dict[str, Any]:
     return {"quick": quick, "omnidirectional": omni.summary}
 
 
-def bench_peer(budget_s: float, seed: int = 0, preset: str = "small", run_dir: Path | None = None) -> dict[str, Any]:
-    """Train both learners for `budget_s` each (rsl_rl first), then evaluate both."""
-    cfg = resolve_config(preset, seed=seed)
-    rsl_actor, rsl = train_rsl_rl(cfg, budget_s)
-    agile_actor, agile = train_agile(cfg, budget_s, Path(run_dir or Path("runs") / f"bench-peer-agile-s{seed}"))
-    out = {
-        "budget_s": budget_s, "seed": seed, "preset": preset,
-        "rsl_rl": {**rsl, **evaluate_learner(rsl_actor, cfg, seed)},
-        "agile": {**agile, **evaluate_learner(agile_actor, cfg, seed)},
-        "machine": {"cpus": os.cpu_count(), "processor": platform.processor() or platform.machine()},
-        "differences": learner_differences(cfg),
-    }
-    a, r = out["agile"]["omnidirectional"]["xy_error_mps"], out["rsl_rl"]["omnidirectional"]["xy_error_mps"]
-    out["omnidirectional_error_ratio_agile_over_rsl_rl"] = a / r if a is not None and r else None
+LEARNERS = ("rsl_rl", "agile")
+
+
+def bench_peer(budget_s: float, seed: int = 0, preset: str = "small", run_dir: Path | None = None, *,
+               overrides: Sequence[str] = (), learners: Sequence[str] = LEARNERS) -> dict[str, Any]:
+    """Train the `learners` for `budget_s` each on one seed (rsl_rl first), then evaluate them.
+    `overrides` (`section.key=value`) apply to the config both share (env, batch, network) and
+    to agile's PPO: `--set ppo.desired_kl=0.01 --learner agile` is one ablation."""
+    cfg = resolve_config(preset, overrides=list(overrides), seed=seed)
+    out: dict[str, Any] = {"budget_s": budget_s, "seed": seed, "preset": preset, "overrides": list(overrides)}
+    if "rsl_rl" in learners:
+        rsl_actor, rsl = train_rsl_rl(cfg, budget_s)
+        out["rsl_rl"] = {**rsl, **evaluate_learner(rsl_actor, cfg, seed)}
+    if "agile" in learners:
+        agile_actor, agile = train_agile(cfg, budget_s, Path(run_dir or Path("runs") / f"bench-peer-agile-s{seed}"))
+        out["agile"] = {**agile, **evaluate_learner(agile_actor, cfg, seed)}
+    out["machine"] = {"cpus": os.cpu_count(), "processor": platform.processor() or platform.machine()}
+    out["differences"] = learner_differences(cfg)
+    out["omnidirectional_error_ratio_agile_over_rsl_rl"] = _ratio(*(_omni_error(out, name) for name in LEARNERS))
     return out
+
+
+def bench_peer_seeds(budget_s: float, seeds: Sequence[int], preset: str = "small", *, overrides: Sequence[str] = (),
+                     learners: Sequence[str] = LEARNERS, run_root: Path | None = None, log=None) -> dict[str, Any]:
+    """`bench_peer` on each seed in turn, and the comparison over seeds: seeds of one learner
+    differ by up to ~2x in omnidirectional error, so one seed's ratio is weak evidence. The
+    headline is the ratio of the seed means; the per-seed ratios come with it."""
+    runs = []
+    for seed in seeds:
+        if log:
+            log(f"seed {seed}: training {' then '.join(learners)}, {budget_s:g} s each")
+        run_dir = None if run_root is None else Path(run_root) / f"agile-s{seed}"
+        runs.append(bench_peer(budget_s, seed, preset, run_dir, overrides=overrides, learners=learners))
+    means = {name: _mean_or_none([_omni_error(r, name) for r in runs]) for name in learners}
+    return {
+        "budget_s": budget_s, "preset": preset, "seeds": list(seeds), "overrides": list(overrides),
+        "learners": list(learners), "runs": runs,
+        "omnidirectional_error_mean_mps": means,
+        "omnidirectional_error_ratio_of_means": _ratio(means.get("agile"), means.get("rsl_rl")),
+        "omnidirectional_error_ratio_per_seed": [r["omnidirectional_error_ratio_agile_over_rsl_rl"] for r in runs],
+        "machine": runs[0]["machine"] if runs else None,
+        "differences": runs[0]["differences"] if runs else [],
+    }
+
+
+def _omni_error(out: dict[str, Any], learner: str) -> float | None:
+    return out[learner]["omnidirectional"]["xy_error_mps"] if learner in out else None
+
+
+def _mean_or_none(values: list[float | None]) -> float | None:
+    present = [v for v in values if v is not None]
+    return float(np.mean(present)) if present and len(present) == len(values) else None
+
+
+def _ratio(agile: float | None, rsl: float | None) -> float | None:
+    return agile / rsl if agile is not None and rsl else None

@@ -295,27 +295,40 @@ def bench_pipeline_cmd(
 @bench_app.command("peer")
 def bench_peer_cmd(
     budget_s: Annotated[float, typer.Option(help="Wall-clock training budget of each learner, in seconds.")] = 600.0,
-    seed: Annotated[int, typer.Option()] = 0,
+    seed: Annotated[list[int], typer.Option(help="Seed; repeat for several (--seed 0 --seed 1 --seed 2): the "
+                                                  "ratio is then taken of the seed means.")] = [0],
     preset: Annotated[str, typer.Option(help="Preset whose env and batch both learners use.")] = "small",
+    set_: Annotated[list[str], typer.Option("--set", help="Override one field of the shared config (env, batch, "
+                                                           "network) or of agile's PPO, e.g. --set ppo.desired_kl=0.01 "
+                                                           "(repeatable).")] = [],
+    learner: Annotated[list[str], typer.Option(help="Train only these (rsl_rl, agile; repeatable): "
+                                                     "--learner agile --set ... is one ablation.")] = ["rsl_rl", "agile"],
     as_json: Annotated[bool, typer.Option("--json")] = False,
 ) -> None:
     """rsl_rl's PPO (its defaults) and `agile train` on the same env for the same budget, then the same evaluations."""
-    from agile_cli.bench.peer_bench import bench_peer
+    from agile_cli.bench.peer_bench import LEARNERS, bench_peer_seeds
 
-    r = bench_peer(budget_s, seed, preset)
+    unknown = [name for name in learner if name not in LEARNERS]
+    if unknown:
+        fail(f"--learner: unknown learner {unknown[0]!r} (choose from {', '.join(LEARNERS)})")
+    learners = [name for name in LEARNERS if name in learner]
+    log = None if as_json else (lambda line: console.print(line))
+    r = bench_peer_seeds(budget_s, seed, preset, overrides=set_, learners=learners, log=log)
     if as_json:
         print(json.dumps(r))
         return
-    table = Table(title=f"{budget_s:g} s of training each, seed {seed}, preset {preset}", header_style="bold cyan")
-    for col in ("learner", "iterations", "|vx err| 0.5 / 1.0 / 1.5", "falls 1.5", "omni |v_xy - c_xy|", "omni falls"):
+    overrides = f", --set {' '.join(set_)}" if set_ else ""
+    table = Table(title=f"{budget_s:g} s of training each, preset {preset}{overrides}", header_style="bold cyan")
+    for col in ("seed", "learner", "iterations", "|vx err| 0.5 / 1.0 / 1.5", "falls 1.5", "omni |v_xy - c_xy|", "omni falls"):
         table.add_column(col, justify="right")
-    for name in ("rsl_rl", "agile"):
-        row = r[name]
-        quick = row["quick"]
-        errs = " / ".join("-" if quick[k]["abs_vx_err"] is None else f"{quick[k]['abs_vx_err']:.3f}" for k in ("0.5", "1.0", "1.5"))
-        omni = row["omnidirectional"]
-        table.add_row(name, str(row["iterations"]), errs, f"{quick['1.5']['fall_rate']:.0%}",
-                      f"{omni['xy_error_mps']:.3f}", f"{omni['fall_rate']:.1%}")
+    for run in r["runs"]:
+        for name in learners:
+            row = run[name]
+            quick = row["quick"]
+            errs = " / ".join("-" if quick[k]["abs_vx_err"] is None else f"{quick[k]['abs_vx_err']:.3f}" for k in ("0.5", "1.0", "1.5"))
+            omni = row["omnidirectional"]
+            table.add_row(str(run["seed"]), name, str(row["iterations"]), errs, f"{quick['1.5']['fall_rate']:.0%}",
+                          f"{omni['xy_error_mps']:.3f}", f"{omni['fall_rate']:.1%}")
     console.print(table)
     differences = Table(title="where the two PPOs differ (same env, network, batch)", header_style="bold cyan")
     for col in ("setting", "rsl_rl", "agile"):
@@ -323,8 +336,13 @@ def bench_peer_cmd(
     for row in r["differences"]:
         differences.add_row(row["setting"], row["rsl_rl"], row["agile"])
     console.print(differences)
-    ratio = r["omnidirectional_error_ratio_agile_over_rsl_rl"]
-    console.print(f"omnidirectional error ratio agile / rsl_rl: {'-' if ratio is None else f'{ratio:.2f}'} (target <= 1.0)")
+    for name, mean in r["omnidirectional_error_mean_mps"].items():
+        console.print(f"{name}: omnidirectional error, mean over seeds {', '.join(map(str, seed))}: {mean:.3f} m/s")
+    ratio = r["omnidirectional_error_ratio_of_means"]
+    if len(learners) == len(LEARNERS):
+        per_seed = ", ".join("-" if x is None else f"{x:.2f}" for x in r["omnidirectional_error_ratio_per_seed"])
+        console.print(f"omnidirectional error ratio agile / rsl_rl: {'-' if ratio is None else f'{ratio:.2f}'} "
+                      f"(target <= 1.0; per seed {per_seed})")
 
 
 @app.command()
