@@ -45,3 +45,27 @@ def test_the_update_reads_the_exact_kl_of_a_shifted_policy():
     with torch.no_grad():
         actor_net.net[-1].bias += 0.1
     assert math.isclose(float(ppo._kl(mb, None)), ACTION_SIZE * 0.1**2 / (2 * 0.5**2), rel_tol=1e-4)
+
+
+def test_the_kl_read_from_the_loss_forward_equals_a_separate_forward():
+    """The update takes the current Gaussian from the loss's own actor call (a forward hook);
+    it must be exactly what a second forward pass would give, in bf16 and in fp32."""
+    for bf16 in (True, False):
+        cfg = resolve_config("smoke")
+        actor, critic, actor_net, _ = build_actor_critic(OBS_SIZE, ACTION_SIZE, (16,), init_std=0.5, bf16=bf16)
+        ppo = PPO(cfg, actor, critic, actor_net)
+        g = torch.Generator().manual_seed(1)
+        obs = torch.randn(32, OBS_SIZE, generator=g)
+        mb = TensorDict({"observation": obs}, batch_size=[32])
+        with torch.no_grad():
+            actor(mb)  # behaviour: loc, scale, action, action_log_prob
+        mb.set("advantage", torch.randn(32, 1, generator=g))
+        mb.set("value_target", torch.randn(32, 1, generator=g))
+        with torch.no_grad():
+            actor_net.net[-1].bias += 0.05  # the policy has moved since collection
+        ppo._loss_policy_output = None
+        out = ppo.loss(mb)
+        assert ppo._loss_policy_output is not None and ppo._loss_policy_output[0].shape == (32, ACTION_SIZE)
+        from_loss = ppo._kl(mb, out, ppo._loss_policy_output)
+        separate = ppo._kl(mb, out)
+        assert float(from_loss) > 0 and torch.equal(from_loss, separate)

@@ -2,9 +2,9 @@
 
 Read top to bottom: GAE advantages -> for each epoch, shuffled minibatches -> ClipPPOLoss
 -> gradient step -> KL-adaptive learning rate. The learning rate follows TorchRL's
-`KLAdaptiveLR` (rsl_rl's rule, threshold 0.008 in Table S3), fed the analytic Gaussian KL of
-each minibatch (`ppo.kl_estimator`), under a ceiling that decays linearly from 3e-4 to 1e-6
-over training (Table S3's dynamic learning rate).
+`KLAdaptiveLR` (rsl_rl's rule; threshold 0.008 in Table S3, 0.01 in the laptop preset), fed
+the analytic Gaussian KL of each minibatch (`ppo.kl_estimator`), under a ceiling that decays
+linearly from 3e-4 to 1e-6 over training (Table S3's dynamic learning rate).
 
 Symmetry options (beyond the paper, see `agile train --symmetry`):
   augment  every minibatch is doubled with its mirror image (Mittal et al. 2024, rsl_rl)
@@ -69,6 +69,12 @@ class PPO:
             self.clip_groups = [list(actor.parameters()), list(critic.parameters())]
             trained = {id(t) for t in self.loss.parameters()}
             assert {id(t) for group in self.clip_groups for t in group} == trained, "loss trains other tensors"
+        # The analytic KL needs the current policy's Gaussian on each minibatch; the loss
+        # computes it anyway, so a forward hook keeps that output instead of a second forward
+        # pass (which cost ~+25% update time). Same parameters, input and precision: same values.
+        self._loss_policy_output: tuple[torch.Tensor, torch.Tensor] | None = None
+        if p.kl_estimator == "analytic":
+            actor_net.register_forward_hook(self._keep_policy_output)
         self.scheduler = KLAdaptiveLR(
             self.optimizer, target_kl=p.desired_kl, factor=p.kl_factor,
             min_lr=p.min_learning_rate, max_lr=p.learning_rate,
@@ -95,8 +101,9 @@ class PPO:
                 if cfg.symmetry == "augment":
                     mb = mb.select(*AUGMENT_KEYS)
                     mb = torch.cat([mb, mirror_minibatch(mb)], 0)
+                self._loss_policy_output = None
                 out = self.loss(mb)
-                kl = self._kl(mb, out)
+                kl = self._kl(mb, out, self._loss_policy_output)
                 loss = out["loss_objective"] + out["loss_critic"] + out["loss_entropy"]
                 sym = None
                 if cfg.symmetry == "loss":
@@ -122,13 +129,21 @@ class PPO:
             symmetry_loss=avg["sym"] if cfg.symmetry == "loss" else None,
         )
 
-    def _kl(self, mb: TensorDictBase, out: TensorDictBase) -> torch.Tensor:
-        """KL(behaviour || current policy) on this minibatch, before its gradient step."""
+    def _keep_policy_output(self, module, inputs, output) -> None:
+        loc, scale = output
+        self._loss_policy_output = (loc.detach(), scale.detach())
+
+    def _kl(self, mb: TensorDictBase, out: TensorDictBase | None,
+            current: tuple[torch.Tensor, torch.Tensor] | None = None) -> torch.Tensor:
+        """KL(behaviour || current policy) on this minibatch, before its gradient step.
+        `current`: the current policy's (loc, scale) on `mb` if already computed."""
         if self.cfg.ppo.kl_estimator == "sample":
             return out["kl_approx"].detach().abs()
-        with torch.no_grad():
-            loc, scale = self.actor_net(mb.get("observation"))
-            return gaussian_kl(mb.get("loc"), mb.get("scale"), loc.float(), scale.float()).mean()
+        if current is None or current[0].shape != mb.get("loc").shape:
+            with torch.no_grad():
+                current = self.actor_net(mb.get("observation"))
+        loc, scale = current
+        return gaussian_kl(mb.get("loc"), mb.get("scale"), loc.float(), scale.float()).mean()
 
     def state_dict(self) -> dict:
         return {"optimizer": self.optimizer.state_dict(), "scheduler": self.scheduler.state_dict()}
