@@ -3,8 +3,8 @@
 import numpy as np
 import torch
 
-from agile_cli.bench.peer_bench import (RslRlActor, RslRlEnv, bench_peer, bench_peer_seeds, learner_differences,
-                                        rsl_rl_config)
+from agile_cli.bench.peer_bench import (RslRlActor, RslRlEnv, bench_peer, bench_peer_seeds, default_agile_run_dir,
+                                        learner_differences, rsl_rl_config)
 from agile_cli.rl.config import resolve_config
 
 
@@ -45,7 +45,8 @@ def test_rsl_rl_learns_on_our_env_and_both_learners_are_evaluated_alike(tmp_path
         assert out[name]["iterations"] >= 1
         assert set(out[name]["quick"]) == {"0.5", "1.0", "1.5"}
         assert np.isfinite(out[name]["omnidirectional"]["xy_error_mps"])
-    assert out["omnidirectional_error_ratio_agile_over_rsl_rl"] > 0
+    errors = {name: out[name]["omnidirectional"]["xy_error_mps"] for name in ("agile", "rsl_rl")}
+    assert out["omnidirectional_error_ratio_agile_over_rsl_rl"] == errors["agile"] / errors["rsl_rl"]
     assert {row["setting"] for row in out["differences"]} >= {"learning rate", "gradient clipping"}
 
 
@@ -53,11 +54,12 @@ def test_the_bench_names_exactly_the_settings_in_which_the_learners_differ():
     settings = lambda cfg: {row["setting"]: (row["rsl_rl"], row["agile"]) for row in learner_differences(cfg)}
     default = settings(resolve_config("small", overrides=["network.bf16=false"]))
     assert default["gradient clipping"] == ("per_network", "joint")
-    assert default["desired KL"] == ("0.01", "0.008")
+    assert "desired KL" not in default  # the laptop preset took rsl_rl's 0.01 (measured, see PRESETS)
+    assert settings(resolve_config("paper", overrides=["network.bf16=false"]))["desired KL"] == ("0.01", "0.008")
     assert "KL the rule reads" not in default and "matmul precision" not in default  # both analytic, both fp32
     assert "entropy coefficient" not in default and "epochs x minibatches" not in default
     closer = settings(resolve_config("small", overrides=["network.bf16=true", "ppo.clip_gradients=per_network",
-                                                          "ppo.kl_estimator=sample", "ppo.desired_kl=0.01"]))
+                                                          "ppo.kl_estimator=sample"]))
     assert closer["matmul precision"] == ("fp32", "bf16") and closer["KL the rule reads"] == ("analytic", "sample")
     assert "gradient clipping" not in closer and "desired KL" not in closer
 
@@ -74,3 +76,28 @@ def test_an_ablation_trains_agile_alone_on_each_seed_with_its_overrides(tmp_path
     assert "desired KL" not in settings and "gradient clipping" not in settings  # the overrides reached agile's PPO
     assert sorted(p.name for p in tmp_path.iterdir()) == ["agile-s0", "agile-s1"]
 
+
+def test_an_ablation_gets_its_own_default_run_directory():
+    assert default_agile_run_dir(3).name == "bench-peer-agile-s3"
+    one, other = default_agile_run_dir(3, ["ppo.desired_kl=0.01"]), default_agile_run_dir(3, ["ppo.desired_kl=0.02"])
+    assert one.name.startswith("bench-peer-agile-s3-") and len({one, other, default_agile_run_dir(3)}) == 3
+    assert default_agile_run_dir(3, ["ppo.desired_kl=0.01"]) == one  # the same ablation: the same place
+
+
+
+def test_bench_peer_json_is_one_object_on_stdout(tmp_path, monkeypatch):
+    """rsl_rl prints its models; that must not reach the `--json` output."""
+    import json
+
+    from typer.testing import CliRunner
+
+    from agile_cli.cli.main import app
+
+    monkeypatch.chdir(tmp_path)
+    result = CliRunner().invoke(app, ["bench", "peer", "--budget-s", "0.5", "--preset", "smoke", "--json"])
+    assert result.exit_code == 0, result.output
+    out = json.loads(result.stdout)
+    assert [run["seed"] for run in out["runs"]] == [0]
+    run = out["runs"][0]
+    ratio = run["agile"]["omnidirectional"]["xy_error_mps"] / run["rsl_rl"]["omnidirectional"]["xy_error_mps"]
+    assert out["omnidirectional_error_ratio_per_seed"] == [ratio] == [out["omnidirectional_error_ratio_of_means"]]

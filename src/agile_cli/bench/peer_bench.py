@@ -17,9 +17,12 @@ both configs, so a gap can be traced to a setting and ablated with `agile train 
 
 from __future__ import annotations
 
+import contextlib
+import hashlib
 import os
 import platform
 import shutil
+import sys
 import time
 from pathlib import Path
 from typing import Any, Sequence
@@ -165,13 +168,15 @@ def train_rsl_rl(cfg: TrainConfig, budget_s: float) -> tuple[RslRlActor, dict[st
     torch.manual_seed(cfg.seed)
     torch.set_num_threads(cfg.torch_threads)
     env = RslRlEnv(cfg, cfg.seed)
-    runner = OnPolicyRunner(env, rsl_rl_config(cfg), log_dir=None, device="cpu")
-    started = time.perf_counter()
-    iterations = 0
-    while time.perf_counter() - started < budget_s:
-        runner.learn(1)
-        iterations += 1
-    wall = time.perf_counter() - started
+    # rsl_rl prints its models to stdout: send that to stderr, so `--json` stays one object
+    with contextlib.redirect_stdout(sys.stderr):
+        runner = OnPolicyRunner(env, rsl_rl_config(cfg), log_dir=None, device="cpu")
+        started = time.perf_counter()
+        iterations = 0
+        while time.perf_counter() - started < budget_s:
+            runner.learn(1)
+            iterations += 1
+        wall = time.perf_counter() - started
     env.close()
     return RslRlActor(runner.get_inference_policy()), {"iterations": iterations, "wall_s": wall,
                                                      "command_scale": env.sim.command_scale}
@@ -213,12 +218,21 @@ def bench_peer(budget_s: float, seed: int = 0, preset: str = "small", run_dir: P
         rsl_actor, rsl = train_rsl_rl(cfg, budget_s)
         out["rsl_rl"] = {**rsl, **evaluate_learner(rsl_actor, cfg, seed)}
     if "agile" in learners:
-        agile_actor, agile = train_agile(cfg, budget_s, Path(run_dir or Path("runs") / f"bench-peer-agile-s{seed}"))
+        agile_actor, agile = train_agile(cfg, budget_s, Path(run_dir or default_agile_run_dir(seed, overrides)))
         out["agile"] = {**agile, **evaluate_learner(agile_actor, cfg, seed)}
     out["machine"] = {"cpus": os.cpu_count(), "processor": platform.processor() or platform.machine()}
     out["differences"] = learner_differences(cfg)
-    out["omnidirectional_error_ratio_agile_over_rsl_rl"] = _ratio(*(_omni_error(out, name) for name in LEARNERS))
+    out["omnidirectional_error_ratio_agile_over_rsl_rl"] = _ratio(_omni_error(out, "agile"), _omni_error(out, "rsl_rl"))
     return out
+
+
+def default_agile_run_dir(seed: int, overrides: Sequence[str] = ()) -> Path:
+    """runs/bench-peer-agile-s<seed>, with a short hash of the overrides when there are any,
+    so that an ablation does not replace the default's run."""
+    if not overrides:
+        return Path("runs") / f"bench-peer-agile-s{seed}"
+    digest = hashlib.sha256("\n".join(overrides).encode()).hexdigest()[:8]
+    return Path("runs") / f"bench-peer-agile-s{seed}-{digest}"
 
 
 def bench_peer_seeds(budget_s: float, seeds: Sequence[int], preset: str = "small", *, overrides: Sequence[str] = (),

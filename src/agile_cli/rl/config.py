@@ -29,8 +29,8 @@ class PPOConfig(Strict):
     desired_kl: PositiveFloat = 0.008  # KL-d threshold (Table S3)
     kl_factor: float = Field(1.5, gt=1.0)
     # What the KL-adaptive rule reads. "analytic": the exact KL between the behaviour and the
-    # current diagonal Gaussians over the minibatch (rsl_rl's choice; one extra no-grad actor
-    # forward per minibatch, ~+25% update time). "sample": TorchRL's kl_approx,
+    # current diagonal Gaussians over the minibatch (rsl_rl's choice; the current Gaussian is
+    # taken from the loss's own actor forward, see PPO._kl). "sample": TorchRL's kl_approx,
     # |mean(log pi_old(a) - log pi(a))| over the sampled actions: noisy around 0 and, once the
     # policy has moved, 5-25% above the exact value (measured side by side on the same
     # minibatches: 0.0223 vs 0.0176, 0.0089 vs 0.0082), so it crosses 2 x desired_kl and cuts
@@ -131,7 +131,15 @@ PRESETS: dict[str, dict[str, Any]] = {
     "small": {
         "epochs": 350, "steps_per_env": 24,
         "env": {"num_envs": 1024, "commands": {"curriculum": True, "resample_interval_s": 5.0}},
-        "ppo": {"epochs": 5, "minibatches": 4},
+        # desired_kl 0.01 (rsl_rl's) instead of Table S3's 0.008. With 0.008 the KL-adaptive rate
+        # collapses once the command curriculum widens (median lr 8e-6 over epochs 100-175, seed 1)
+        # and tracking stalls: the KL of one update grows only ~2x from lr 1e-5 to 1e-4 (5.0e-3 ->
+        # 1.1e-2, measured on a trained policy), so the cut at 2 x 0.008 slides the rate to its floor.
+        # Measured, `agile bench peer --budget-s 600 --learner agile --set ppo.desired_kl=0.01`,
+        # seeds 0 / 1 / 2, alone: omnidirectional error 0.093 / 0.123 / 0.167 m/s (0.008: 0.104 /
+        # 0.489 / 0.157; rsl_rl 0.098 / 0.168 / 0.151), full command ranges reached on every seed
+        # (0.008: 1.0 / 0.8 / 0.9), median lr over epochs 150-200 1.5e-4 on all three.
+        "ppo": {"epochs": 5, "minibatches": 4, "desired_kl": 0.01},
         # On box slopes (0-15 deg) the flat policy's training reward settles at ~0.6 of its flat
         # reward (0.095-0.10 against 0.162 over curriculum epochs 40-65, seed 3, with pushes and
         # randomization), so 0.8 is never held and the stage never reaches steps; 0.55 moves on
