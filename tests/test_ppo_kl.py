@@ -63,9 +63,8 @@ def test_the_kl_read_from_the_loss_forward_equals_a_separate_forward():
         mb.set("value_target", torch.randn(32, 1, generator=g))
         with torch.no_grad():
             actor_net.net[-1].bias += 0.05  # the policy has moved since collection
-        ppo._loss_policy_output = None
-        out = ppo.loss(mb)
-        assert ppo._loss_policy_output is not None and ppo._loss_policy_output[0].shape == (32, ACTION_SIZE)
-        from_loss = ppo._kl(mb, out, ppo._loss_policy_output)
+        out, current = ppo._loss_with_policy_output(mb)
+        assert current is not None and current[0].shape == (32, ACTION_SIZE)
+        from_loss = ppo._kl(mb, out, current)
         separate = ppo._kl(mb, out)
         assert float(from_loss) > 0 and torch.equal(from_loss, separate)

@@ -246,7 +246,7 @@ def bench_peer_seeds(budget_s: float, seeds: Sequence[int], preset: str = "small
             log(f"seed {seed}: training {' then '.join(learners)}, {budget_s:g} s each")
         run_dir = None if run_root is None else Path(run_root) / f"agile-s{seed}"
         runs.append(bench_peer(budget_s, seed, preset, run_dir, overrides=overrides, learners=learners))
-    means = {name: _mean_or_none([_omni_error(r, name) for r in runs]) for name in learners}
+    means = {name: float(np.mean([_omni_error(r, name) for r in runs])) for name in learners}
     return {
         "budget_s": budget_s, "preset": preset, "seeds": list(seeds), "overrides": list(overrides),
         "learners": list(learners), "runs": runs,
@@ -260,11 +260,6 @@ def bench_peer_seeds(budget_s: float, seeds: Sequence[int], preset: str = "small
 
 def _omni_error(out: dict[str, Any], learner: str) -> float | None:
     return out[learner]["omnidirectional"]["xy_error_mps"] if learner in out else None
-
-
-def _mean_or_none(values: list[float | None]) -> float | None:
-    present = [v for v in values if v is not None]
-    return float(np.mean(present)) if present and len(present) == len(values) else None
 
 
 def _ratio(agile: float | None, rsl: float | None) -> float | None:

@@ -312,8 +312,7 @@ def bench_peer_cmd(
     if unknown:
         fail(f"--learner: unknown learner {unknown[0]!r} (choose from {', '.join(LEARNERS)})")
     learners = [name for name in LEARNERS if name in learner]
-    log = None if as_json else (lambda line: console.print(line))
-    r = bench_peer_seeds(budget_s, seed, preset, overrides=set_, learners=learners, log=log)
+    r = bench_peer_seeds(budget_s, seed, preset, overrides=set_, learners=learners, log=None if as_json else console.print)
     if as_json:
         print(json.dumps(r))
         return

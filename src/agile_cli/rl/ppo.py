@@ -70,11 +70,10 @@ class PPO:
             trained = {id(t) for t in self.loss.parameters()}
             assert {id(t) for group in self.clip_groups for t in group} == trained, "loss trains other tensors"
         # The analytic KL needs the current policy's Gaussian on each minibatch; the loss
-        # computes it anyway, so a forward hook keeps that output instead of a second forward
-        # pass (which cost ~+25% update time). Same parameters, input and precision: same values.
+        # computes it anyway, so a forward hook, set only around the loss call (not during
+        # collection), keeps that output instead of a second forward pass (which cost ~+25%
+        # update time). Same parameters, input and precision: same values.
         self._loss_policy_output: tuple[torch.Tensor, torch.Tensor] | None = None
-        if p.kl_estimator == "analytic":
-            actor_net.register_forward_hook(self._keep_policy_output)
         self.scheduler = KLAdaptiveLR(
             self.optimizer, target_kl=p.desired_kl, factor=p.kl_factor,
             min_lr=p.min_learning_rate, max_lr=p.learning_rate,
@@ -101,9 +100,8 @@ class PPO:
                 if cfg.symmetry == "augment":
                     mb = mb.select(*AUGMENT_KEYS)
                     mb = torch.cat([mb, mirror_minibatch(mb)], 0)
-                self._loss_policy_output = None
-                out = self.loss(mb)
-                kl = self._kl(mb, out, self._loss_policy_output)
+                out, current = self._loss_with_policy_output(mb)
+                kl = self._kl(mb, out, current)
                 loss = out["loss_objective"] + out["loss_critic"] + out["loss_entropy"]
                 sym = None
                 if cfg.symmetry == "loss":
@@ -129,6 +127,18 @@ class PPO:
             symmetry_loss=avg["sym"] if cfg.symmetry == "loss" else None,
         )
 
+    def _loss_with_policy_output(self, mb: TensorDictBase):
+        """The loss on `mb`, and the current policy's (loc, scale) that it computed (analytic KL only)."""
+        if self.cfg.ppo.kl_estimator != "analytic":
+            return self.loss(mb), None
+        self._loss_policy_output = None
+        hook = self.actor_net.register_forward_hook(self._keep_policy_output)
+        try:
+            out = self.loss(mb)
+        finally:
+            hook.remove()
+        return out, self._loss_policy_output
+
     def _keep_policy_output(self, module, inputs, output) -> None:
         loc, scale = output
         self._loss_policy_output = (loc.detach(), scale.detach())
@@ -139,7 +149,7 @@ class PPO:
         `current`: the current policy's (loc, scale) on `mb` if already computed."""
         if self.cfg.ppo.kl_estimator == "sample":
             return out["kl_approx"].detach().abs()
-        if current is None or current[0].shape != mb.get("loc").shape:
+        if current is None:
             with torch.no_grad():
                 current = self.actor_net(mb.get("observation"))
         loc, scale = current
