@@ -64,16 +64,16 @@ def test_graded_training_terrains():
     assert EnvConfig(terrain="slopes:7.5").terrain == "slopes:7.5"
 
 
-def test_training_terrains_are_boxes_that_hold_a_foot_up():
-    """The training terrains are boxes, not a height field: MuJoCo's height-field collider
-    lets the A1's 2 cm feet sink in (mujoco#2883). A foot-sized sphere dropped on a step
-    block or a ramp comes to rest on its surface, not inside it."""
+def test_uneven_terrains_are_boxes_that_hold_a_foot_up():
+    """The training terrains and the rough one are boxes, not a height field: MuJoCo's
+    height-field collider lets the A1's 2 cm feet sink in (mujoco#2883). A foot-sized sphere
+    dropped on a step block, a ramp or a stone comes to rest on its surface, not inside it."""
     import mujoco
 
     from agile_cli.env.terrain import ground_height
     from agile_cli.robot.a1 import _ground_xml
 
-    for name in ("steps", "slopes"):
+    for name in ("steps", "slopes", "rough"):
         ground = make_ground(name, 0)
         assert ground.kind == "boxes" and len(ground.boxes) > 0
         asset, geoms = _ground_xml(ground)
@@ -90,3 +90,27 @@ def test_training_terrains_are_boxes_that_hold_a_foot_up():
         # resting on the surface (a ramp lets it roll a little, so compare with the height below it)
         below = float(ground_height(ground, np.array([data.qpos[0]]), np.array([data.qpos[1]]))[0])
         assert abs(data.qpos[2] - (below + 0.02)) < 0.01, (name, data.qpos[:3], below)
+
+
+def test_rough_terrain_is_a_periodic_grid_of_stones():
+    """10 cm stones tile the whole field without gaps; tops within +-amplitude, repeating
+    with the period, and the spawn-height samples read the stone under them."""
+    from agile_cli.env.terrain import MARGIN, ROUGH_CELL, ground_height
+
+    amplitude = TerrainParams().rough_amplitude
+    ground = make_ground("rough", 3)
+    x, y, z, hx, hy, hz = np.asarray(ground.boxes)[:, :6].T
+    cells = int(round((PERIOD + 2 * MARGIN) / ROUGH_CELL))
+    assert len(x) == cells * cells
+    np.testing.assert_allclose(hx, ROUGH_CELL / 2)
+    np.testing.assert_allclose(hy, ROUGH_CELL / 2)
+    np.testing.assert_allclose(np.sort(np.unique(np.round(x, 6))), -PERIOD / 2 - MARGIN + (np.arange(cells) + 0.5) * ROUGH_CELL)
+    top = z + hz
+    assert np.abs(top).max() <= amplitude and top.std() > amplitude / 4  # bumpy, within the amplitude
+    assert (z - hz < -amplitude).all()  # every stone reaches below the lowest top
+    by_cell = {(round(a, 6), round(b, 6)): t for a, b, t in zip(x, y, top)}
+    for (a, b), t in list(by_cell.items())[:500]:
+        if a + PERIOD < PERIOD / 2 + MARGIN:
+            assert by_cell[(round(a + PERIOD, 6), b)] == t
+    centre = np.array([x[0], x[1234]]), np.array([y[0], y[1234]])
+    np.testing.assert_allclose(ground_height(ground, *centre), top[[0, 1234]], atol=1e-12)

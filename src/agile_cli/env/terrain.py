@@ -2,14 +2,15 @@
 
 Every terrain is periodic with period `PERIOD` metres in x and y, and the env wraps each
 robot's horizontal position into [-PERIOD/2, PERIOD/2) between control steps. The robot
-therefore walks on an endless field while the height field stays small enough to give
-every environment its own model copy (needed for per-environment randomization). The
-height field extends `MARGIN` beyond the period so feet never reach its edge.
+therefore walks on an endless field while the ground stays small enough to give every
+environment its own model copy (needed for per-environment randomization). The ground
+extends `MARGIN` beyond the period so feet never reach its edge. Every uneven ground is
+static boxes, never a MuJoCo height field (see `robot.a1.Ground`).
 
 Training terrains (paper Fig. 5C): flat, slopes (ramps with inclinations spread evenly over
 0-15 deg), steps (every rise 5 cm).
-Evaluation-only terrains, never used in training: rough (gravel-like), tiles (low
-friction), soft, slopes20, slippery.
+Evaluation-only terrains, never used in training: rough (gravel-like: 10 cm stones, tops
++-2 cm), tiles (low friction), soft, slopes20, slippery.
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ from agile_cli.robot.a1 import Ground
 
 PERIOD = 8.0  # m
 MARGIN = 1.0  # m beyond the period on every side
+ROUGH_CELL = 0.1  # m, side of a stone of the rough terrain
 
 TRAINING_TERRAINS: tuple[str, ...] = ("flat", "slopes", "steps")
 # A training terrain may name its difficulty: "slopes:5" (inclinations up to 5 deg),
@@ -39,7 +41,7 @@ class TerrainParams:
     max_slope_deg: float = 15.0
     step_height: float = 0.05
     step_size: tuple[float, float] = (0.4, 1.0)  # m, side length of a step block
-    rough_amplitude: float = 0.02  # m, gravel-like bumps
+    rough_amplitude: float = 0.02  # m, gravel-like bumps (tops of 10 cm stones, see `_rough`)
     tile_size: float = 1.0
     tile_friction: tuple[float, float] = (0.15, 0.35)
     slippery_friction: float = 0.2
@@ -140,14 +142,31 @@ def _periodic_blocks(rng: np.random.Generator, size: tuple[float, float], height
     return levels[np.ix_(iy, ix)], np.array(boxes).reshape(-1, 7)
 
 
-def _rough(rng: np.random.Generator, amplitude: float, resolution: float = 0.05) -> np.ndarray:
-    """Gravel-like ground: periodic uniform bumps, lightly smoothed."""
-    n = int(round(PERIOD / resolution))
-    base = rng.uniform(-amplitude, amplitude, size=(n, n))
-    base = (base + np.roll(base, 1, 0) + np.roll(base, 1, 1) + np.roll(np.roll(base, 1, 0), 1, 1)) / 4
-    xs = _grid(resolution)
-    idx = np.mod(np.round((xs + PERIOD / 2) / resolution).astype(int), n)
-    return base[np.ix_(idx, idx)]
+def _rough(rng: np.random.Generator, amplitude: float, cell: float = ROUGH_CELL) -> tuple[np.ndarray, np.ndarray]:
+    """Gravel-like ground: a grid of flat-topped stones (boxes) `cell` wide whose tops are
+    uniform bumps of +-`amplitude`, lightly smoothed (each top the mean of four draws shared
+    with its neighbours). Returns the tops sampled on the 5 cm grid (rows along y) and the boxes.
+
+    Boxes, not a height field: on MuJoCo's height-field collider the A1's 2 cm feet sink in
+    (mujoco#2883). Measured with the composite controller of a default pipeline run, 32 robots
+    at 1 m/s for 8 s: on a height field of 0.1 mm bumps 16% survived, on the plane 100%; the
+    rough height field this replaced (5 cm resolution) let 9% survive, which measured the
+    collider, not the policy. 10 cm cells: 10,000 boxes cost ~5x the plane's physics step
+    (199 vs 39 us per step, one robot) and 0.3 s to compile; 5 cm cells would need 40,000."""
+    n = int(round(PERIOD / cell))
+    draws = rng.uniform(-amplitude, amplitude, size=(n, n))
+    tops = (draws + np.roll(draws, 1, 0) + np.roll(draws, 1, 1) + np.roll(np.roll(draws, 1, 0), 1, 1)) / 4
+    half = PERIOD / 2 + MARGIN
+    centres = -half + (np.arange(int(round(2 * half / cell))) + 0.5) * cell
+    index = np.mod(np.floor((centres + PERIOD / 2) / cell).astype(int), n)  # the period repeats exactly
+    top = tops[np.ix_(index, index)]
+    x, y = np.meshgrid(centres, centres)
+    bottom = -amplitude - 0.05  # every stone reaches below the lowest top, so nothing slips under an edge
+    boxes = np.stack([x.ravel(), y.ravel(), ((top + bottom) / 2).ravel(), np.full(x.size, cell / 2),
+                      np.full(x.size, cell / 2), ((top - bottom) / 2).ravel(), np.zeros(x.size)], axis=1)
+    samples = _grid(0.05)
+    at = np.mod(np.floor((samples + PERIOD / 2) / cell).astype(int), n)
+    return tops[np.ix_(at, at)], boxes
 
 
 def parse_terrain(name: str) -> tuple[str, float | None]:
@@ -193,7 +212,8 @@ def make_ground(name: str, seed: int, params: TerrainParams = TerrainParams()) -
         heights, boxes = _periodic_blocks(rng, params.step_size, params.step_height, 0.05)
         return Ground(kind="boxes", heights=heights, boxes=boxes, with_plane=True, half_x=half, half_y=half)
     if name == "rough":
-        return Ground(kind="hfield", heights=_rough(rng, params.rough_amplitude), half_x=half, half_y=half)
+        heights, boxes = _rough(rng, params.rough_amplitude)
+        return Ground(kind="boxes", heights=heights, boxes=boxes, half_x=half, half_y=half)
     if name == "tiles":
         n = int(round(2 * half / params.tile_size))
         base = rng.uniform(*params.tile_friction, size=(int(PERIOD / params.tile_size),) * 2)
@@ -203,7 +223,8 @@ def make_ground(name: str, seed: int, params: TerrainParams = TerrainParams()) -
 
 
 def ground_height(ground: Ground, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """Ground height under the points (x, y), vectorized (bilinear on a height field)."""
+    """Ground height under the points (x, y), vectorized (bilinear between the 5 cm samples
+    of `ground.heights`; spawn heights need no more)."""
     x = np.asarray(x, dtype=float)
     if ground.heights is None:
         return np.zeros_like(x)

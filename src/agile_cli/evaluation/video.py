@@ -117,10 +117,7 @@ def _render_model(terrain: str, terrain_seed: int):
     light.type = mujoco.mjtLightType.mjLIGHT_DIRECTIONAL
     light.dir = [0.3, 0.3, -1.0]
     light.diffuse = [0.8, 0.8, 0.8]
-    model = spec.compile()
-    # the height field's elevations are filled in after compiling (see robot.a1.build_model)
-    model.hfield_data[:] = a1.build_model(ground).hfield_data
-    return model
+    return spec.compile()
 
 
 def _draw_marker(scene, point: np.ndarray, trunk: np.ndarray) -> None:
@@ -155,7 +152,8 @@ def _render_all(clips_path: Path, out_dir: Path) -> list[str]:
         option.geomgroup[3] = 1  # the model's geoms are all collision geoms, group 3
         markers = [data_file[f"marker_{i}_{name}"] for name in clip["markers"]]
         frames = []
-        with mujoco.Renderer(model, HEIGHT, WIDTH) as renderer:
+        # room for every ground box (the rough terrain has 10,000) besides the robot and markers
+        with mujoco.Renderer(model, HEIGHT, WIDTH, max_geom=model.ngeom + 100) as renderer:
             for k, qpos in enumerate(data_file[f"qpos_{i}"]):
                 data.qpos[:] = qpos
                 mujoco.mj_forward(model, data)

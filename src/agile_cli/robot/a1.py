@@ -101,15 +101,16 @@ class SolverSettings:
 class Ground:
     """What the robot stands on. Produced by `env.terrain.make_ground`.
 
-    kind "plane": an infinite plane. kind "hfield": a height field of `heights`
-    (nrow x ncol, metres) spanning [-half_x, half_x] x [-half_y, half_y]. kind "tiles": a
-    grid of flat boxes with per-tile friction (`tile_friction`, nrow x ncol). kind "boxes":
-    static boxes (`boxes`, rows x, y, z, half x, half y, half z, pitch about y in rad), over
-    a plane at z = 0 if `with_plane`; `heights` then only samples the surface (spawn heights).
-    Boxes, not height fields, carry the training terrains: MuJoCo's height-field collider
-    lets small spheres (the A1's 2 cm feet) sink in (google-deepmind/mujoco#2883; measured
-    here: on a height field with 0.1 mm steps every walking robot sank and fell within 0.5 s,
-    while on the plane none fell).
+    kind "plane": an infinite plane. kind "tiles": a grid of flat boxes with per-tile
+    friction (`tile_friction`, nrow x ncol) spanning [-half_x, half_x] x [-half_y, half_y].
+    kind "boxes": static boxes (`boxes`, rows x, y, z, half x, half y, half z, pitch about y
+    in rad), over a plane at z = 0 if `with_plane`; `heights` (nrow x ncol, metres, row 0 at
+    y = -half_y) samples the surface for spawn heights.
+    No kind is a MuJoCo height field: its collider lets small spheres (the A1's 2 cm feet)
+    sink in (google-deepmind/mujoco#2883). Measured here: on a height field of 0.1 mm bumps
+    every walking robot sank and fell within 0.5 s while on the plane none fell, and with the
+    composite controller of a default pipeline run (32 robots, 1 m/s, 8 s) 16% survived a
+    0.1 mm height field against 100% on the plane (see `env.terrain._rough`).
     """
 
     kind: str = "plane"
@@ -170,17 +171,6 @@ def _ground_xml(ground: Ground) -> tuple[str, str]:
     )
     if ground.kind == "plane":
         return "", f'<geom name="floor" type="plane" size="0 0 0.05" {common}/>'
-    if ground.kind == "hfield":
-        h = np.asarray(ground.heights, dtype=float)
-        base = 1.0
-        lo, hi = float(h.min()), float(h.max())
-        span = max(hi - lo, 1e-3)
-        asset = (
-            f'<hfield name="terrain" nrow="{h.shape[0]}" ncol="{h.shape[1]}" '
-            f'size="{ground.half_x} {ground.half_y} {span:.9g} {base}"/>'
-        )
-        # elevation data is set after compilation (see build_model); geom sits at z = lo
-        return asset, f'<geom name="floor" type="hfield" hfield="terrain" pos="0 0 {lo:.9g}" {common}/>'
     if ground.kind == "boxes":
         geoms = ['<geom name="floor" type="plane" size="0 0 0.05" ' + common + "/>"] if ground.with_plane else []
         for i, (x, y, z, hx, hy, hz, pitch) in enumerate(np.asarray(ground.boxes, dtype=float)):
@@ -202,7 +192,7 @@ def _ground_xml(ground: Ground) -> tuple[str, str]:
                     f'solref="{_vec(ground.solref)}" solimp="{_vec(ground.solimp)}"/>'
                 )
         return "", "\n    ".join(geoms)
-    raise ValueError(f"ground.kind: unknown ground kind {ground.kind!r} (plane, hfield, tiles)")
+    raise ValueError(f"ground.kind: unknown ground kind {ground.kind!r} (plane, boxes, tiles)")
 
 
 def build_a1_xml(
@@ -341,16 +331,9 @@ def build_model(
     symmetric: bool = False,
     leg_distance_sensors: bool = False,
 ) -> mujoco.MjModel:
-    """Compile the A1 on `ground` into an MjModel (height-field data filled in)."""
-    ground = ground or Ground()
-    model = mujoco.MjModel.from_xml_string(build_a1_xml(ground, gains=gains, solver=solver, symmetric=symmetric,
-                                                        leg_distance_sensors=leg_distance_sensors))
-    if ground.kind == "hfield":
-        h = np.asarray(ground.heights, dtype=float)
-        lo, span = float(h.min()), max(float(h.max() - h.min()), 1e-3)
-        # MuJoCo stores elevations normalised to [0, 1]; row 0 is at y = -half_y.
-        model.hfield_data[:] = ((h - lo) / span).ravel()
-    return model
+    """Compile the A1 on `ground` into an MjModel."""
+    return mujoco.MjModel.from_xml_string(build_a1_xml(ground or Ground(), gains=gains, solver=solver,
+                                                       symmetric=symmetric, leg_distance_sensors=leg_distance_sensors))
 
 
 def standing_qpos(model: mujoco.MjModel) -> np.ndarray:
