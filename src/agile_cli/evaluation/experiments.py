@@ -702,8 +702,8 @@ def terrain_traversal(controller: Controller, env_cfg: EnvConfig, seed: int = 0,
                      "forward progress along the starting heading (survivors). Foot slip: mean horizontal speed of the "
                      "feet while in contact. flat, slopes and steps are the training terrains (a curriculum policy "
                      f"has seen them); {', '.join(EVALUATION_TERRAINS)} were never seen in training."),
-        easier=("Mud, grass and gravel are approximated by a soft contact, low-friction tiles and 2 cm bumps of a "
-                "height field; the paper's outdoor ground was real and varied."),
+        easier=("Mud, grass and gravel are approximated by a soft contact, low-friction tiles and 10 cm stones with "
+                "tops within +-2 cm; the paper's outdoor ground was real and varied."),
         summary=summary, groups=groups,
         series={"time_s": time if time is not None else np.zeros(0), "terrains": np.array(list(terrains)),
                 "mean_vx_mps": np.stack(mean_vx, axis=1) if mean_vx else np.zeros((0, 0)), "command_mps": np.array(speed)},
