@@ -17,7 +17,7 @@ Design choices, measured in `agile bench physics` (see README):
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import mujoco
 import numpy as np
@@ -123,7 +123,6 @@ class Ground:
     with_plane: bool = False
     solref: tuple[float, float] = (0.02, 1.0)
     solimp: tuple[float, float, float] = (0.9, 0.95, 0.001)
-    extra: dict = field(default_factory=dict)
 
 
 def _vec(v) -> str:
