@@ -76,10 +76,10 @@ def test_uneven_terrains_are_boxes_that_hold_a_foot_up():
     for name in ("steps", "slopes", "rough"):
         ground = make_ground(name, 0)
         assert ground.kind == "boxes" and len(ground.boxes) > 0
-        asset, geoms = _ground_xml(ground)
+        geoms = _ground_xml(ground)
         x, y = 0.31, -0.42
         top = float(ground_height(ground, np.array([x]), np.array([y]))[0])
-        xml = (f'<mujoco><option timestep="0.005"/><asset>{asset}</asset><default><default class="ground">'
+        xml = (f'<mujoco><option timestep="0.005"/><default><default class="ground">'
                f'<geom contype="0" conaffinity="1"/></default></default><worldbody>{geoms}'
                f'<body pos="{x} {y} {top + 0.1}"><freejoint/><geom type="sphere" size="0.02" mass="0.5"/></body>'
                '</worldbody></mujoco>')

@@ -161,21 +161,21 @@ def _leg_xml(leg: str, symmetric: bool) -> str:
       </body>"""
 
 
-def _ground_xml(ground: Ground) -> tuple[str, str]:
-    """(asset xml, worldbody xml) for the ground. Ground geoms have priority 1 so their
+def _ground_xml(ground: Ground) -> str:
+    """Worldbody xml of the ground. Ground geoms have priority 1 so their
     friction and softness, not the feet's, decide every contact (what randomization varies)."""
     common = (
         f'class="ground" friction="{ground.friction} 0.005 0.0001" '
         f'solref="{_vec(ground.solref)}" solimp="{_vec(ground.solimp)}"'
     )
     if ground.kind == "plane":
-        return "", f'<geom name="floor" type="plane" size="0 0 0.05" {common}/>'
+        return f'<geom name="floor" type="plane" size="0 0 0.05" {common}/>'
     if ground.kind == "boxes":
         geoms = ['<geom name="floor" type="plane" size="0 0 0.05" ' + common + "/>"] if ground.with_plane else []
         for i, (x, y, z, hx, hy, hz, pitch) in enumerate(np.asarray(ground.boxes, dtype=float)):
             geoms.append(f'<geom name="block_{i}" type="box" size="{hx:.9g} {hy:.9g} {hz:.9g}" pos="{x:.9g} {y:.9g} {z:.9g}" '
                          f'euler="0 {pitch:.9g} 0" {common}/>')
-        return "", "\n    ".join(geoms)
+        return "\n    ".join(geoms)
     if ground.kind == "tiles":
         f = np.asarray(ground.tile_friction, dtype=float)
         nr, nc = f.shape
@@ -190,7 +190,7 @@ def _ground_xml(ground: Ground) -> tuple[str, str]:
                     f'pos="{x:.9g} {y:.9g} -0.05" class="ground" friction="{f[r, c]:.9g} 0.005 0.0001" '
                     f'solref="{_vec(ground.solref)}" solimp="{_vec(ground.solimp)}"/>'
                 )
-        return "", "\n    ".join(geoms)
+        return "\n    ".join(geoms)
     raise ValueError(f"ground.kind: unknown ground kind {ground.kind!r} (plane, boxes, tiles)")
 
 
@@ -215,7 +215,7 @@ def build_a1_xml(
     if symmetric:
         it["ixy"] = it["iyz"] = 0.0
     fullinertia = _vec((it["ixx"], it["iyy"], it["izz"], it["ixy"], it["ixz"], it["iyz"]))
-    asset, ground_geoms = _ground_xml(ground)
+    ground_geoms = _ground_xml(ground)
     legs = "".join(_leg_xml(leg, symmetric) for leg in LEGS)
     kp, kd = gains.kp, gains.kd
     actuators = "\n    ".join(
@@ -239,7 +239,6 @@ def build_a1_xml(
     <default class="ground"><geom contype="0" conaffinity="1" condim="{solver.condim}" priority="1"/></default>
     <general forcelimited="true" forcerange="{-TORQUE_LIMIT} {TORQUE_LIMIT}" ctrllimited="false" gaintype="fixed"/>
   </default>
-  <asset>{asset}</asset>
   <worldbody>
     {ground_geoms}
     <body name="trunk" pos="0 0 {STANDING_HEIGHT + SPAWN_CLEARANCE}">
