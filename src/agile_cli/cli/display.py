@@ -55,6 +55,8 @@ class TrainDisplay:
     def __exit__(self, *exc) -> None:
         if self.live is not None:
             self.live.__exit__(*exc)
+            if not self.console.is_terminal:  # Rich ends the last render with a newline only on a terminal
+                self.console.line()
 
     def _render(self) -> Group:
         table = Table(expand=False, header_style="bold cyan")
