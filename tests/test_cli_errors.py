@@ -42,6 +42,8 @@ CASES = [
     ("train --preset smoke --run-dir {root}/a-file", "not a directory"),
     ("train --preset nope", "--preset"),
     ("train --preset smoke --set ppo.clip", "expected section.key=value"),
+    # 100,000 randomized copies of the 6 MB rough-terrain model: ~600 GB, refused before allocating
+    ("train --preset smoke --set env.terrain=rough --set env.num_envs=100000 --run-dir {root}/huge", "env.num_envs"),
     ("train --resume {root}/missing", "not a run directory"),
     ("train --resume {root}/a-file", "not a run directory"),
     ("train --resume {root}/damaged", "unreadable run config"),

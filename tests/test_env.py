@@ -178,3 +178,17 @@ def test_a_fall_counts_on_the_side_of_the_command_in_force():
         falls += int(r.info["fell"].sum())
         sim.reset(ended)
     assert falls >= 10
+
+
+def test_model_copies_that_cannot_fit_are_refused_before_allocation():
+    """Each randomized env owns a model copy; the rough terrain's stones make it ~6 MB."""
+    from agile_cli.env.batched import EnvError, check_model_copies_fit
+    from agile_cli.robot.a1 import build_model
+
+    model = build_model(make_ground("rough", 0))
+    cfg = small_cfg(num_envs=100, terrain="rough")
+    need = 100 * model.nbuffer
+    check_model_copies_fit(model, cfg, available=need)  # exactly fits
+    check_model_copies_fit(model, cfg, available=None)  # unknown memory: no check
+    with pytest.raises(EnvError, match=r"env.num_envs: 100 randomized copies of the 'rough' model need 0.6 GB, 0.5 GB"):
+        check_model_copies_fit(model, cfg, available=need - 100 * 1_000_000)

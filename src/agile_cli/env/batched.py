@@ -27,6 +27,7 @@ import mujoco.rollout
 import numpy as np
 
 from agile_cli.env import core
+from agile_cli.errors import AgileError
 from agile_cli.env.config import EnvConfig
 from agile_cli.env.core import REWARD_TERMS, STATE_QPOS, STATE_QVEL, STATE_SIZE
 from agile_cli.env.observation import OBS_LAYOUT, OBS_SIZE
@@ -59,6 +60,33 @@ class FinishedEpisodes:
     timed_out: np.ndarray
     ret: np.ndarray
     terms: dict[str, np.ndarray]
+
+
+class EnvError(AgileError):
+    """An env that cannot be built as configured."""
+
+
+def _available_memory_bytes() -> int | None:
+    """MemAvailable of /proc/meminfo (Linux); None where unknown."""
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    return None
+
+
+def check_model_copies_fit(base: mujoco.MjModel, cfg: EnvConfig, available: int | None) -> None:
+    """Refuse, before allocating them, per-environment model copies that the machine's
+    memory cannot hold: the rough terrain's 10,000 stones make a 6 MB model, so 4096
+    randomized copies need ~25 GB and the process would be killed mid-allocation."""
+    need = cfg.num_envs * base.nbuffer
+    if available is not None and need > available:
+        raise EnvError(
+            f"env.num_envs: {cfg.num_envs} randomized copies of the {cfg.terrain!r} model need {need / 1e9:.1f} GB, "
+            f"{available / 1e9:.1f} GB is available; use fewer environments or another terrain")
 
 
 def randomized_models(base: mujoco.MjModel, cfg: EnvConfig, rng: np.random.Generator) -> list[mujoco.MjModel]:
@@ -117,6 +145,7 @@ class A1Batch:
         self.rng = np.random.default_rng(seed)
         self.models: list[mujoco.MjModel] = [self.model] * n  # rollout takes one model per env
         if cfg.randomization.enabled:
+            check_model_copies_fit(self.model, cfg, _available_memory_bytes())
             self.models = randomized_models(self.model, cfg, np.random.default_rng([seed, 1]))
         self.threads = min(cfg.threads, n)
         self.datas = [mujoco.MjData(self.model) for _ in range(self.threads)]
