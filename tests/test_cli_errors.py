@@ -42,8 +42,6 @@ CASES = [
     ("train --preset smoke --run-dir {root}/a-file", "not a directory"),
     ("train --preset nope", "--preset"),
     ("train --preset smoke --set ppo.clip", "expected section.key=value"),
-    # 100,000 randomized copies of the 6 MB rough-terrain model: ~600 GB, refused before allocating
-    ("train --preset smoke --set env.terrain=rough --set env.num_envs=100000 --run-dir {root}/huge", "env.num_envs"),
     ("train --resume {root}/missing", "not a run directory"),
     ("train --resume {root}/a-file", "not a run directory"),
     ("train --resume {root}/damaged", "unreadable run config"),
@@ -81,6 +79,21 @@ def test_bad_input_gives_one_error_line(bad, command, names):
     assert "Traceback" not in result.output and isinstance(result.exception, SystemExit)
     errors = [line for line in result.output.splitlines() if line.startswith("error:")]
     assert len(errors) == 1 and names in result.output, result.output
+
+
+def test_env_copies_beyond_the_memory_are_refused_before_the_run_is_written(bad, monkeypatch):
+    """100 randomized copies of the 6 MB rough-terrain model (~0.6 GB) on a machine said to
+    have 0.1 GB: one error line, and no half-made run to trip over when retrying."""
+    from agile_cli.env import batched
+
+    monkeypatch.setattr(batched, "_available_memory_bytes", lambda: 100_000_000)
+    run_dir = bad / "too-big"
+    result = CliRunner().invoke(app, ["train", "--preset", "smoke", "--set", "env.terrain=rough", "--set",
+                                      "env.num_envs=100", "--run-dir", str(run_dir)])
+    assert result.exit_code == 2 and "Traceback" not in result.output, result.output
+    errors = [line for line in result.output.splitlines() if line.startswith("error:")]
+    assert len(errors) == 1 and "env.num_envs: 100 randomized copies of the 'rough' model" in errors[0], result.output
+    assert not (run_dir / "manifest.json").exists()
 
 
 def test_a_log_cut_by_a_kill_is_read_as_far_as_it_goes(bad):

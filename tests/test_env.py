@@ -190,5 +190,8 @@ def test_model_copies_that_cannot_fit_are_refused_before_allocation():
     need = 100 * model.nbuffer
     check_model_copies_fit(model, cfg, available=need)  # exactly fits
     check_model_copies_fit(model, cfg, available=None)  # unknown memory: no check
-    with pytest.raises(EnvError, match=r"env.num_envs: 100 randomized copies of the 'rough' model need 0.6 GB, 0.5 GB"):
-        check_model_copies_fit(model, cfg, available=need - 100 * 1_000_000)
+    assert 5e6 < model.nbuffer < 8e6  # the 10,000 stones (a flat model is 0.04 MB)
+    short = need - 100_000_000
+    with pytest.raises(EnvError, match=rf"env.num_envs: 100 randomized copies of the 'rough' model need "
+                                       rf"{need / 1e9:.1f} GB, {short / 1e9:.1f} GB is available"):
+        check_model_copies_fit(model, cfg, available=short)

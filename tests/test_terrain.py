@@ -94,7 +94,7 @@ def test_uneven_terrains_are_boxes_that_hold_a_foot_up():
 
 def test_rough_terrain_is_a_periodic_grid_of_stones():
     """10 cm stones tile the whole field without gaps; tops within +-amplitude, repeating
-    with the period, and the spawn-height samples read the stone under them."""
+    with the period in x and y, and the spawn-height samples at a stone's centre read it."""
     from agile_cli.env.terrain import MARGIN, ROUGH_CELL, ground_height
 
     amplitude = TerrainParams().rough_amplitude
@@ -109,8 +109,14 @@ def test_rough_terrain_is_a_periodic_grid_of_stones():
     assert np.abs(top).max() <= amplitude and top.std() > amplitude / 4  # bumpy, within the amplitude
     assert (z - hz < -amplitude).all()  # every stone reaches below the lowest top
     by_cell = {(round(a, 6), round(b, 6)): t for a, b, t in zip(x, y, top)}
-    for (a, b), t in list(by_cell.items())[:500]:
+    repeats = 0
+    for (a, b), t in by_cell.items():  # a stone within MARGIN of the period's edge has its twin one period on
         if a + PERIOD < PERIOD / 2 + MARGIN:
             assert by_cell[(round(a + PERIOD, 6), b)] == t
-    centre = np.array([x[0], x[1234]]), np.array([y[0], y[1234]])
+            repeats += 1
+        if b + PERIOD < PERIOD / 2 + MARGIN:
+            assert by_cell[(a, round(b + PERIOD, 6))] == t
+            repeats += 1
+    assert repeats == 2 * 20 * cells  # 20 columns (and rows) of stones repeat, in x and in y
+    centre = np.array([x[0], x[1234]]), np.array([y[0], y[1234]])  # at stone centres (edges are shared)
     np.testing.assert_allclose(ground_height(ground, *centre), top[[0, 1234]], atol=1e-12)

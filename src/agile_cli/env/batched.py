@@ -67,15 +67,25 @@ class EnvError(AgileError):
 
 
 def _available_memory_bytes() -> int | None:
-    """MemAvailable of /proc/meminfo (Linux); None where unknown."""
-    try:
-        with open("/proc/meminfo") as f:
-            for line in f:
-                if line.startswith("MemAvailable:"):
-                    return int(line.split()[1]) * 1024
-    except (OSError, ValueError, IndexError):
-        pass
-    return None
+    """Memory this process may still take: MemAvailable of /proc/meminfo, capped by the
+    cgroup v2 limit (a container's memory.max - memory.current) where there is one; None
+    where unknown (not Linux)."""
+    def read(path: str) -> str | None:
+        try:
+            with open(path) as f:
+                return f.read()
+        except OSError:
+            return None
+
+    meminfo = read("/proc/meminfo")
+    if meminfo is None:
+        return None
+    available = next((int(line.split()[1]) * 1024 for line in meminfo.splitlines() if line.startswith("MemAvailable:")),
+                     None)
+    limit, current = read("/sys/fs/cgroup/memory.max"), read("/sys/fs/cgroup/memory.current")
+    if available is not None and limit and current and limit.strip().isdigit() and current.strip().isdigit():
+        available = min(available, int(limit) - int(current))
+    return available
 
 
 def check_model_copies_fit(base: mujoco.MjModel, cfg: EnvConfig, available: int | None) -> None:
@@ -87,6 +97,13 @@ def check_model_copies_fit(base: mujoco.MjModel, cfg: EnvConfig, available: int 
         raise EnvError(
             f"env.num_envs: {cfg.num_envs} randomized copies of the {cfg.terrain!r} model need {need / 1e9:.1f} GB, "
             f"{available / 1e9:.1f} GB is available; use fewer environments or another terrain")
+
+
+def check_env_fits(cfg: EnvConfig) -> None:
+    """`check_model_copies_fit` for `cfg` from its config alone, before a run writes anything."""
+    if cfg.randomization.enabled:
+        base = a1.build_model(make_ground(cfg.terrain, cfg.terrain_seed))
+        check_model_copies_fit(base, cfg, _available_memory_bytes())
 
 
 def randomized_models(base: mujoco.MjModel, cfg: EnvConfig, rng: np.random.Generator) -> list[mujoco.MjModel]:

@@ -145,7 +145,8 @@ def _periodic_blocks(rng: np.random.Generator, size: tuple[float, float], height
 def _rough(rng: np.random.Generator, amplitude: float, cell: float = ROUGH_CELL) -> tuple[np.ndarray, np.ndarray]:
     """Gravel-like ground: a grid of flat-topped stones (boxes) `cell` wide whose tops are
     uniform bumps of +-`amplitude`, lightly smoothed (each top the mean of four draws shared
-    with its neighbours). Returns the tops sampled on the 5 cm grid (rows along y) and the boxes.
+    with its neighbours). Returns the tops sampled on the 5 cm grid (rows along y; a sample on
+    an edge reads either stone, which spawn heights tolerate) and the boxes.
 
     Boxes, not a height field: on MuJoCo's height-field collider the A1's 2 cm feet sink in
     (mujoco#2883). Measured with the composite controller of a default pipeline run, 32 robots

@@ -13,6 +13,7 @@ from typing import Any
 import tomli_w
 import torch
 
+from agile_cli.env.batched import check_env_fits
 from agile_cli.rl.checkpoint import load_checkpoint, save_checkpoint
 from agile_cli.rl.config import TrainConfig
 from agile_cli.rl.runner import Reporter, Trainer
@@ -68,6 +69,7 @@ def start_training(cfg: TrainConfig, run_dir: Path, *, force: bool = False, repo
         clear_stage(run_dir, "train")
         for old in list((run_dir / "checkpoints").glob("*")) + list(run_dir.glob("rollouts*.mcap")) + [run_dir / "metrics.jsonl"]:
             old.unlink(missing_ok=True)
+    check_env_fits(cfg.env)  # a refused env leaves no half-made run behind
     run_dir.mkdir(parents=True, exist_ok=True)
     manifest = RunManifest.create(run_dir.name, sys.argv, resolved_dict(cfg), cfg.seed, _threads(cfg))
     manifest.save(run_dir / "manifest.json")
