@@ -99,13 +99,6 @@ def check_model_copies_fit(base: mujoco.MjModel, cfg: EnvConfig, available: int 
             f"{available / 1e9:.1f} GB is available; use fewer environments or another terrain")
 
 
-def check_env_fits(cfg: EnvConfig) -> None:
-    """`check_model_copies_fit` for `cfg` from its config alone, before a run writes anything."""
-    if cfg.randomization.enabled:
-        base = a1.build_model(make_ground(cfg.terrain, cfg.terrain_seed))
-        check_model_copies_fit(base, cfg, _available_memory_bytes())
-
-
 def randomized_models(base: mujoco.MjModel, cfg: EnvConfig, rng: np.random.Generator) -> list[mujoco.MjModel]:
     """One model copy per environment with its domain-randomized parameters."""
     dr = cfg.randomization

@@ -13,7 +13,6 @@ from typing import Any
 import tomli_w
 import torch
 
-from agile_cli.env.batched import check_env_fits
 from agile_cli.rl.checkpoint import load_checkpoint, save_checkpoint
 from agile_cli.rl.config import TrainConfig
 from agile_cli.rl.runner import Reporter, Trainer
@@ -69,12 +68,13 @@ def start_training(cfg: TrainConfig, run_dir: Path, *, force: bool = False, repo
         clear_stage(run_dir, "train")
         for old in list((run_dir / "checkpoints").glob("*")) + list(run_dir.glob("rollouts*.mcap")) + [run_dir / "metrics.jsonl"]:
             old.unlink(missing_ok=True)
-    check_env_fits(cfg.env)  # a refused env leaves no half-made run behind
     run_dir.mkdir(parents=True, exist_ok=True)
+    # The trainer (and its env) first: a config the env refuses leaves no half-made run behind.
+    trainer = Trainer(cfg, run_dir, resume=False, reporter=reporter)
     manifest = RunManifest.create(run_dir.name, sys.argv, resolved_dict(cfg), cfg.seed, _threads(cfg))
     manifest.save(run_dir / "manifest.json")
     write_config_toml(run_dir / "config.toml", cfg)
-    return _run_train_stage(cfg, run_dir, manifest, resume=False, reporter=reporter, time_budget_s=time_budget_s)
+    return _run_train_stage(cfg, run_dir, manifest, trainer, time_budget_s=time_budget_s)
 
 
 def resume_training(run_dir: Path, *, force: bool = False, reporter: Reporter | None = None) -> dict:
@@ -93,12 +93,11 @@ def resume_training(run_dir: Path, *, force: bool = False, reporter: Reporter | 
         return {"skipped": True, "run_dir": str(run_dir)}
     manifest.status = "running"
     manifest.save(run_dir / "manifest.json")
-    return _run_train_stage(cfg, run_dir, manifest, resume=True, reporter=reporter)
+    return _run_train_stage(cfg, run_dir, manifest, Trainer(cfg, run_dir, resume=True, reporter=reporter))
 
 
-def _run_train_stage(cfg: TrainConfig, run_dir: Path, manifest: RunManifest, *, resume: bool, reporter,
+def _run_train_stage(cfg: TrainConfig, run_dir: Path, manifest: RunManifest, trainer: Trainer, *,
                      time_budget_s: float | None = None) -> dict:
-    trainer = Trainer(cfg, run_dir, resume=resume, reporter=reporter)
     if trainer.events:
         manifest.events.extend(trainer.events)
         manifest.save(run_dir / "manifest.json")
