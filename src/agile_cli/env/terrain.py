@@ -25,6 +25,8 @@ from agile_cli.robot.a1 import Ground
 PERIOD = 8.0  # m
 MARGIN = 1.0  # m beyond the period on every side
 ROUGH_CELL = 0.1  # m, side of a stone of the rough terrain
+SAMPLE_RESOLUTION = 0.05  # m, spacing of the surface samples in `Ground.heights` (spawn heights)
+BELOW = 0.05  # m, how far blocks and stones reach below their lowest surface: nothing slips under an edge
 
 TRAINING_TERRAINS: tuple[str, ...] = ("flat", "slopes", "steps")
 # A training terrain may name its difficulty: "slopes:5" (inclinations up to 5 deg),
@@ -69,7 +71,7 @@ def _ramp_profile(rng: np.random.Generator, max_slope_deg: float, ramp_length: f
 
 
 def _slopes(rng: np.random.Generator, max_slope_deg: float, ramp_length: float = 0.5,
-            resolution: float = 0.05) -> tuple[np.ndarray, np.ndarray]:
+            resolution: float = SAMPLE_RESOLUTION) -> tuple[np.ndarray, np.ndarray]:
     """Continuous slopes (Fig. 5C): ramps `ramp_length` long across x, one plane each, whose
     inclinations are spread evenly over [0, max_slope_deg].
 
@@ -126,7 +128,6 @@ def _periodic_blocks(rng: np.random.Generator, size: tuple[float, float], height
     ix = np.searchsorted(ex, np.mod(xs + PERIOD / 2, PERIOD), side="right") - 1
     iy = np.searchsorted(ey, np.mod(xs + PERIOD / 2, PERIOD), side="right") - 1
     half = PERIOD / 2 + MARGIN
-    below = 0.05  # boxes reach this far below the plane, so nothing slips under an edge
     boxes = []
     for oy in (-PERIOD, 0.0, PERIOD):
         for ox in (-PERIOD, 0.0, PERIOD):
@@ -137,8 +138,8 @@ def _periodic_blocks(rng: np.random.Generator, size: tuple[float, float], height
                     y0, y1 = max(ey[r] - PERIOD / 2 + oy, -half), min(ey[r + 1] - PERIOD / 2 + oy, half)
                     if level <= 0 or x1 <= x0 or y1 <= y0:
                         continue
-                    boxes.append([(x0 + x1) / 2, (y0 + y1) / 2, (level - below) / 2,
-                                  (x1 - x0) / 2, (y1 - y0) / 2, (level + below) / 2, 0.0])
+                    boxes.append([(x0 + x1) / 2, (y0 + y1) / 2, (level - BELOW) / 2,
+                                  (x1 - x0) / 2, (y1 - y0) / 2, (level + BELOW) / 2, 0.0])
     return levels[np.ix_(iy, ix)], np.array(boxes).reshape(-1, 7)
 
 
@@ -157,17 +158,18 @@ def _rough(rng: np.random.Generator, amplitude: float, cell: float = ROUGH_CELL)
     n = int(round(PERIOD / cell))
     draws = rng.uniform(-amplitude, amplitude, size=(n, n))
     tops = (draws + np.roll(draws, 1, 0) + np.roll(draws, 1, 1) + np.roll(np.roll(draws, 1, 0), 1, 1)) / 4
+    def stone(coordinate: np.ndarray) -> np.ndarray:  # index of the stone under it; the period repeats exactly
+        return np.mod(np.floor((coordinate + PERIOD / 2) / cell).astype(int), n)
+
     half = PERIOD / 2 + MARGIN
     centres = -half + (np.arange(int(round(2 * half / cell))) + 0.5) * cell
-    index = np.mod(np.floor((centres + PERIOD / 2) / cell).astype(int), n)  # the period repeats exactly
-    top = tops[np.ix_(index, index)]
+    top = tops[np.ix_(stone(centres), stone(centres))]
     x, y = np.meshgrid(centres, centres)
-    bottom = -amplitude - 0.05  # every stone reaches below the lowest top, so nothing slips under an edge
+    bottom = -amplitude - BELOW
     boxes = np.stack([x.ravel(), y.ravel(), ((top + bottom) / 2).ravel(), np.full(x.size, cell / 2),
                       np.full(x.size, cell / 2), ((top - bottom) / 2).ravel(), np.zeros(x.size)], axis=1)
-    samples = _grid(0.05)
-    at = np.mod(np.floor((samples + PERIOD / 2) / cell).astype(int), n)
-    return tops[np.ix_(at, at)], boxes
+    samples = stone(_grid(SAMPLE_RESOLUTION))
+    return tops[np.ix_(samples, samples)], boxes
 
 
 def parse_terrain(name: str) -> tuple[str, float | None]:
@@ -210,7 +212,7 @@ def make_ground(name: str, seed: int, params: TerrainParams = TerrainParams()) -
         heights, boxes = _slopes(rng, params.max_slope_deg if name == "slopes" else 20.0)
         return Ground(kind="boxes", heights=heights, boxes=boxes, half_x=half, half_y=half)
     if name == "steps":
-        heights, boxes = _periodic_blocks(rng, params.step_size, params.step_height, 0.05)
+        heights, boxes = _periodic_blocks(rng, params.step_size, params.step_height, SAMPLE_RESOLUTION)
         return Ground(kind="boxes", heights=heights, boxes=boxes, with_plane=True, half_x=half, half_y=half)
     if name == "rough":
         heights, boxes = _rough(rng, params.rough_amplitude)
