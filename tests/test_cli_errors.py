@@ -1,7 +1,16 @@
 """Every command, walked through the bad inputs a user can give: one `error:` line, exit
-code 2, never a traceback (issue: one error model)."""
+code 2, never a traceback (issue: one error model); Ctrl-C is exit code 130, a second
+writer of a run is refused, a read-only disk is one line (issue 18)."""
 
+import contextlib
+import json
+import os
 import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
 
 import pytest
 from typer.testing import CliRunner
@@ -30,6 +39,14 @@ def bad(tmp_path_factory):
     shutil.copytree(run, cut)
     log = cut / "rollouts.mcap"
     log.write_bytes(log.read_bytes()[:40])
+    # stopped after its first epoch (a time budget of 0 s: what Ctrl-C leaves), train stage not complete
+    runs.start_training(resolve_config("smoke", overrides=["env.threads=2", "torch_threads=1", "epochs=40"], seed=0),
+                        root / "interrupted", time_budget_s=0.0)
+    # the composite controller's results in the evaluate folder (as `agile pipeline` leaves them)
+    evaluated = root / "composite-evaluated"
+    shutil.copytree(run, evaluated)
+    (evaluated / "evaluate").mkdir()
+    (evaluated / "evaluate" / "metrics.json").write_text(json.dumps({"context": {"controller": "composite"}}))
     return root
 
 
@@ -58,7 +75,7 @@ CASES = [
     ("mirror {root}/run", "impact-test stage"),
     ("evaluate-symmetry {root}/run", "mirror stage"),
     ("export-controller {root}/damaged", "not a run directory"),
-    ("export-controller {root}/broken-policy --format tflite", "unknown export format"),
+    ("export-controller {root}/broken-policy --format tflite", "--format"),
     ("symmetry-report {root}/nothing-here/*", "no run directory matches"),
     ("symmetry-report {root}/damaged", "not a run directory"),
     ("sweep {root}/bad.toml", "not valid TOML"),
@@ -69,6 +86,23 @@ CASES = [
     ("pipeline {root}/missing.toml", "not found"),
     ("bench peer --budget-s 1 --learner ppo2", "--learner"),
     ("bench peer --budget-s 1 --learner agile --set ppo.clip", "expected section.key=value"),
+    # issue 18: inputs that ended in a traceback, in a silent fallback or in the wrong action
+    ("train --preset smoke --seed -1 --run-dir {root}/negative-seed", "--seed"),
+    ("train --preset smoke --set ppo.minibatches=1000 --run-dir {root}/minibatches", "ppo.minibatches: 1000 minibatches"),
+    ("train --preset smoke --symmetry sideways", "--symmetry"),
+    ("train --preset smoke --seed 7 --run-dir {root}/run", "seed 0 -> 7"),
+    ("train --resume {root}/run --force", "--force starts a run over and --resume continues one"),
+    ("train --resume {root}/run --set epochs=3", "--resume continues RUN with its own config"),
+    ("evaluate {root}/run --quick --envs-per-command 0", "--envs-per-command"),
+    ("evaluate {root}/run --quick --envs-per-command -3", "--envs-per-command"),
+    ("evaluate {root}/run --quick --controller bogus", "--controller"),
+    ("evaluate {root}/run --quick --controller composite", "mirror stage"),
+    ("evaluate {root}/run --controller composite", "mirror stage"),
+    ("evaluate {root}/composite-evaluated --controller policy", "holds the composite controller's results"),
+    ("export-controller {root}/interrupted", "has not finished its train stage"),
+    ("runs list {root} --status bogus", "--status"),
+    ("runs list {root} --preset huge", "--preset"),
+    ("play {root}/run --terrain moon", "--terrain"),
 ]
 
 
@@ -100,3 +134,231 @@ def test_a_log_cut_by_a_kill_is_read_as_far_as_it_goes(bad):
     """A truncated MCAP is not bad input: the report reads what is there."""
     result = CliRunner().invoke(app, ["symmetry-report", str(bad / "cut-mcap"), "--out", str(bad / "figures"), "--json"])
     assert "Traceback" not in result.output and result.exit_code in (0, 2), result.output
+
+
+# ----------------------------------------------------------------------------- issue 18
+def test_a_refused_config_leaves_no_run_directory(bad):
+    for args in (["--seed", "-1"], ["--set", "ppo.minibatches=1000"]):
+        run_dir = bad / f"refused{args[0]}"
+        result = CliRunner().invoke(app, ["train", "--preset", "smoke", *args, "--run-dir", str(run_dir)])
+        assert result.exit_code == 2 and not run_dir.exists(), result.output
+
+
+def test_ppo_never_drops_a_remainder_of_the_batch():
+    """The config refuses such a split first; PPO itself checks it too."""
+    from agile_cli.rl.ppo import minibatch_size
+
+    assert minibatch_size(256, 4) == 64
+    with pytest.raises(ValueError, match="do not split a batch of 5"):
+        minibatch_size(5, 2)
+
+
+def test_same_config_continues_an_existing_run_dir(bad):
+    """`--run-dir X` with X's own config continues X (here: already complete) instead of failing."""
+    result = CliRunner().invoke(app, ["train", "--preset", "smoke", "--set", "env.threads=2", "--set", "torch_threads=1",
+                                      "--set", "epochs=2", "--run-dir", str(bad / "run")])
+    assert result.exit_code == 0, result.output
+    assert "already complete with the same config" in result.output and "--force starts the run over" in result.output
+
+
+def test_force_removes_everything_of_the_old_run(tmp_path):
+    run_dir = tmp_path / "run"
+    args = ["train", "--preset", "smoke", "--set", "epochs=1", "--set", "torch_threads=1", "--run-dir", str(run_dir)]
+    assert CliRunner().invoke(app, args).exit_code == 0
+    (run_dir / "tb").mkdir()
+    (run_dir / "tb" / "events.out.tfevents.old").write_text("old curve")
+    (run_dir / "evaluate").mkdir()
+    (run_dir / "notes-of-the-old-run.txt").write_text("old")
+    result = CliRunner().invoke(app, [*args, "--force"])
+    assert result.exit_code == 0, result.output
+    assert not (run_dir / "tb").exists() and not (run_dir / "evaluate").exists()
+    assert not (run_dir / "notes-of-the-old-run.txt").exists()
+    assert (run_dir / "train" / "COMPLETE.json").exists()
+
+
+def test_off_a_terminal_every_epoch_is_one_plain_line(tmp_path):
+    result = CliRunner().invoke(app, ["train", "--preset", "smoke", "--set", "epochs=3", "--set", "torch_threads=1",
+                                      "--run-dir", str(tmp_path / "r")])
+    assert result.exit_code == 0, result.output
+    lines = [line for line in result.output.splitlines() if line.startswith("epoch=")]
+    assert [line.split()[0] for line in lines] == ["epoch=0", "epoch=1", "epoch=2"], result.output
+
+
+def test_help_shows_bracketed_words_and_the_exit_codes():
+    def text(args):  # the help's words, without the panels' frames and line breaks
+        return " ".join(CliRunner().invoke(app, args).output.replace("│", " ").split())
+
+    assert "a training config plus a [pipeline] table" in text(["pipeline", "--help"])
+    top = text(["--help"])
+    assert "130 interrupted" in top and "2 user error" in top and "1 a bug" in top
+
+
+def test_version():
+    from importlib import metadata
+
+    result = CliRunner().invoke(app, ["--version"])
+    assert result.exit_code == 0 and result.output.strip() == f"agile-cli {metadata.version('agile-cli')}"
+
+
+def test_runs_show_json(bad):
+    result = CliRunner().invoke(app, ["runs", "show", str(bad / "run"), "--json"])
+    assert result.exit_code == 0, result.output
+    shown = json.loads(result.output)
+    assert shown["manifest"]["seed"] == 0 and shown["stages"]["train"] == "complete"
+    assert [r["epoch"] for r in shown["last_epochs"]] == [0, 1]
+
+
+def test_quick_evaluation_names_its_controller_and_policy_file(bad):
+    result = CliRunner().invoke(app, ["evaluate", str(bad / "run"), "--quick", "--json", "--envs-per-command", "1"])
+    assert result.exit_code == 0, result.output
+    out = json.loads(result.output)
+    assert out["controller"] == "policy" and out["source"].endswith("train/policy.pt") and "1.0" in out
+
+
+def test_export_of_an_unfinished_run_is_allowed_only_when_asked_and_then_recorded(bad, tmp_path):
+    run = tmp_path / "interrupted"
+    shutil.copytree(bad / "interrupted", run)
+    result = CliRunner().invoke(app, ["export-controller", str(run), "--format", "pt2", "--allow-incomplete", "--json"])
+    assert result.exit_code == 0, result.output
+    assert json.loads((run / "export" / "controller.json").read_text())["train_complete"] is False
+    listed = json.loads(CliRunner().invoke(app, ["runs", "list", str(tmp_path), "--json"]).output)
+    assert listed[0]["stages"]["export"] == "incomplete"
+
+
+def test_a_missing_export_extra_is_one_line_naming_the_install(bad, tmp_path, monkeypatch):
+    import sys
+
+    run = tmp_path / "run"
+    shutil.copytree(bad / "run", run)
+    monkeypatch.setitem(sys.modules, "onnx", None)  # `import onnx` now fails as if it were not installed
+    result = CliRunner().invoke(app, ["export-controller", str(run)])
+    assert result.exit_code == 2 and "Traceback" not in result.output, result.output
+    assert "pip install 'agile-cli[export]'" in result.output
+    assert not (run / "export" / "controller.onnx").exists() and not (run / "export" / "COMPLETE.json").exists()
+
+
+def test_ctrl_c_during_an_extension_import_is_an_interrupt_not_an_import_error(tmp_path, monkeypatch):
+    """An extension interrupted while it initializes raises ImportError (onnxruntime's
+    'initialization failed'); the export's import holds Ctrl-C until the import is over."""
+    import sys
+
+    from agile_cli.export.controller import import_extra
+
+    (tmp_path / "slow_extension.py").write_text(
+        "import os, signal\nos.kill(os.getpid(), signal.SIGINT)\nraise ImportError('initialization failed')\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    with pytest.raises(KeyboardInterrupt):
+        import_extra("slow_extension")
+    sys.modules.pop("slow_extension", None)
+
+
+def test_the_cli_starts_without_torch_or_mujoco():
+    """`agile --help`, `runs list/show/compare` and error messages must not wait for torch
+    (3 s of imports): only the commands that compute import it."""
+    import subprocess
+    import sys
+
+    code = ("import sys, agile_cli.cli.main; "
+            "print(sorted(m for m in ('torch', 'mujoco', 'tensordict', 'torchrl', 'matplotlib') if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "[]", out
+
+
+# ----------------------------------------------------------------------------- processes
+AGILE = [sys.executable, "-c", "from agile_cli.cli.entry import main; main()"]  # what the console script runs
+HOLD_LOCK = ("import sys, time\nfrom agile_cli.run.lock import run_lock\n"
+             "with run_lock(sys.argv[1], 'agile train --resume'):\n    print('holding', flush=True)\n    time.sleep(60)\n")
+
+
+def test_a_second_writer_is_refused_at_once_naming_the_holder(bad, tmp_path):
+    run = tmp_path / "run"
+    shutil.copytree(bad / "run", run)
+    holder = subprocess.Popen([sys.executable, "-c", HOLD_LOCK, str(run)], stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "holding"
+        for command in (["train", "--resume", str(run)], ["curriculum", str(run)], ["impact-test", str(run)],
+                        ["evaluate", str(run), "--only", "energy"], ["export-controller", str(run)]):
+            result = CliRunner().invoke(app, command)
+            assert result.exit_code == 2, (command, result.output)
+            assert f"run {run} is in use: pid {holder.pid}" in result.output, result.output
+        # readers never block
+        assert CliRunner().invoke(app, ["runs", "show", str(run)]).exit_code == 0
+        assert CliRunner().invoke(app, ["runs", "list", str(tmp_path)]).exit_code == 0
+    finally:
+        holder.kill()
+        holder.wait()
+    # the holder died without releasing: the next writer takes the lock over and says whose it was
+    result = subprocess.run([*AGILE, "train", "--resume", str(run)], capture_output=True, text=True)
+    assert result.returncode == 0, result.stderr
+    assert f"pid {holder.pid}" in result.stderr and "taking it over" in result.stderr
+
+
+def test_two_trainings_of_one_run_never_interleave(bad, tmp_path):
+    """Two `train --resume` of the same interrupted run at once: one trains, the other is
+    refused before touching a file; the metrics stay one epoch per line, in order."""
+    run = tmp_path / "interrupted"
+    shutil.copytree(bad / "interrupted", run)
+    first = subprocess.Popen([*AGILE, "train", "--resume", str(run)], stdout=subprocess.PIPE,
+                             stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 60
+    while not (run / ".lock.json").exists() and time.time() < deadline:
+        time.sleep(0.02)
+    second = subprocess.run([*AGILE, "train", "--resume", str(run)], capture_output=True, text=True)
+    out, err = first.communicate(timeout=300)
+    assert first.returncode == 0, err
+    assert second.returncode == 2 and "is in use: pid" in second.stderr, second.stderr
+    epochs = [json.loads(line)["epoch"] for line in (run / "metrics.jsonl").read_text().splitlines()]
+    assert epochs == list(range(40))
+
+
+def test_ctrl_c_while_the_cli_loads_is_exit_130_and_one_line(tmp_path):
+    """Interrupted during the imports of `agile train` (torch takes seconds): no traceback."""
+    proc = subprocess.Popen([*AGILE, "train", "--preset", "smoke", "--run-dir", str(tmp_path / "r")],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    time.sleep(0.4)
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, (out, err)
+    assert "Traceback" not in err and err.strip().splitlines()[-1] == "interrupted", err
+
+
+@contextlib.contextmanager
+def read_only(path: Path):
+    """`path` made read-only for this process, also as root (who ignores permission bits):
+    a read-only bind mount there, a chmod elsewhere."""
+    if os.geteuid() != 0:
+        modes = {p: p.stat().st_mode for p in [path, *path.rglob("*")]}
+        for p in modes:
+            p.chmod(modes[p] & ~0o222)
+        try:
+            yield
+        finally:
+            for p, mode in modes.items():
+                p.chmod(mode)
+        return
+    try:
+        subprocess.run(["mount", "--bind", str(path), str(path)], check=True, capture_output=True)
+        subprocess.run(["mount", "-o", "remount,bind,ro", str(path)], check=True, capture_output=True)
+    except (OSError, subprocess.CalledProcessError) as e:
+        pytest.skip(f"cannot make a read-only directory as root here: {e}")
+    try:
+        yield
+    finally:
+        subprocess.run(["umount", str(path)], check=True)
+
+
+def test_a_read_only_disk_is_one_line_naming_the_path_and_nothing_is_written(bad, tmp_path):
+    run = tmp_path / "run"
+    shutil.copytree(bad / "run", run)
+    (run / ".lock").unlink(missing_ok=True)
+    before = sorted(str(p) for p in run.rglob("*"))
+    with read_only(tmp_path):
+        for command, path in ((["export-controller", str(run)], run),
+                              (["train", "--resume", str(run)], run),
+                              (["train", "--preset", "smoke", "--run-dir", str(tmp_path / "sub")], tmp_path / "sub"),
+                              (["runs", "plot", str(run), "--out", str(tmp_path / "c.png")], tmp_path / "c.png")):
+            result = CliRunner().invoke(app, command)
+            assert result.exit_code == 2 and "Traceback" not in result.output, (command, result.output)
+            errors = [line for line in result.output.splitlines() if line.startswith("error:")]
+            assert len(errors) == 1 and str(path) in errors[0] and "Read-only file system" in errors[0], result.output
+    assert sorted(str(p) for p in run.rglob("*")) == before and not (tmp_path / "sub").exists()

@@ -219,4 +219,4 @@ def test_cli_exports_checks_and_writes_parity(composite_run):
     assert parity["switches"] == out["parity"]["switches"] >= 1
     assert parity["latency"]["exported"]["calls"] >= 1000
     bad = CliRunner().invoke(app, ["export-controller", str(composite_run), "--format", "tflite"])
-    assert bad.exit_code == 2 and "unknown export format" in bad.output
+    assert bad.exit_code == 2 and "Invalid value for '--format'" in bad.output and "'onnx', 'pt2'" in bad.output

@@ -6,7 +6,7 @@ from pathlib import Path
 PACKAGE = Path(__file__).resolve().parents[1] / "src" / "agile_cli"
 # Each layer may import the layers listed before it, never those after it.
 LAYERS = [
-    {"errors", "robot"},
+    {"errors", "choices", "interrupts", "robot"},
     {"env", "tracking"},
     {"rl", "symmetry.mirror"},
     {"run"},

@@ -209,7 +209,7 @@ def test_curriculum_that_runs_out_of_budget_is_incomplete_and_not_served_as_fini
     assert out.returncode == 0 and "curriculum stage incomplete" in out.stderr, out.stderr
 
 
-def test_ctrl_c_finishes_the_checkpoint_and_exits_cleanly(tmp_path):
+def test_ctrl_c_finishes_the_checkpoint_and_exits_130(tmp_path):
     run = tmp_path / "r"
     proc = _agile("train", "--preset", "smoke", "--seed", "1", "--quiet", "--run-dir", str(run),
                   "--set", "epochs=400", "--set", "env.threads=2", "--set", "torch_threads=1")
@@ -219,8 +219,8 @@ def test_ctrl_c_finishes_the_checkpoint_and_exits_cleanly(tmp_path):
         time.sleep(0.05)
     proc.send_signal(signal.SIGINT)
     out = proc.communicate(timeout=120)[0]
-    assert proc.returncode == 0, out
-    assert "interrupted" in out
+    assert proc.returncode == 130, out  # the shell's convention: `agile train && agile evaluate` stops here
+    assert "interrupted" in out and f"continue with: agile train --resume {run}" in out
     manifest = RunManifest.load(run / "manifest.json")
     assert manifest.status == "interrupted" and manifest.end_time is not None
     last = MetricsLog.read(run / "metrics.jsonl")[-1]["epoch"]

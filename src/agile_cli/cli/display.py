@@ -36,7 +36,9 @@ class TrainDisplay:
     """Context manager giving a `reporter(record)` callback for `Trainer`."""
 
     def __init__(self, total_epochs: int, start_epoch: int = 0, quiet: bool = False, rows: int = 12):
-        self.quiet = quiet
+        # Off a terminal (a log file, nohup, CI) a live display would show nothing until the
+        # end: one plain line per epoch instead, as it happens
+        self.quiet = quiet or not console.is_terminal
         self.console = console
         self.rows: deque[dict[str, Any]] = deque(maxlen=rows)
         self.progress = Progress(

@@ -1,6 +1,6 @@
 """CLI command of the export stage: `agile export-controller`.
 
-    agile export-controller RUN [--format onnx|pt2] [--force] [--json]
+    agile export-controller RUN [--format onnx|pt2] [--force] [--allow-incomplete] [--json]
 
 Exports the run's deployable controller (composite if the mirror stage is complete,
 else the plain policy) into RUN/export/, checks the export against the PyTorch
@@ -18,8 +18,9 @@ from typing import Annotated, Any
 import typer
 from rich.table import Table
 
+from agile_cli.cli.arguments import ExportFormat, resolve_run
 from agile_cli.cli.console import console
-
+from agile_cli.interrupts import interrupts_held
 
 
 def register(app: typer.Typer) -> None:
@@ -29,26 +30,35 @@ def register(app: typer.Typer) -> None:
 
 def export_controller_cmd(
     run: Annotated[str, typer.Argument(help="A run whose train stage is complete (mirror stage optional).")],
-    fmt: Annotated[str, typer.Option("--format", help="Model format: onnx or pt2 (a torch.export program).")] = "onnx",
+    fmt: Annotated[ExportFormat, typer.Option("--format", help="Model format: onnx, or pt2 (a torch.export program).")] = "onnx",
     force: Annotated[bool, typer.Option(help="Redo the export even if it is complete.")] = False,
+    allow_incomplete: Annotated[bool, typer.Option(help="Export a run whose training has not finished (its latest "
+                                                        "checkpoint); controller.json and `runs list` say so.")] = False,
     as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
 ) -> None:
     """Export the deployable controller (normalizer + policy + mirror network + selector) and check it."""
-    from agile_cli.cli.main import resolve_run
-    from agile_cli.export.controller import PARITY_FILE, verify_export
-    from agile_cli.pipeline.registry import StageOptions, run_stage
-    from agile_cli.run.stages import stage_dir
-    from agile_cli.tracking.manifest import write_json_atomic
-
     path = resolve_run(run)
+    with interrupts_held():
+        from agile_cli.export.controller import PARITY_FILE, verify_export
+        from agile_cli.pipeline.registry import StageOptions, run_stage
+        from agile_cli.run.lock import run_lock
+        from agile_cli.run.stages import stage_dir
+        from agile_cli.tracking.manifest import write_json_atomic
+
     log = (lambda _msg: None) if as_json else console.print
-    export = run_stage("export", path, StageOptions(export_format=fmt), force=force, log=log).detail
-    if not as_json:
-        console.print(f"{export['controller']} controller -> {export['model']} (+ {export['metadata']}); "
-                      "checking parity and latency ...", highlight=False)
-    report = verify_export(path)
-    parity_path = stage_dir(path, "export") / PARITY_FILE
-    write_json_atomic(parity_path, report)
+    with run_lock(path, "agile export-controller"):  # the export and its parity report: one writer
+        options = StageOptions(export_format=fmt.value if hasattr(fmt, "value") else fmt,
+                               export_allow_incomplete=allow_incomplete)
+        export = run_stage("export", path, options, force=force, log=log).detail
+        if not as_json:
+            console.print(f"{export['controller']} controller from {export['policy']} -> {export['model']} "
+                          f"(+ {export['metadata']}); checking parity and latency ...", highlight=False)
+            if not export["train_complete"]:
+                console.print("[bold yellow]warning:[/] the train stage has not finished: this is its latest checkpoint",
+                              highlight=False)
+        report = verify_export(path)
+        parity_path = stage_dir(path, "export") / PARITY_FILE
+        write_json_atomic(parity_path, report)
     if as_json:
         print(json.dumps({"export": export, "parity": report}))
     else:

@@ -6,6 +6,7 @@ or a run name under runs/.
 
 from __future__ import annotations
 
+import errno
 import json
 import sys
 from pathlib import Path
@@ -13,88 +14,168 @@ from typing import Annotated, Optional
 
 import typer
 from rich.table import Table
+from typer._click import exceptions as click_exceptions
+from typer.exceptions import Abort
 from typer.core import TyperGroup
 
+from agile_cli.cli.arguments import RUNS_ROOT, Controller, Preset, Symmetry, Terrain, resolve_run, value
 from agile_cli.cli.console import console, err_console, fail, print_error
 from agile_cli.errors import AgileError
+from agile_cli.interrupts import interrupts_held
+
+EXIT_DONE, EXIT_BUG, EXIT_USER_ERROR, EXIT_INTERRUPTED = 0, 1, 2, 130
+EXIT_CODES = ("Exit codes: 0 done, 2 user error (one `error:` line), 130 interrupted (Ctrl-C; a training "
+              "checkpoints first and says how to continue), 1 a bug (a traceback: please report it).")
+# The file-system errors a user causes and fixes (a read-only or full disk, no permission): one line
+USER_ERRNOS = {errno.EROFS, errno.EACCES, errno.EPERM, errno.ENOSPC, errno.EDQUOT}
+
 
 class AgileGroup(TyperGroup):
-    """The `agile` command group: every user-facing error (`AgileError`), raised by any
-    command or subcommand, becomes one `error: ...` line and exit code 2."""
+    """The `agile` command group: the one place where errors become exit codes.
+
+    A user-facing error (`AgileError`, a bad option value, a read-only or full disk) is one
+    `error: ...` line and exit code 2; Ctrl-C is one `interrupted` line and 130; anything
+    else is a bug and keeps its traceback (exit 1)."""
 
     def invoke(self, ctx):
         try:
             return super().invoke(ctx)
         except AgileError as e:
             print_error(str(e))
-            raise typer.Exit(2) from None
+            raise typer.Exit(EXIT_USER_ERROR) from None
+        except KeyboardInterrupt:
+            err_console.print("interrupted", highlight=False)
+            raise typer.Exit(EXIT_INTERRUPTED) from None
+        except OSError as e:
+            if e.errno not in USER_ERRNOS or e.filename is None:
+                raise
+            print_error(f"{e.filename}: {e.strerror}")
+            raise typer.Exit(EXIT_USER_ERROR) from None
+
+    def main(self, args=None, prog_name=None, complete_var=None, standalone_mode=True, **extra):
+        # Typer would draw a usage error as a boxed panel: here it is one `error:` line like every other
+        try:
+            code = super().main(args, prog_name, complete_var, standalone_mode=False, **extra)
+        except click_exceptions.NoArgsIsHelpError as e:  # the help is already printed, by the error itself
+            code = e.exit_code
+        except click_exceptions.UsageError as e:
+            hint = f" (see `{e.ctx.command_path} --help`)" if e.ctx is not None else ""
+            print_error(e.format_message().replace("Value error, ", "") + hint)
+            code = EXIT_USER_ERROR
+        except click_exceptions.ClickException as e:
+            print_error(e.format_message())
+            code = e.exit_code
+        except Abort:  # Ctrl-C or end of input at a prompt
+            err_console.print("interrupted", highlight=False)
+            code = EXIT_INTERRUPTED
+        code = code if isinstance(code, int) else EXIT_DONE
+        if standalone_mode:
+            sys.exit(code)
+        return code
 
 
 app = typer.Typer(
     name="agile",
     cls=AgileGroup,
     help="Learn fast, agile quadruped locomotion (Unitree A1) in MuJoCo with PPO, reproducibly.",
+    epilog=EXIT_CODES,
     no_args_is_help=True,
     pretty_exceptions_show_locals=False,
 )
 bench_app = typer.Typer(help="Benchmarks: environment throughput, physics settings, training speed.", no_args_is_help=True)
 app.add_typer(bench_app, name="bench")
 
-RUNS_ROOT = Path("runs")
+
+def _print_version(requested: bool) -> None:
+    if requested:
+        from importlib import metadata
+
+        console.print(f"agile-cli {metadata.version('agile-cli')}", highlight=False)
+        raise typer.Exit(EXIT_DONE)
 
 
-def resolve_run(run: str) -> Path:
-    path = Path(run)
-    if not path.exists() and (RUNS_ROOT / run).exists():
-        path = RUNS_ROOT / run
-    if not (path / "config.toml").exists():
-        fail(f"{run}: not a run directory (expected {path}/config.toml)")
-    return path
+@app.callback()
+def _options(
+    version: Annotated[bool, typer.Option("--version", callback=_print_version, is_eager=True,
+                                          help="Print the version and exit.")] = False,
+) -> None:
+    """Learn fast, agile quadruped locomotion (Unitree A1) in MuJoCo with PPO, reproducibly."""
 
 
 # ------------------------------------------------------------------------------- train
 @app.command()
 def train(
-    seed: Annotated[int, typer.Option(help="Seed of every random number generator of the run.")] = 0,
-    preset: Annotated[str, typer.Option(help="Scale: smoke (seconds), small (laptop default), paper (4096 envs x 24 steps).")] = "small",
+    seed: Annotated[int, typer.Option(min=0, help="Seed of every random number generator of the run.")] = 0,
+    preset: Annotated[Preset, typer.Option(help="Scale: smoke (seconds), small (laptop default), paper (4096 envs x 24 steps).")] = "small",
     config: Annotated[Optional[Path], typer.Option("--config", help="TOML file applied on top of the preset.")] = None,
     set_: Annotated[list[str], typer.Option("--set", help="Override one field, e.g. --set ppo.learning_rate=1e-4 (repeatable).")] = [],
-    run_dir: Annotated[Optional[Path], typer.Option(help="Where to write the run (default runs/<preset>-s<seed>-<time>).")] = None,
-    resume: Annotated[Optional[str], typer.Option(help="Continue RUN from its last checkpoint (exact).")] = None,
-    symmetry: Annotated[Optional[str], typer.Option(help="Train-time symmetry: none, augment (mirror data) or loss (mirror loss).")] = None,
-    force: Annotated[bool, typer.Option(help="Redo a finished run / resume despite a config or code change.")] = False,
-    quiet: Annotated[bool, typer.Option(help="Plain log lines instead of the live table.")] = False,
+    run_dir: Annotated[Optional[Path], typer.Option(help="Where to write the run (default runs/<preset>-s<seed>-<time>). "
+                                                          "A run already there continues if its config is the same.")] = None,
+    resume: Annotated[Optional[str], typer.Option(help="Continue RUN from its last checkpoint, with its own config (exact).")] = None,
+    symmetry: Annotated[Optional[Symmetry], typer.Option(help="Train-time symmetry: none, augment (mirror data) or loss (mirror loss).")] = None,
+    force: Annotated[bool, typer.Option(help="Start the run over: everything its directory holds goes first.")] = False,
+    accept_changes: Annotated[bool, typer.Option(help="With --resume: continue although the run's config file or the "
+                                                      "code changed since it started (no longer exact).")] = False,
+    quiet: Annotated[bool, typer.Option(help="Plain log lines instead of the live table (always so off a terminal).")] = False,
 ) -> None:
-    """Train a PPO locomotion policy on flat ground (the train stage of a run)."""
-    from agile_cli.cli.display import TrainDisplay
-    from agile_cli.pipeline import runs
-    from agile_cli.pipeline.registry import StageOptions, run_stage
-    from agile_cli.rl.config import resolve_config
+    """Train a PPO locomotion policy on flat ground (the train stage of a run).
+
+    Ctrl-C stops after the current epoch's checkpoint (exit code 130); `agile train --resume RUN`
+    continues bit-identically."""
+    if resume and force:
+        fail("--force starts a run over and --resume continues one: give one of them "
+             "(--accept-changes resumes despite a changed config or code)")
+    if resume and (config or set_ or run_dir or symmetry):
+        fail("--resume continues RUN with its own config; --config, --set, --symmetry and --run-dir do not apply")
+    if accept_changes and not resume:
+        fail("--accept-changes applies to --resume only")
+    with interrupts_held():
+        from agile_cli.cli.display import TrainDisplay
+        from agile_cli.pipeline import runs
+        from agile_cli.pipeline.registry import StageOptions, run_stage
+        from agile_cli.rl.config import resolve_config
 
     if resume:
         path = resolve_run(resume)
         cfg = runs.read_run_config(path)
-        done = _last_epoch(path) + 1
-        with TrainDisplay(cfg.epochs, done, quiet) as display:
-            outcome = run_stage("train", path, StageOptions(train=None, reporter=display), force=force)
+        options = StageOptions(train=None, accept_changes=accept_changes)
+        start = _last_epoch(path) + 1
     else:
-        overrides = list(set_) + ([f'symmetry="{symmetry}"'] if symmetry else [])
-        cfg = resolve_config(preset, config, overrides, seed=seed)
+        overrides = list(set_) + ([f'symmetry="{value(symmetry)}"'] if symmetry else [])
+        cfg = resolve_config(value(preset), config, overrides, seed=seed)
         path = run_dir or RUNS_ROOT / runs.default_run_name(cfg)
         if path.exists() and not path.is_dir():
             fail(f"--run-dir {path}: exists and is not a directory")
         console.print(f"run [bold]{path}[/]: preset {cfg.preset}, seed {cfg.seed}, {cfg.env.num_envs} envs x "
                       f"{cfg.steps_per_env} steps = {cfg.samples_per_epoch:,} samples/epoch, {cfg.epochs} epochs")
-        with TrainDisplay(cfg.epochs, 0, quiet) as display:
-            outcome = run_stage("train", path, StageOptions(train=cfg, reporter=display), force=force)
+        options = StageOptions(train=cfg)
+        start = 0 if force else _last_epoch(path) + 1
+    try:
+        with TrainDisplay(cfg.epochs, start, quiet) as display:
+            options.reporter = display
+            outcome = run_stage("train", path, options, force=force)
+    except KeyboardInterrupt:  # a second Ctrl-C: stopped at once, the last checkpoint stands
+        _interrupted(path, "train --resume")
     if outcome.skipped:
-        console.print(f"{path}: train stage already complete with the same inputs; skipped (use --force to redo)")
+        console.print(f"{path}: the train stage is already complete with the same config and code; nothing to do "
+                      "(--force starts the run over)")
+    elif outcome.status == "interrupted":
+        _interrupted(path, "train --resume")
     else:
         console.print(f"{path}: {outcome.detail['status']}")
 
 
+def _interrupted(path: Path, continue_with: str) -> None:
+    """The line of a training stopped by Ctrl-C, and exit code 130."""
+    done = _last_epoch(path / "curriculum" if continue_with == "curriculum" else path) + 1
+    err_console.print(f"interrupted after {done} epochs (checkpointed); continue with: agile {continue_with} {path}",
+                      highlight=False)
+    raise typer.Exit(EXIT_INTERRUPTED)
+
+
 def _last_epoch(run_dir: Path) -> int:
-    from agile_cli.tracking.manifest import MetricsLog
+    with interrupts_held():
+        from agile_cli.tracking.manifest import MetricsLog
 
     p = run_dir / "metrics.jsonl"
     recs = MetricsLog.read(p) if p.exists() else []
@@ -104,23 +185,29 @@ def _last_epoch(run_dir: Path) -> int:
 @app.command()
 def curriculum(
     run: Annotated[str, typer.Argument(help="A run whose train stage is complete.")],
-    epochs: Annotated[Optional[int], typer.Option(help="Total epochs of the stage (default: per-terrain budget x terrains).")] = None,
+    epochs: Annotated[Optional[int], typer.Option(min=1, help="Total epochs of the stage (default: per-terrain budget x terrains).")] = None,
     force: Annotated[bool, typer.Option(help="Redo the stage from the trained flat policy.")] = False,
-    quiet: Annotated[bool, typer.Option(help="Plain log lines.")] = False,
+    quiet: Annotated[bool, typer.Option(help="Plain log lines (always so off a terminal).")] = False,
 ) -> None:
     """Continue a trained flat-ground policy through slopes and then steps (Fig. 5C)."""
-    from agile_cli.cli.display import TrainDisplay
-    from agile_cli.pipeline import runs
-    from agile_cli.pipeline.registry import StageOptions, run_stage
-
     path = resolve_run(run)
+    with interrupts_held():
+        from agile_cli.cli.display import TrainDisplay
+        from agile_cli.pipeline import runs
+        from agile_cli.pipeline.registry import StageOptions, run_stage
+
     cfg = runs.read_run_config(path)
     total = epochs or cfg.curriculum.epochs_per_terrain * max(len([t for t in cfg.curriculum.terrains if t != "flat"]), 1)
-    with TrainDisplay(total, 0, quiet) as display:
-        outcome = run_stage("curriculum", path, StageOptions(reporter=display, curriculum_epochs=epochs), force=force)
+    try:
+        with TrainDisplay(total, 0, quiet) as display:
+            outcome = run_stage("curriculum", path, StageOptions(reporter=display, curriculum_epochs=epochs), force=force)
+    except KeyboardInterrupt:
+        _interrupted(path, "curriculum")
     result = outcome.detail
     if outcome.skipped:
         console.print("curriculum stage skipped (already complete)")
+    elif result["status"] == "interrupted":
+        _interrupted(path, "curriculum")
     elif result["status"] == "incomplete":
         err_console.print(f"[bold yellow]warning:[/] curriculum stage incomplete: the budget of {result['epochs']} epochs ran out "
                           f"on {result['terrain_reached']} (reward threshold {result['reward_threshold']:.4g}); "
@@ -132,74 +219,90 @@ def curriculum(
 
 @app.command()
 def pipeline(
-    file: Annotated[Path, typer.Argument(help="Pipeline TOML: a training config plus a [pipeline] table.")],
-    force: Annotated[bool, typer.Option(help="Redo every stage even if complete.")] = False,
+    file: Annotated[Path, typer.Argument(help="Pipeline TOML: a training config plus a \\[pipeline] table.")],
+    force: Annotated[bool, typer.Option(help="Redo every stage even if complete (the train stage starts the run over).")] = False,
     quiet: Annotated[bool, typer.Option(help="Plain log lines.")] = False,
 ) -> None:
     """Run every stage of a run in order: train, curriculum, impact-test, mirror, evaluate, export."""
-    from agile_cli.cli.display import TrainDisplay
-    from agile_cli.pipeline.pipeline import load_pipeline, run_pipeline
+    with interrupts_held():
+        from agile_cli.cli.display import TrainDisplay
+        from agile_cli.pipeline.pipeline import load_pipeline, run_pipeline
 
-    _, cfg = load_pipeline(file)
-    with TrainDisplay(cfg.epochs, 0, quiet=True) as display:
-        outcomes = run_pipeline(file, force=force, reporter=display if quiet else None, log=console.print)
+    pipe, cfg = load_pipeline(file)
+    try:
+        with TrainDisplay(cfg.epochs, 0, quiet=True) as display:
+            outcomes = run_pipeline(file, force=force, reporter=display if quiet else None, log=console.print)
+    except KeyboardInterrupt:
+        _interrupted(pipe.run_dir, f"pipeline {file}  # the run")
     for stage, outcome in outcomes.items():
         if outcome.status == "incomplete":
             console.print(f"{stage}: [bold yellow]incomplete[/] (reached {outcome.detail['terrain_reached']} in "
                           f"{outcome.detail['epochs']} epochs; later stages used the train policy)", highlight=False)
         else:
             console.print(f"{stage}: {'skipped (complete)' if outcome.skipped else outcome.status}")
+    if any(o.status == "interrupted" for o in outcomes.values()):
+        err_console.print(f"interrupted; continue with: agile pipeline {file}", highlight=False)
+        raise typer.Exit(EXIT_INTERRUPTED)
 
 
 # ------------------------------------------------------------------------------- evaluate
 @app.command()
 def evaluate(
     run: Annotated[str, typer.Argument(help="Run directory or name.")],
-    controller: Annotated[str, typer.Option(help="policy (the trained network) or composite (with the mirror-world network).")] = "policy",
+    controller: Annotated[Optional[Controller], typer.Option(
+        help="policy (the trained network) or composite (with the mirror-world network); "
+             "default: composite if the run's mirror stage is complete, else policy.", show_default=False)] = None,
     only: Annotated[list[str], typer.Option("--only", help="Run only these experiments (repeatable): linear_speed, angular_speed, omnidirectional, foot_trajectories, disturbance, drop, terrains, energy, rope.")] = [],
     video: Annotated[bool, typer.Option(help="Render GIF clips offscreen (EGL, else OSMesa).")] = False,
     quick: Annotated[bool, typer.Option(help="Only forward-speed tracking and falls on flat ground (0.5/1.0/1.5 m/s).")] = False,
     as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
-    envs_per_command: Annotated[int, typer.Option(help="--quick: robots per command.")] = 32,
-    force: Annotated[bool, typer.Option(help="Redo the evaluate stage even if it is complete with the same inputs.")] = False,
+    envs_per_command: Annotated[int, typer.Option(min=1, help="--quick: robots per command.")] = 32,
+    force: Annotated[bool, typer.Option(help="Redo the evaluate stage even if it is complete with the same inputs, "
+                                             "or replace another controller's results.")] = False,
 ) -> None:
     """Replay the paper's experiments in simulation; writes RUN/evaluate/report.md, plots, metrics.json, episodes.mcap."""
-    from agile_cli.pipeline import runs
-
     path = resolve_run(run)
-    if quick:
-        from agile_cli.evaluation.quick import quick_evaluate
+    with interrupts_held():
+        from agile_cli.run.stages import marker_path
 
-        actor, cfg, source = runs.load_policy(path)
-        result = quick_evaluate(actor, cfg.env, envs_per_command=envs_per_command)
+    kind = value(controller) or ("composite" if marker_path(path, "mirror").exists() else "policy")
+    if quick:
+        with interrupts_held():
+            from agile_cli.evaluation.controllers import make_controller
+            from agile_cli.evaluation.quick import quick_evaluate
+
+        chosen, env_cfg, source = make_controller(path, kind)
+        result = quick_evaluate(chosen, env_cfg, envs_per_command=envs_per_command)
         if as_json:
-            print(json.dumps(result))
+            print(json.dumps({**result, "controller": kind, "source": source}))
             return
-        table = Table(title=f"quick evaluation of {source}", header_style="bold cyan")
+        table = Table(title=f"quick evaluation of the {kind} controller ({source})", header_style="bold cyan")
         for col in ("command vx (m/s)", "mean |vx err| (m/s)", "fall rate"):
             table.add_column(col, justify="right")
         for speed, r in result.items():
             table.add_row(speed, "-" if r["abs_vx_err"] is None else f"{r['abs_vx_err']:.3f}", f"{r['fall_rate']:.0%}")
         console.print(table)
         return
-    from agile_cli.evaluation.suite import EXPERIMENTS, read_metrics, run_suite
-    from agile_cli.pipeline.registry import StageOptions, run_stage
+    with interrupts_held():
+        from agile_cli.evaluation.suite import EXPERIMENTS, read_metrics, run_suite
+        from agile_cli.pipeline.registry import StageOptions, run_stage
+        from agile_cli.run.lock import run_lock
 
-    if controller not in ("policy", "composite"):
-        fail(f"--controller: unknown controller {controller!r}; choose policy or composite")
     log = (lambda m: None) if as_json else console.print
     if only and set(only) != set(EXPERIMENTS):  # a part of the suite: not the stage, always run
-        out = run_suite(path, controller, only, video, None, log=log)
+        with run_lock(path, "agile evaluate --only"):
+            out = run_suite(path, kind, only, video, None, replace_other_controller=force, log=log)
     else:  # the evaluate stage: skipped when complete with the same inputs, unless --force
-        options = StageOptions(evaluate_controller=controller, evaluate_video=video)
+        options = StageOptions(evaluate_controller=kind, evaluate_video=video)
         out = run_stage("evaluate", path, options, force=force, log=log).detail
         if out.get("skipped"):
             log(f"evaluate: already complete with the same inputs (use --force to redo): {path}/evaluate/report.md")
             out = {"report": str(path / "evaluate" / "report.md"), "metrics": read_metrics(path)}
     if as_json:
+        err_console.print(f"evaluate: the {kind} controller; report {out['report']}", highlight=False)  # stdout: JSON only
         print(json.dumps(out["metrics"]))
     else:
-        console.print(f"report: {out['report']}")
+        console.print(f"report of the {kind} controller: {out['report']}", highlight=False)
 
 
 # ------------------------------------------------------------------------------- bench
@@ -211,7 +314,8 @@ def bench_env_cmd(
     as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
 ) -> None:
     """Env steps/s vs the raw MuJoCo limit of the same model, same run, same threads."""
-    from agile_cli.bench.env_bench import bench_env
+    with interrupts_held():
+        from agile_cli.bench.env_bench import bench_env
 
     if envs <= 0 or steps <= 0:
         fail("--envs and --steps must be positive")
@@ -235,7 +339,8 @@ def bench_physics_cmd(
     as_json: Annotated[bool, typer.Option("--json")] = False,
 ) -> None:
     """Compare contact/solver settings: speed and stability (how the defaults were chosen)."""
-    from agile_cli.bench.physics_bench import bench_physics
+    with interrupts_held():
+        from agile_cli.bench.physics_bench import bench_physics
 
     rows = bench_physics(envs)
     if as_json:
@@ -252,15 +357,16 @@ def bench_physics_cmd(
 @bench_app.command("train")
 def bench_train_cmd(
     budget_s: Annotated[float, typer.Option(help="Wall-clock training budget in seconds.")] = 900.0,
-    preset: Annotated[str, typer.Option(help="Preset to train.")] = "small",
+    preset: Annotated[Preset, typer.Option(help="Preset to train.")] = "small",
     seed: Annotated[int, typer.Option()] = 0,
     run_dir: Annotated[Optional[Path], typer.Option()] = None,
     as_json: Annotated[bool, typer.Option("--json")] = False,
 ) -> None:
     """Train for a fixed wall-clock budget, then report epoch timing and 1 m/s tracking."""
-    from agile_cli.bench.train_bench import bench_train
+    with interrupts_held():
+        from agile_cli.bench.train_bench import bench_train
 
-    r = bench_train(preset, seed, budget_s, run_dir or RUNS_ROOT / f"bench-train-{preset}-s{seed}")
+    r = bench_train(value(preset), seed, budget_s, run_dir or RUNS_ROOT / f"bench-train-{value(preset)}-s{seed}")
     print(json.dumps(r, indent=None if as_json else 2))
 
 
@@ -271,7 +377,8 @@ def bench_pipeline_cmd(
     as_json: Annotated[bool, typer.Option("--json")] = False,
 ) -> None:
     """Run the whole pipeline in a fresh run dir: wall time per stage and the strength targets."""
-    from agile_cli.bench.pipeline_bench import bench_pipeline
+    with interrupts_held():
+        from agile_cli.bench.pipeline_bench import bench_pipeline
 
     r = bench_pipeline(file, run_dir, log=(lambda m: None) if as_json else console.print)
     if as_json:
@@ -297,7 +404,7 @@ def bench_peer_cmd(
     budget_s: Annotated[float, typer.Option(help="Wall-clock training budget of each learner, in seconds.")] = 600.0,
     seed: Annotated[list[int], typer.Option(help="Seed; repeat for several (--seed 0 --seed 1 --seed 2): the "
                                                   "ratio is then taken of the seed means.")] = [0],
-    preset: Annotated[str, typer.Option(help="Preset whose env and batch both learners use.")] = "small",
+    preset: Annotated[Preset, typer.Option(help="Preset whose env and batch both learners use.")] = "small",
     set_: Annotated[list[str], typer.Option("--set", help="Override one field of the shared config (env, batch, "
                                                            "network) or of agile's PPO, e.g. --set ppo.desired_kl=0.01 "
                                                            "(repeatable).")] = [],
@@ -306,12 +413,14 @@ def bench_peer_cmd(
     as_json: Annotated[bool, typer.Option("--json")] = False,
 ) -> None:
     """rsl_rl's PPO (its defaults) and `agile train` on the same env for the same budget, then the same evaluations."""
-    from agile_cli.bench.peer_bench import LEARNERS, bench_peer_seeds
+    with interrupts_held():
+        from agile_cli.bench.peer_bench import LEARNERS, bench_peer_seeds
 
     unknown = [name for name in learner if name not in LEARNERS]
     if unknown:
         fail(f"--learner: unknown learner {unknown[0]!r} (choose from {', '.join(LEARNERS)})")
     learners = [name for name in LEARNERS if name in learner]
+    preset = value(preset)
     r = bench_peer_seeds(budget_s, seed, preset, overrides=set_, learners=learners, log=None if as_json else console.print)
     if as_json:
         print(json.dumps(r))
@@ -347,15 +456,16 @@ def bench_peer_cmd(
 @app.command()
 def play(
     run: Annotated[str, typer.Argument(help="Run directory or name.")],
-    terrain: Annotated[str, typer.Option(help="Ground to play on.")] = "flat",
+    terrain: Annotated[Terrain, typer.Option(help="Ground to play on.")] = "flat",
 ) -> None:
     """Drive the controller in the MuJoCo viewer with the keyboard (needs a display)."""
-    from agile_cli.cli.play import has_display, play as play_viewer
-
     path = resolve_run(run)
+    with interrupts_held():
+        from agile_cli.cli.play import has_display, play as play_viewer
+
     if not has_display():
         fail(f"no display found (DISPLAY/WAYLAND_DISPLAY unset); render clips instead: agile evaluate {run} --video")
-    play_viewer(path, terrain)
+    play_viewer(path, value(terrain))
 
 
 @bench_app.command("update")
@@ -364,14 +474,16 @@ def bench_update_cmd(
     steps: Annotated[int, typer.Option()] = 24,
 ) -> None:
     """Time one PPO update on a paper-size batch (4096 x 24 = 98,304 samples, 5 epochs)."""
-    from agile_cli.bench.train_bench import bench_update
+    with interrupts_held():
+        from agile_cli.bench.train_bench import bench_update
 
     print(json.dumps(bench_update(envs, steps)))
 
 
 def _register_plugins() -> None:
     """Commands defined beside their subsystems (symmetry, export, ...)."""
-    from agile_cli.cli import export_cmds, runs_cmds, symmetry_cmds, symmetry_stage_cmds
+    with interrupts_held():
+        from agile_cli.cli import export_cmds, runs_cmds, symmetry_cmds, symmetry_stage_cmds
 
     runs_cmds.register(app)
     symmetry_cmds.register(app)

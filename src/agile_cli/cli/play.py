@@ -13,6 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from agile_cli.robot.a1 import PHYSICS_DT
+from agile_cli.interrupts import interrupts_held
 
 KEY_STEP = {"vx": 0.25, "vy": 0.25, "wz": 0.5}
 # GLFW key codes used by mujoco.viewer's key callback
@@ -47,9 +48,10 @@ def play(run_dir: Path, terrain: str = "flat") -> None:
     import mujoco
     import mujoco.viewer
 
-    from agile_cli.env.batched import A1Batch
-    from agile_cli.evaluation.quick import evaluation_env_config, policy_actions
-    from agile_cli.pipeline.runs import load_policy
+    with interrupts_held():
+        from agile_cli.env.batched import A1Batch
+        from agile_cli.evaluation.quick import evaluation_env_config, policy_actions
+        from agile_cli.pipeline.runs import load_policy
 
     actor, cfg, source = load_policy(run_dir)
     sim = A1Batch(evaluation_env_config(cfg.env, 1, terrain=terrain, duration_s=3600.0), seed=0)

@@ -15,8 +15,10 @@ from typing import Annotated, Any, Optional
 import typer
 from rich.table import Table
 
-from agile_cli.cli.console import console
+from agile_cli.cli.arguments import Preset, RunStatus, resolve_run, value
+from agile_cli.cli.console import console, fail
 from agile_cli.run.compare import FINAL_METRICS, STAGE_NAMES, compare_runs, discover_runs, filter_runs, load_run
+from agile_cli.interrupts import interrupts_held
 
 runs_app = typer.Typer(help="List, inspect, compare and plot runs.", no_args_is_help=True)
 STAGE_MARK = {"complete": "[green]✓[/]", "incomplete": "[yellow]~[/]", "missing": "[dim]·[/]"}
@@ -41,7 +43,6 @@ def _millions(samples: int) -> str:
 
 
 def _runs(paths: list[str]) -> list:
-    from agile_cli.cli.main import resolve_run
 
     return [load_run(resolve_run(p)) for p in paths]
 
@@ -50,16 +51,16 @@ def _runs(paths: list[str]) -> list:
 @runs_app.command("list")
 def runs_list(
     root: Annotated[Path, typer.Argument(help="Folder holding runs (searched at any depth).")] = Path("runs"),
-    status: Annotated[Optional[str], typer.Option(help="Only runs with this status: running, finished, interrupted, failed.")] = None,
-    preset: Annotated[Optional[str], typer.Option(help="Only runs of this preset: smoke, small, paper.")] = None,
+    status: Annotated[Optional[RunStatus], typer.Option(help="Only runs with this status.", show_default=False)] = None,
+    preset: Annotated[Optional[Preset], typer.Option(help="Only runs of this preset.", show_default=False)] = None,
     glob: Annotated[Optional[str], typer.Option(help="Only runs whose name or path matches this pattern, e.g. 'fig6*'.")] = None,
     as_json: Annotated[bool, typer.Option("--json", help="One JSON list on stdout instead of the table.")] = False,
 ) -> None:
     """One line per run: status, preset, seed, epochs, samples, wall time, last metrics, stages."""
-    from agile_cli.cli.main import fail
 
     if root.exists() and not root.is_dir():
         fail(f"{root}: not a folder of runs")
+    status, preset = value(status), value(preset)
     runs = filter_runs([load_run(p) for p in discover_runs(root)], status=status, preset=preset, glob=glob)
     if as_json:
         print(json.dumps([r.as_dict() for r in runs], indent=1))
@@ -85,23 +86,30 @@ def runs_list(
 
 # ------------------------------------------------------------------------------- show
 @runs_app.command("show")
-def runs_show(run: Annotated[str, typer.Argument(help="Run directory or name.")]) -> None:
+def runs_show(
+    run: Annotated[str, typer.Argument(help="Run directory or name.")],
+    as_json: Annotated[bool, typer.Option("--json", help="One JSON object: the manifest, stage statuses and last epochs.")] = False,
+) -> None:
     """Manifest summary and the last epochs of a run."""
-    from agile_cli.cli.display import COLUMNS, _fmt as fmt_cell
-    from agile_cli.cli.main import resolve_run
-    from agile_cli.tracking.manifest import MetricsLog, RunManifest
+    with interrupts_held():
+        from agile_cli.cli.display import COLUMNS, _fmt as fmt_cell
+        from agile_cli.tracking.manifest import MetricsLog, RunManifest
 
     path = resolve_run(run)
     m = RunManifest.load(path / "manifest.json")
+    recs = MetricsLog.read(path / "metrics.jsonl") if (path / "metrics.jsonl").exists() else []
+    if as_json:
+        print(json.dumps({"run": str(path), "manifest": m.model_dump(mode="json"),
+                          "stages": load_run(path).stage_statuses(), "last_epochs": recs[-10:]}, indent=1))
+        return
     info = Table(show_header=False)
-    for key, value in [("run", m.run_id), ("status", m.status), ("seed", m.seed), ("config hash", m.config_hash),
+    for key, field in [("run", m.run_id), ("status", m.status), ("seed", m.seed), ("config hash", m.config_hash),
                        ("code", m.code_version), ("git", f"{m.git.get('commit')} dirty={m.git.get('dirty')}"),
                        ("host", f"{m.host.get('hostname')} ({m.host.get('cpu_count')} cpus)"), ("threads", m.threads),
                        ("started", m.start_time), ("ended", m.end_time), ("torch", m.versions.get("torch")),
                        ("mujoco", m.versions.get("mujoco"))]:
-        info.add_row(key, str(value))
+        info.add_row(key, str(field))
     console.print(info)
-    recs = MetricsLog.read(path / "metrics.jsonl") if (path / "metrics.jsonl").exists() else []
     table = Table(header_style="bold cyan", title="last epochs")
     for _, title, _ in COLUMNS:
         table.add_column(title, justify="right")
@@ -155,8 +163,8 @@ def runs_plot(
     out: Annotated[Path, typer.Option(help="Image file (PNG, SVG or PDF by suffix).")] = Path("figures/curves.png"),
 ) -> None:
     """Training curves of one or many runs in one figure: one panel per metric, one line per run."""
-    from agile_cli.cli.main import fail, resolve_run
-    from agile_cli.tracking.curves import load_curves, plot_runs, resolve_metric
+    with interrupts_held():
+        from agile_cli.tracking.curves import load_curves, plot_runs, resolve_metric
 
     curves = [load_curves(resolve_run(r)) for r in runs]
     empty = [c.name for c in curves if not c.records]

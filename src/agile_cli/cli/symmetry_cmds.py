@@ -16,6 +16,7 @@ import typer
 from rich.table import Table
 
 from agile_cli.cli.console import console, fail
+from agile_cli.interrupts import interrupts_held
 
 
 
@@ -42,8 +43,9 @@ def symmetry_report(
     allow_mixed: Annotated[bool, typer.Option(help="Average runs of one group even if their configs differ beyond the seed.")] = False,
 ) -> None:
     """Left/right data-sample ratio per epoch across seeds, with 95% CIs, and falls by side (Fig. 6)."""
-    from agile_cli.symmetry.fig6 import plot_fig6
-    from agile_cli.symmetry.report import CSV_COLUMNS, FINAL_REWARD_EPOCHS, PERSIST_EPOCHS, build_report
+    with interrupts_held():
+        from agile_cli.symmetry.fig6 import plot_fig6
+        from agile_cli.symmetry.report import CSV_COLUMNS, FINAL_REWARD_EPOCHS, PERSIST_EPOCHS, build_report
 
     report = build_report(runs, group_by=group_by, allow_mixed=allow_mixed)
     figure = plot_fig6(report, out / "fig6.png")
@@ -101,7 +103,8 @@ def sweep(
     groups: Annotated[Optional[str], typer.Option(help="Comma-separated groups to run (default: every group of the file).")] = None,
 ) -> None:
     """Train every group x seed of a sweep file; finished runs are skipped, interrupted ones resumed."""
-    from agile_cli.pipeline.sweep import default_parallel, load_sweep, next_action, plan_sweep, run_sweep, train_command
+    with interrupts_held():
+        from agile_cli.pipeline.sweep import default_parallel, load_sweep, next_action, plan_sweep, run_sweep, train_command
 
     if parallel is not None and parallel < 1:
         fail("--parallel must be at least 1")

@@ -18,7 +18,9 @@ import typer
 from pydantic import ValidationError
 from rich.table import Table
 
-from agile_cli.cli.console import console
+from agile_cli.cli.arguments import resolve_run
+from agile_cli.cli.console import console, fail
+from agile_cli.interrupts import interrupts_held
 
 
 _SIDE_STYLE = {"left": "bold red", "right": "bold green", "undecided": "bold yellow"}  # Fig. 7's colours
@@ -45,9 +47,9 @@ def impact_test(
     force: Annotated[bool, typer.Option(help="Redo the stage even if it is complete.")] = False,
 ) -> None:
     """Push the trained policy left and right (paper S4) to find its advantage side."""
-    from agile_cli.cli.main import fail, resolve_run
-    from agile_cli.pipeline.registry import StageOptions, run_stage
-    from agile_cli.symmetry.impact_test import ImpactTestConfig, ImpactTestResult, RoundRecord
+    with interrupts_held():
+        from agile_cli.pipeline.registry import StageOptions, run_stage
+        from agile_cli.symmetry.impact_test import ImpactTestConfig, ImpactTestResult, RoundRecord
 
     path = resolve_run(run)
     try:
@@ -90,8 +92,8 @@ def mirror(
     force: Annotated[bool, typer.Option(help="Redo the stage even if it is complete.")] = False,
 ) -> None:
     """Build the composite controller: trained policy + mirror-world network + roll selector."""
-    from agile_cli.cli.main import fail, resolve_run
-    from agile_cli.pipeline.registry import StageOptions, run_stage
+    with interrupts_held():
+        from agile_cli.pipeline.registry import StageOptions, run_stage
 
     path = resolve_run(run)
     if band < 0:
@@ -110,15 +112,19 @@ def evaluate_symmetry(
     as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
 ) -> None:
     """Fall rates by push side (95% CIs) of the plain policy and the composite controller."""
-    from agile_cli.cli.main import fail, resolve_run
-    from agile_cli.evaluation.symmetry_eval import evaluate_symmetry as run_evaluation
+    with interrupts_held():
+        from agile_cli.evaluation.symmetry_eval import evaluate_symmetry as run_evaluation
 
     path = resolve_run(run)
     if tests_per_side <= 0:
         fail(f"--tests-per-side must be positive, got {tests_per_side}")
     if v_max is not None and v_max <= 0:
         fail(f"--v-max must be positive, got {v_max}")
-    report = run_evaluation(path, tests_per_side=tests_per_side, v_max=v_max, seed=seed)
+    with interrupts_held():
+        from agile_cli.run.lock import run_lock
+
+    with run_lock(path, "agile evaluate-symmetry"):  # writes RUN/evaluate/symmetry.json
+        report = run_evaluation(path, tests_per_side=tests_per_side, v_max=v_max, seed=seed)
     if as_json:
         print(json.dumps(report))
         return

@@ -29,6 +29,7 @@ import numpy as np
 from agile_cli.env import core
 from agile_cli.errors import AgileError
 from agile_cli.env.config import EnvConfig
+from agile_cli.env.seeding import rng as seeded_rng
 from agile_cli.env.core import REWARD_TERMS, STATE_QPOS, STATE_QVEL, STATE_SIZE
 from agile_cli.env.observation import OBS_LAYOUT, OBS_SIZE
 from agile_cli.env.terrain import ground_height, make_ground, wrap_xy
@@ -152,11 +153,11 @@ class A1Batch:
             self.ground, gains=a1.DriveGains(cfg.control.kp, cfg.control.kd), symmetric=cfg.symmetric_model,
             leg_distance_sensors=leg_distances,
         )
-        self.rng = np.random.default_rng(seed)
+        self.rng = seeded_rng(seed, "sim")
         self.models: list[mujoco.MjModel] = [self.model] * n  # rollout takes one model per env
         if cfg.randomization.enabled:
             check_model_copies_fit(self.model, cfg, _available_memory_bytes())
-            self.models = randomized_models(self.model, cfg, np.random.default_rng([seed, 1]))
+            self.models = randomized_models(self.model, cfg, seeded_rng(seed, "randomization"))
         self.threads = min(cfg.threads, n)
         self.datas = [mujoco.MjData(self.model) for _ in range(self.threads)]
         self.pool = mujoco.rollout.Rollout(nthread=self.threads)
@@ -179,7 +180,7 @@ class A1Batch:
         self.episode_terms = np.zeros((n, len(REWARD_TERMS)))
         self.episode_side = np.zeros(n, dtype=np.int8)
         # each env's push clock runs across episodes from a random phase (see PushConfig)
-        self.push_clock = np.random.default_rng([seed, 2]).integers(0, max(self.push_every, 1), size=n)
+        self.push_clock = seeded_rng(seed, "push_clock").integers(0, max(self.push_every, 1), size=n)
         self.xy_offset = np.zeros((n, 2))  # wrapped-away displacement, for unwrapped positions
         self.obs = np.zeros((n, OBS_SIZE))
         self.diverged_total = 0  # simulations reset after a blow-up, since construction

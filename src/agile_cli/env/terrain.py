@@ -20,6 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from agile_cli.choices import EVALUATION_TERRAINS, TERRAINS, TRAINING_TERRAINS  # noqa: F401  (re-exported; the names live in choices)
 from agile_cli.robot.a1 import Ground
 
 PERIOD = 8.0  # m
@@ -28,12 +29,9 @@ ROUGH_CELL = 0.1  # m, side of a stone of the rough terrain
 SAMPLE_RESOLUTION = 0.05  # m, spacing of the surface samples in `Ground.heights` (spawn heights)
 BELOW = 0.05  # m, how far blocks and stones reach below their lowest surface: nothing slips under an edge
 
-TRAINING_TERRAINS: tuple[str, ...] = ("flat", "slopes", "steps")
 # A training terrain may name its difficulty: "slopes:5" (inclinations up to 5 deg),
 # "steps:0.02" (rises of 2 cm); plain "slopes" and "steps" are the paper's 15 deg and 5 cm.
 GRADED_TERRAINS: tuple[str, ...] = ("slopes", "steps")
-EVALUATION_TERRAINS: tuple[str, ...] = ("rough", "tiles", "soft", "slopes20", "slippery")
-TERRAINS: tuple[str, ...] = TRAINING_TERRAINS + EVALUATION_TERRAINS
 
 
 @dataclass(frozen=True)

@@ -24,6 +24,7 @@ from torchrl.envs import EnvBase
 from agile_cli.env.batched import A1Batch, FinishedEpisodes
 from agile_cli.env.config import EnvConfig
 from agile_cli.env.core import REWARD_TERMS
+from agile_cli.env.seeding import rng as seeded_rng
 from agile_cli.env.observation import ACTION_SIZE, OBS_SIZE
 
 
@@ -153,7 +154,7 @@ class AgileEnv(EnvBase):
     def _set_seed(self, seed: int | None) -> None:
         # The simulation is seeded at construction; re-seeding restarts its RNG stream.
         if seed is not None:
-            self.sim.rng = np.random.default_rng(seed)
+            self.sim.rng = seeded_rng(seed, "sim")
 
     def close(self, **kwargs) -> None:
         self.sim.close()

@@ -22,13 +22,14 @@ import numpy as np
 import torch
 from torch import nn
 
+from agile_cli.choices import CONTROLLERS
 from agile_cli.env.config import EnvConfig
 from agile_cli.errors import AgileError
 from agile_cli.evaluation.quick import policy_actions
 from agile_cli.run.run import COMPOSITE_FILE, Run
 
-ControllerKind = Literal["policy", "composite"]
-CONTROLLER_KINDS: tuple[str, ...] = ("policy", "composite")
+CONTROLLER_KINDS: tuple[str, ...] = CONTROLLERS
+ControllerKind = Literal[CONTROLLERS]
 
 
 class Controller(Protocol):

@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 
 from agile_cli.env.config import EnvConfig
+from agile_cli.env.seeding import rng as seeded_rng
 from agile_cli.env.observation import OBS_LAYOUT
 from agile_cli.env.terrain import EVALUATION_TERRAINS, TRAINING_TERRAINS
 from agile_cli.evaluation.controllers import Controller
@@ -465,7 +466,7 @@ def anti_disturbance(controller: Controller, env_cfg: EnvConfig, seed: int = 0, 
     rollout = Rollout(controller, env_cfg, n, seed, duration_s=settle_s + longest + observe_s, external_forces=True)
     settle = _settle(rollout, settle_s)
     end_steps = np.array([rollout.steps_for(c.duration_s) for c in cases])  # steps after the start
-    angle = np.random.default_rng([seed, 2]).uniform(-np.pi, np.pi, n)  # random horizontal directions
+    angle = seeded_rng(seed, "disturbance_directions").uniform(-np.pi, np.pi, n)  # random horizontal directions
     direction = np.stack([np.cos(angle), np.sin(angle), np.zeros(n)], axis=1)
     sim = rollout.sim
     push, force = (np.flatnonzero(kind == k) for k in ("push", "force"))
@@ -722,7 +723,7 @@ def omnidirectional_tracking(controller: Controller, env_cfg: EnvConfig, seed: i
     """Commands drawn uniformly from the full training ranges (vx, vy, wz), held for
     `duration_s`: the velocity tracking the policy was trained for, everywhere at once."""
     c = env_cfg.commands
-    rng = np.random.default_rng([seed, 3])
+    rng = seeded_rng(seed, "omni_commands")
     lo, hi = np.array([c.vx[0], c.vy[0], c.wz[0]]), np.array([c.vx[1], c.vy[1], c.wz[1]])
     command = rng.uniform(lo, hi, size=(envs, 3))
     trace, settle = _constant_command_trace(controller, env_cfg, seed, command, duration_s=duration_s, settle_s=settle_s)

@@ -34,9 +34,19 @@ def policy_actions(actor, obs: np.ndarray) -> np.ndarray:
 
 
 @torch.no_grad()
-def quick_evaluate(actor, env_cfg: EnvConfig, *, speeds=QUICK_SPEEDS, envs_per_command: int = 32,
+def quick_evaluate(controller, env_cfg: EnvConfig, *, speeds=QUICK_SPEEDS, envs_per_command: int = 32,
                    duration_s: float = 8.0, settle_s: float = 2.0, seed: int = 12345) -> dict[str, dict[str, float]]:
+    """`controller`: an actor (`act(obs tensor)`) or an evaluation controller with
+    `act(obs array)` and `reset(mask)` (`evaluation.controllers`, e.g. the composite)."""
+    if envs_per_command < 1:
+        raise ValueError(f"envs_per_command must be at least 1, got {envs_per_command}")
     n = len(speeds) * envs_per_command
+    if hasattr(controller, "reset"):
+        controller.reset(np.ones(n, dtype=bool))
+        act = controller.act
+    else:
+        def act(obs: np.ndarray) -> np.ndarray:
+            return policy_actions(controller, obs)
     cfg = evaluation_env_config(env_cfg, n, duration_s=duration_s)
     sim = A1Batch(cfg, seed)
     command = np.zeros((n, 3))
@@ -48,7 +58,7 @@ def quick_evaluate(actor, env_cfg: EnvConfig, *, speeds=QUICK_SPEEDS, envs_per_c
     err_sum = np.zeros(n)
     err_count = np.zeros(n)
     for t in range(steps):
-        r = sim.step(policy_actions(actor, obs))
+        r = sim.step(act(obs))
         obs = r.obs
         alive &= ~r.terminated
         if t >= settle:

@@ -76,11 +76,14 @@ def run_experiments(controller: Controller, env_cfg: EnvConfig, names: Sequence[
 def run_suite(run_dir: Path, controller_kind: ControllerKind = "policy", only: Sequence[str] | None = None,
               video: bool = False, out_dir: Path | None = None, *, seed: int = DEFAULT_SEED,
               overrides: Mapping[str, Mapping[str, Any]] | None = None, force: bool = True,
-              log: Callable[[str], None] = print) -> dict[str, Any]:
+              replace_other_controller: bool = False, log: Callable[[str], None] = print) -> dict[str, Any]:
     """Evaluate RUN's controller and write the report; returns the paths written and the metrics.
 
     force=False (the pipeline) skips a complete suite whose marker carries the same inputs
-    (controller source, settings, code) and returns {"skipped": True}.
+    (controller source, settings, code) and returns {"skipped": True}. Results of another
+    controller in the run's evaluate folder are never replaced silently: SuiteError,
+    unless `replace_other_controller`. A part of the suite (`only`) written there leaves
+    the stage incomplete (its marker goes: the folder no longer holds the whole suite).
 
     Raises SuiteError (unknown experiment) or controllers.ControllerError (no policy, no
     composite controller) before any simulation starts.
@@ -99,8 +102,12 @@ def run_suite(run_dir: Path, controller_kind: ControllerKind = "policy", only: S
     if complete_suite and not force and stage_status(run_dir, STAGE, stage_hash) == "complete":
         log(f"evaluate: complete with the same inputs; skipped ({default_out})")
         return {"skipped": True, "out_dir": out}
-    if complete_suite:
-        clear_stage(run_dir, STAGE)  # a failed rerun must not leave the old marker standing
+    if out.resolve() == default_out.resolve():
+        previous = _evaluated_controller(default_out)
+        if previous not in (None, controller_kind) and not replace_other_controller:
+            raise SuiteError(f"{default_out} holds the {previous} controller's results; evaluate it with "
+                             f"--controller {previous}, or pass --force to replace them with the {controller_kind}'s")
+        clear_stage(run_dir, STAGE)  # a failed or partial rerun must not leave the old marker standing
     log(f"evaluate: {controller_kind} controller from {source}, experiments {', '.join(names)}")
     results, seconds = run_experiments(controller, env_cfg, names, seed=seed, overrides=overrides, log=log)
     videos = None
@@ -119,6 +126,18 @@ def run_suite(run_dir: Path, controller_kind: ControllerKind = "policy", only: S
     log(f"evaluate: report {paths['report']}")
     return {"skipped": False, "out_dir": out, **paths, "videos": videos,
             "metrics": {r.name: r.metrics() for r in results}, "seconds": seconds}
+
+
+def _evaluated_controller(out: Path) -> str | None:
+    """The controller whose results `out` holds (from its metrics.json), None if none."""
+    import json
+
+    from agile_cli.evaluation.report import METRICS_FILE
+
+    try:
+        return json.loads((out / METRICS_FILE).read_text())["context"]["controller"]
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
 
 
 def read_metrics(run_dir: Path) -> dict[str, Any]:

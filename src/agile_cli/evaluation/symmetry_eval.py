@@ -30,6 +30,7 @@ import torch
 from torch import nn
 
 from agile_cli.env.batched import A1Batch
+from agile_cli.env.seeding import rng as seeded_rng
 from agile_cli.rl.config import TrainConfig
 from agile_cli.run.run import Run
 from agile_cli.run.stages import require_complete, stage_dir
@@ -113,7 +114,7 @@ def evaluate_symmetry(run_dir: Path, *, tests_per_side: int = 60, v_max: float |
     def run(act: Policy, on_reset: Callable[[np.ndarray], None] | None = None) -> np.ndarray:
         sim = A1Batch(env_cfg, seed=seed)
         try:
-            return run_push_tests(sim, act, push_sign, v_max, protocol, np.random.default_rng([seed, 1]),
+            return run_push_tests(sim, act, push_sign, v_max, protocol, seeded_rng(seed, "push_test_magnitudes"),
                                   on_reset=on_reset, on_obs=record)
         finally:
             sim.close()

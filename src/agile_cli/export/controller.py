@@ -51,16 +51,19 @@ from contextlib import contextmanager
 from dataclasses import dataclass
 from importlib import metadata
 from pathlib import Path
+from types import ModuleType
 from typing import Any, Literal
 
 import numpy as np
 import torch
 from torch import nn
 
+from agile_cli.choices import CONTROLLERS, EXPORT_FORMATS
 from agile_cli.env.batched import A1Batch
 from agile_cli.env.config import EnvConfig
 from agile_cli.env.observation import ACTION_SIZE, OBS_LAYOUT, OBS_SIZE
 from agile_cli.errors import AgileError
+from agile_cli.interrupts import import_held
 from agile_cli.evaluation.quick import evaluation_env_config, policy_actions
 from agile_cli.rl.actor_critic import ActorMean
 from agile_cli.rl.config import TrainConfig
@@ -80,10 +83,10 @@ from agile_cli.tracking.manifest import (
     write_json_atomic,
 )
 
-Format = Literal["onnx", "pt2"]
-ControllerKind = Literal["policy", "composite"]
+Format = Literal[EXPORT_FORMATS]
+ControllerKind = Literal[CONTROLLERS]
 
-FORMATS: tuple[str, ...] = ("onnx", "pt2")
+FORMATS: tuple[str, ...] = EXPORT_FORMATS
 MODEL_FILES: dict[str, str] = {"onnx": "controller.onnx", "pt2": "controller.pt2"}
 METADATA_FILE = "controller.json"
 PARITY_FILE = "parity.json"
@@ -120,6 +123,17 @@ DRIVE_LAW = "tau = kp * (theta0 + action_scale * action - theta) - kd * theta_do
 
 class ExportError(AgileError):
     """The controller cannot be exported or checked; the message says why."""
+
+
+def import_extra(module: str) -> ModuleType:
+    """A module of the optional `export` extra (onnx, onnxscript, onnxruntime), or one error
+    line saying how to install it; Ctrl-C during the import is an interrupt, not an
+    ImportError (`interrupts_held`)."""
+    try:
+        return import_held(module)
+    except ImportError:
+        raise ExportError(f"{module} is not installed (it comes with the `export` extra): "
+                          "pip install 'agile-cli[export]'") from None
 
 
 # ----------------------------------------------------------------------------- the exported module
@@ -176,6 +190,12 @@ class RunController:
         return self.composite.act_with_state(obs, mirror_active)
 
 
+def _require_run_dir(run_dir: Path) -> None:
+    for required in ("config.toml", MANIFEST_FILE):
+        if not (run_dir / required).exists():
+            raise ExportError(f"{run_dir}: not a run directory (no {required}); pass the folder `agile train` wrote")
+
+
 def load_run_controller(run_dir: Path) -> RunController:
     """The run's composite controller if its mirror stage is complete, else its policy.
 
@@ -183,9 +203,7 @@ def load_run_controller(run_dir: Path) -> RunController:
     policy (a later curriculum or retraining makes the mirror stage out of date).
     """
     run_dir = Path(run_dir)
-    for required in ("config.toml", MANIFEST_FILE):
-        if not (run_dir / required).exists():
-            raise ExportError(f"{run_dir}: not a run directory (no {required}); pass the folder `agile train` wrote")
+    _require_run_dir(run_dir)
     run = Run(run_dir)
     served = run.load_policy()
     actor, cfg, source = served
@@ -205,7 +223,7 @@ def load_run_controller(run_dir: Path) -> RunController:
 
 # ----------------------------------------------------------------------------- writing
 def export_controller(run_dir: Path, fmt: str = "onnx", out_dir: Path | None = None, *, force: bool = False,
-                      log: Callable[[str], None] = print) -> dict[str, Any]:
+                      log: Callable[[str], None] = print, allow_incomplete: bool = False) -> dict[str, Any]:
     """Export the run's controller as `fmt` ("onnx" or "pt2") with its metadata.
 
     Without `out_dir` this is the run's export stage (`RUN/export/`, with a stage marker;
@@ -216,10 +234,16 @@ def export_controller(run_dir: Path, fmt: str = "onnx", out_dir: Path | None = N
     if fmt not in FORMATS:
         raise ExportError(f"unknown export format {fmt!r}; formats: {', '.join(FORMATS)}")
     run_dir = Path(run_dir)
+    _require_run_dir(run_dir)
+    train_complete = marker_path(run_dir, "train").exists()
+    if not train_complete and not allow_incomplete:
+        raise ExportError(f"run {run_dir.name} has not finished its train stage (no {marker_path(run_dir, 'train')}): "
+                          f"finish it with `agile train --resume {run_dir}`, or export its latest checkpoint "
+                          "with --allow-incomplete (recorded in controller.json)")
     controller = load_run_controller(run_dir)
 
     def build(out: Path) -> list[Path]:
-        return write_export(controller, run_dir, fmt, out)
+        return write_export(controller, run_dir, fmt, out, train_complete=train_complete)
 
     skipped = False
     if out_dir is None:
@@ -227,18 +251,19 @@ def export_controller(run_dir: Path, fmt: str = "onnx", out_dir: Path | None = N
         sources = [controller.policy_source, run_dir / MANIFEST_FILE]
         if controller.composite_source is not None:
             sources.append(controller.composite_source)
-        settings = {"format": fmt, "opset": ONNX_OPSET if fmt == "onnx" else None}
+        settings = {"format": fmt, "opset": ONNX_OPSET if fmt == "onnx" else None, "train_complete": train_complete}
         h = inputs_hash(settings, *sources, code_version())
         skipped = run_stage(run_dir, "export", h, config_hash(settings), build, force=force, log=log).skipped
     else:
         out = Path(out_dir)
         out.mkdir(parents=True, exist_ok=True)
         build(out)
-    return {"skipped": skipped, "format": fmt, "controller": controller.kind, "dir": str(out),
+    return {"skipped": skipped, "format": fmt, "controller": controller.kind, "train_complete": train_complete,
+            "policy": str(controller.policy_source), "dir": str(out),
             "model": str(out / MODEL_FILES[fmt]), "metadata": str(out / METADATA_FILE)}
 
 
-def write_export(controller: RunController, run_dir: Path, fmt: str, out: Path) -> list[Path]:
+def write_export(controller: RunController, run_dir: Path, fmt: str, out: Path, *, train_complete: bool = True) -> list[Path]:
     """Write the model and its metadata into `out`; returns the two paths."""
     # One model per folder: a model of the other format, or a parity report of an
     # earlier model, next to this metadata would describe something that is not there.
@@ -248,7 +273,8 @@ def write_export(controller: RunController, run_dir: Path, fmt: str, out: Path) 
     data = onnx_bytes(controller.module) if fmt == "onnx" else pt2_bytes(controller.module)
     atomic_write_bytes(model_path, data)
     metadata_path = out / METADATA_FILE
-    write_json_atomic(metadata_path, controller_metadata(controller, run_dir, fmt, model_path))
+    write_json_atomic(metadata_path, {**controller_metadata(controller, run_dir, fmt, model_path),
+                                      "train_complete": train_complete})
     return [model_path, metadata_path]
 
 
@@ -275,7 +301,8 @@ def _quiet_exporter() -> Iterator[None]:
 
 def onnx_bytes(module: nn.Module) -> bytes:
     """The module as an ONNX model with a dynamic batch dimension (checked by onnx)."""
-    import onnx  # optional dependency (the `export` extra): imported only when used
+    onnx = import_extra("onnx")
+    import_extra("onnxscript")  # torch's ONNX exporter imports it; said here as one line if missing
 
     with _quiet_exporter(), contextlib.redirect_stdout(io.StringIO()):  # the exporter narrates its passes
         program = torch.onnx.export(_exported_program(module), input_names=list(INPUT_NAMES),
@@ -364,7 +391,7 @@ class ExportedController:
     def __init__(self, model_path: Path, fmt: str):
         self.format = fmt
         if fmt == "onnx":
-            import onnxruntime as ort  # optional dependency (the `export` extra)
+            ort = import_extra("onnxruntime")
 
             options = ort.SessionOptions()
             # One thread: a robot's control computer shares its cores with everything else.

@@ -25,9 +25,11 @@ from typing import Any, Literal
 
 from pydantic import Field, ValidationError, field_validator
 
+from agile_cli.choices import CONTROLLERS, EXPORT_FORMATS
 from agile_cli.env.config import Strict
 from agile_cli.pipeline.registry import StageOptions, StageOutcome, run_stage
 from agile_cli.rl.config import ConfigError, format_validation_error, read_toml, resolve_config
+from agile_cli.run.lock import run_lock
 from agile_cli.run.stages import STAGES
 
 
@@ -37,8 +39,8 @@ class PipelineConfig(Strict):
     curriculum_epochs: int | None = Field(None, gt=0)
     impact_test: dict[str, Any] = Field(default_factory=dict)
     mirror_band: float = Field(0.05, ge=0)
-    evaluate_controller: Literal["policy", "composite"] = "composite"
-    export_format: Literal["onnx", "pt2"] = "onnx"
+    evaluate_controller: Literal[CONTROLLERS] = "composite"
+    export_format: Literal[EXPORT_FORMATS] = "onnx"
 
     @field_validator("stages")
     @classmethod
@@ -81,6 +83,13 @@ def run_pipeline(path: Path, *, force: bool = False, log: Callable[[str], None] 
                            impact_test=pipe.impact_test, mirror_band=pipe.mirror_band,
                            evaluate_controller=pipe.evaluate_controller, export_format=pipe.export_format)
     outcomes: dict[str, StageOutcome] = {}
+    with run_lock(pipe.run_dir, f"agile pipeline {path}"):  # held across the stages: no writer slips in between
+        _run_stages(pipe, options, outcomes, force=force, log=log, timings=timings)
+    return outcomes
+
+
+def _run_stages(pipe: PipelineConfig, options: StageOptions, outcomes: dict[str, StageOutcome], *, force: bool,
+                log: Callable[[str], None], timings: dict[str, float] | None) -> None:
     for stage in pipe.stages:
         log(f"== stage {stage}")
         started = time.perf_counter()
@@ -90,4 +99,3 @@ def run_pipeline(path: Path, *, force: bool = False, log: Callable[[str], None] 
         if outcomes[stage].status == "interrupted":  # Ctrl-C (or a time budget): the later stages wait for a rerun
             log(f"{stage}: interrupted after its last checkpoint; rerun the pipeline to continue")
             break
-    return outcomes

@@ -19,6 +19,9 @@ from pathlib import Path
 from typing import Any, Literal
 
 from agile_cli.rl.config import TrainConfig
+from agile_cli.run.layout import MANIFEST_FILE
+from agile_cli.run.lock import run_lock
+from agile_cli.run.run import RunError
 from agile_cli.run.stages import STAGES as STAGE_ORDER
 from agile_cli.run.stages import require_complete
 
@@ -31,6 +34,7 @@ class StageOptions:
     """Every stage's settings; each stage reads its own (defaults are the CLI's)."""
 
     train: TrainConfig | None = None  # train: the config of a new run (None: resume the run)
+    accept_changes: bool = False  # train, resuming: despite a config file or code changed since the start
     reporter: Callable[[dict], None] | None = None  # train, curriculum: called with every epoch's record
     curriculum_epochs: int | None = None  # curriculum: total epochs (default: per-terrain budget x terrains)
     impact_test: dict[str, Any] = field(default_factory=dict)  # impact-test: ImpactTestConfig fields
@@ -39,6 +43,7 @@ class StageOptions:
     evaluate_controller: str = "composite"  # evaluate: policy | composite
     evaluate_video: bool = False  # evaluate: render clips too
     export_format: str = "onnx"  # export: onnx | pt2
+    export_allow_incomplete: bool = False  # export: a run whose train stage has not finished (recorded)
 
 
 @dataclass(frozen=True)
@@ -66,8 +71,13 @@ class Stage:
 def _train(run_dir: Path, o: StageOptions, force: bool, log: Log) -> StageOutcome:
     from agile_cli.pipeline import runs
 
-    if o.train is None or ((run_dir / "manifest.json").exists() and not force):
-        result = runs.resume_training(run_dir, force=force, reporter=o.reporter)
+    if o.train is None:  # agile train --resume RUN
+        if force:
+            raise RunError("--force starts a run over and --resume continues one: give one of them "
+                           "(--accept-changes resumes despite a changed config or code)")
+        result = runs.resume_training(run_dir, accept_changes=o.accept_changes, reporter=o.reporter)
+    elif (run_dir / MANIFEST_FILE).exists() and not force:  # the same config continues the run there
+        result = runs.continue_or_refuse(run_dir, o.train, reporter=o.reporter)
     else:
         result = runs.start_training(o.train, run_dir, force=force, reporter=o.reporter)
     status = "skipped" if result.get("skipped") else ("complete" if result["status"] == "finished" else "interrupted")
@@ -100,7 +110,8 @@ def _mirror(run_dir: Path, o: StageOptions, force: bool, log: Log) -> StageOutco
 def _evaluate(run_dir: Path, o: StageOptions, force: bool, log: Log) -> StageOutcome:
     from agile_cli.evaluation.suite import run_suite
 
-    result = run_suite(run_dir, o.evaluate_controller, video=o.evaluate_video, force=force, log=log)  # type: ignore[arg-type]
+    result = run_suite(run_dir, o.evaluate_controller, video=o.evaluate_video, force=force,  # type: ignore[arg-type]
+                       replace_other_controller=force, log=log)
     return StageOutcome("evaluate", "skipped" if result.get("skipped") else "complete",
                         {k: str(v) if isinstance(v, Path) else v for k, v in result.items()})
 
@@ -108,7 +119,7 @@ def _evaluate(run_dir: Path, o: StageOptions, force: bool, log: Log) -> StageOut
 def _export(run_dir: Path, o: StageOptions, force: bool, log: Log) -> StageOutcome:
     from agile_cli.export.controller import export_controller
 
-    result = export_controller(run_dir, o.export_format, force=force, log=log)
+    result = export_controller(run_dir, o.export_format, force=force, log=log, allow_incomplete=o.export_allow_incomplete)
     return StageOutcome("export", "skipped" if result["skipped"] else "complete", result)
 
 
@@ -130,6 +141,9 @@ def run_stage(name: str, run_dir: Path, options: StageOptions | None = None, *, 
     """Run stage `name` of the run in `run_dir` (after checking what it requires)."""
     stage = STAGES[name]
     run_dir = Path(run_dir)
-    for required in stage.requires:
-        require_complete(run_dir, required)  # StageError naming the command to run first
-    return stage.work(run_dir, options or StageOptions(), force, log)
+    if run_dir.exists() and not run_dir.is_dir():
+        raise RunError(f"{run_dir}: exists and is not a directory; choose another --run-dir")
+    with run_lock(run_dir, f"agile {name}"):  # one writer per run: a second one is refused at once
+        for required in stage.requires:
+            require_complete(run_dir, required)  # StageError naming the command to run first
+        return stage.work(run_dir, options or StageOptions(), force, log)

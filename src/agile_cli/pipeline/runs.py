@@ -5,6 +5,7 @@ its names are imported here so `pipeline.runs` stays one place for the training 
 
 from __future__ import annotations
 
+import shutil
 import sys
 from datetime import datetime, timezone
 from pathlib import Path
@@ -16,6 +17,8 @@ import torch
 from agile_cli.rl.checkpoint import load_checkpoint, save_checkpoint
 from agile_cli.rl.config import TrainConfig
 from agile_cli.rl.runner import Reporter, Trainer
+from agile_cli.run.compare import config_differences
+from agile_cli.run.layout import CONFIG_FILE, LOCK_FILE, MANIFEST_FILE
 from agile_cli.run.run import (  # noqa: F401  (re-exported: the read side of a run, for callers of pipeline.runs)
     INCOMPLETE_FILE, INCOMPLETE_POLICY_FILE, POLICY_FILE, Run, RunError, curriculum_incomplete, load_policy,
     read_run_config, resolved_dict,
@@ -54,45 +57,74 @@ def train_inputs_hash(cfg: TrainConfig) -> str:
 def start_training(cfg: TrainConfig, run_dir: Path, *, force: bool = False, reporter: Reporter | None = None,
                    time_budget_s: float | None = None) -> dict:
     """The train stage of a new run (or a skip if `run_dir` already finished it identically).
-    With a wall-clock budget the run stops (checkpointed, resumable) when it is spent."""
+    `force` starts over: everything the run directory held goes first (later stages and
+    TensorBoard included). With a wall-clock budget the run stops (checkpointed,
+    resumable) when it is spent."""
     run_dir = Path(run_dir)
     h = train_inputs_hash(cfg)
-    status = stage_status(run_dir, "train", h) if run_dir.exists() else "missing"
+    status = stage_status(run_dir, "train", h) if run_dir.is_dir() else "missing"
     if status == "complete" and not force:
         return {"skipped": True, "run_dir": str(run_dir)}
     if run_dir.exists() and not run_dir.is_dir():
         raise RunError(f"{run_dir}: exists and is not a directory; choose another --run-dir")
-    if (run_dir / "manifest.json").exists() and not force:
+    if (run_dir / MANIFEST_FILE).exists() and not force:
         raise RunError(f"{run_dir}: a run already exists here; use --resume {run_dir} to continue it or --force to start over")
-    if force and run_dir.exists():
-        clear_stage(run_dir, "train")
-        for old in list((run_dir / "checkpoints").glob("*")) + list(run_dir.glob("rollouts*.mcap")) + [run_dir / "metrics.jsonl"]:
-            old.unlink(missing_ok=True)
+    if force and run_dir.is_dir():
+        clear_run_dir(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     # The trainer (and its env) first: a config the env refuses leaves no half-made run behind.
     trainer = Trainer(cfg, run_dir, resume=False, reporter=reporter)
     manifest = RunManifest.create(run_dir.name, sys.argv, resolved_dict(cfg), cfg.seed, _threads(cfg))
-    manifest.save(run_dir / "manifest.json")
-    write_config_toml(run_dir / "config.toml", cfg)
+    manifest.save(run_dir / MANIFEST_FILE)
+    write_config_toml(run_dir / CONFIG_FILE, cfg)
     return _run_train_stage(cfg, run_dir, manifest, trainer, time_budget_s=time_budget_s)
 
 
-def resume_training(run_dir: Path, *, force: bool = False, reporter: Reporter | None = None) -> dict:
-    """Continue a killed or interrupted run from its last checkpoint, bit-identically."""
+def clear_run_dir(run_dir: Path) -> None:
+    """Remove everything a run directory holds except its lock (which the caller holds)."""
+    for entry in Path(run_dir).iterdir():
+        if entry.name.startswith(LOCK_FILE):
+            continue
+        if entry.is_dir() and not entry.is_symlink():
+            shutil.rmtree(entry)
+        else:
+            entry.unlink()
+
+
+def config_changes(run_dir: Path, cfg: TrainConfig) -> dict[str, list]:
+    """The config keys whose value in `cfg` differs from the run's own config: {key: [run's, cfg's]}."""
+    return config_differences([resolved_dict(read_run_config(run_dir)), resolved_dict(cfg)])
+
+
+def continue_or_refuse(run_dir: Path, cfg: TrainConfig, *, reporter: Reporter | None = None) -> dict:
+    """A new run's config given for a directory that already holds a run: the same config
+    continues that run; another one is refused, naming what differs."""
+    changes = config_changes(run_dir, cfg)
+    if changes:
+        shown = ", ".join(f"{key} {old!r} -> {new!r}" for key, (old, new) in list(changes.items())[:4])
+        more = f" and {len(changes) - 4} more" if len(changes) > 4 else ""
+        raise RunError(f"{run_dir}: holds a run with another config ({shown}{more}); continue it as it is with "
+                       f"--resume {run_dir}, start it over with --force, or choose a new --run-dir")
+    return resume_training(run_dir, reporter=reporter)
+
+
+def resume_training(run_dir: Path, *, accept_changes: bool = False, reporter: Reporter | None = None) -> dict:
+    """Continue a killed or interrupted run from its last checkpoint, bit-identically.
+    A config file or code changed since the run started is refused unless `accept_changes`."""
     run_dir = Path(run_dir)
-    manifest = RunManifest.load(run_dir / "manifest.json")
+    manifest = RunManifest.load(run_dir / MANIFEST_FILE)
     cfg = read_run_config(run_dir)
-    if config_hash(resolved_dict(cfg)) != manifest.config_hash and not force:
+    if config_hash(resolved_dict(cfg)) != manifest.config_hash and not accept_changes:
         raise RunError(f"{run_dir}/config.toml differs from the config the run started with "
-                       f"(hash {manifest.config_hash}); refusing to resume (use --force to override)")
+                       f"(hash {manifest.config_hash}); refusing to resume (--accept-changes resumes anyway)")
     now = code_version()
-    if now != manifest.code_version and not force:
+    if now != manifest.code_version and not accept_changes:
         raise RunError(f"{run_dir}: the run was started with code version {manifest.code_version}, "
-                       f"this is {now}; resuming would not be exact (use --force to override)")
+                       f"this is {now}; resuming would not be exact (--accept-changes resumes anyway)")
     if stage_status(run_dir, "train", train_inputs_hash(cfg)) == "complete":
         return {"skipped": True, "run_dir": str(run_dir)}
     manifest.status = "running"
-    manifest.save(run_dir / "manifest.json")
+    manifest.save(run_dir / MANIFEST_FILE)
     return _run_train_stage(cfg, run_dir, manifest, Trainer(cfg, run_dir, resume=True, reporter=reporter))
 
 
@@ -155,7 +187,8 @@ def run_curriculum(run_dir: Path, *, force: bool = False, reporter: Reporter | N
     weights = load_checkpoint(policy_file)
     last = MetricsLog.read(run_dir / "metrics.jsonl")[-1]
     threshold = curriculum_threshold(run_dir, cfg)
-    trainer = Trainer(stage_cfg, out, terrains=terrains, init_weights=weights, resume=resume, reporter=reporter,
+    trainer = Trainer(stage_cfg, out, terrains=terrains, init_weights=weights, resume=resume, stage="curriculum",
+                      reporter=reporter,
                       curriculum_threshold=threshold, initial_command_scale=last.get("command_scale"))
     try:
         record = trainer.train()

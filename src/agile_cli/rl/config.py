@@ -16,6 +16,8 @@ from typing import Any, Literal
 
 from pydantic import Field, PositiveFloat, PositiveInt, ValidationError, field_validator, model_validator
 
+from agile_cli.choices import PRESETS as PRESET_NAMES
+from agile_cli.choices import SYMMETRY_MODES
 from agile_cli.env.config import EnvConfig, Strict
 from agile_cli.env.terrain import TRAINING_TERRAINS, parse_terrain
 from agile_cli.errors import AgileError
@@ -97,12 +99,12 @@ class LogConfig(Strict):
 
 
 class TrainConfig(Strict):
-    preset: Literal["smoke", "small", "paper"] = "small"
-    seed: int = 0
+    preset: Literal[PRESET_NAMES] = "small"
+    seed: int = Field(0, ge=0, lt=2**63)  # numpy seeds are non-negative
     epochs: PositiveInt = 150
     steps_per_env: PositiveInt = 24  # Table S3: 4096 x 24 = 98,304 per epoch
     torch_threads: PositiveInt = 2
-    symmetry: Literal["none", "augment", "loss"] = "none"
+    symmetry: Literal[SYMMETRY_MODES] = "none"
     symmetry_coef: float = Field(1.0, ge=0)
     env: EnvConfig = EnvConfig()
     ppo: PPOConfig = PPOConfig()
@@ -114,6 +116,16 @@ class TrainConfig(Strict):
     def _resolve_auto(self) -> "TrainConfig":
         if self.network.bf16 == "auto":
             self.network.bf16 = cpu_supports_bf16()
+        return self
+
+    @model_validator(mode="after")
+    def _minibatches_split_the_epoch(self) -> "TrainConfig":
+        # PPO uses every sample of an epoch: equal minibatches, no remainder dropped
+        n, m = self.samples_per_epoch, self.ppo.minibatches
+        if n % m:
+            raise ValueError(f"ppo.minibatches: {m} minibatches do not split the {n:,} samples of an epoch "
+                             f"(env.num_envs {self.env.num_envs} x steps_per_env {self.steps_per_env}) into "
+                             f"equal parts; choose a divisor of {n}")
         return self
 
     @property
@@ -204,7 +216,8 @@ def format_validation_error(err: ValidationError, source: str) -> str:
     lines = [f"invalid configuration ({source}):"]
     for e in err.errors():
         field = ".".join(str(p) for p in e["loc"])
-        lines.append(f"  {field}: {e['msg']}")
+        message = e["msg"].removeprefix("Value error, ")
+        lines.append(f"  {field}: {message}" if field else f"  {message}")  # a model-level check names its fields
     return "\n".join(lines)
 
 

@@ -90,7 +90,7 @@ class PPO:
             self.advantage(batch)
         flat = batch.reshape(-1)
         n = flat.shape[0]
-        mb_size = n // p.minibatches
+        mb_size = minibatch_size(n, p.minibatches)
         sums = {"loss_policy": 0.0, "loss_value": 0.0, "entropy": 0.0, "kl": 0.0, "clip_fraction": 0.0, "sym": 0.0}
         count = 0
         for _ in range(p.epochs):
@@ -170,6 +170,14 @@ def gaussian_kl(loc_p: torch.Tensor, scale_p: torch.Tensor, loc_q: torch.Tensor,
 
 
 AUGMENT_KEYS = ("observation", "action", "loc", "scale", "action_log_prob", "advantage", "value_target", "state_value")
+
+
+def minibatch_size(samples: int, minibatches: int) -> int:
+    """Samples per minibatch; every sample is used, so the split must be exact (TrainConfig
+    refuses a config whose epoch does not split; this never drops a remainder silently)."""
+    if samples % minibatches:
+        raise ValueError(f"{minibatches} minibatches do not split a batch of {samples} samples")
+    return samples // minibatches
 
 
 def mirror_minibatch(mb: TensorDictBase) -> TensorDictBase:

@@ -7,7 +7,8 @@ One epoch, top to bottom:
   4. checkpoint (atomic) with weights, optimizer, schedules, normalizer, env state and
      every RNG state, so `--resume` continues bit-identically
   5. terrain curriculum: move to the next terrain once the reward has stayed above the
-     threshold for the patience window
+     threshold for the patience window, in a new env with its own random streams
+     (`env.seeding.stage_seed`: run seed, stage, terrain index)
 The loop stops after `cfg.epochs` epochs, or cleanly after the current checkpoint on Ctrl-C.
 """
 
@@ -27,6 +28,7 @@ from torchrl.collectors import Collector
 
 from agile_cli.env.batched import FinishedEpisodes
 from agile_cli.env.core import REWARD_TERMS, SIDE_NAMES
+from agile_cli.env.seeding import stage_seed
 from agile_cli.env.observation import ACTION_SIZE, OBS_SIZE
 from agile_cli.env.torchrl_env import AgileEnv, finished_episodes, step_statistics
 from agile_cli.rl.actor_critic import build_actor_critic
@@ -100,7 +102,11 @@ class CurriculumState:
 
 
 class Trainer:
-    """Trains (or continues) one policy in `out_dir`; see the module docstring."""
+    """Trains (or continues) one policy in `out_dir`; see the module docstring.
+
+    `stage` names the training stage ("train", "curriculum"; `env.seeding.STAGES`): the env
+    of terrain i is seeded from (cfg.seed, stage, i), so no stage or terrain replays another's
+    resets, commands and randomization draws; ("train", 0) is cfg.seed itself."""
 
     def __init__(
         self,
@@ -110,11 +116,14 @@ class Trainer:
         terrains: tuple[str, ...] | None = None,
         init_weights: dict | None = None,
         resume: bool = False,
+        stage: str = "train",
         reporter: Reporter | None = None,
         curriculum_threshold: float | None = None,
         initial_command_scale: float | None = None,
     ):
         self.cfg = cfg
+        self.stage = stage
+        stage_seed(cfg.seed, stage, 0)  # an unknown stage fails here, before any work
         self.out_dir = Path(out_dir)
         self.ckpt_dir = self.out_dir / "checkpoints"
         self.reporter = reporter or (lambda record: None)
@@ -133,19 +142,24 @@ class Trainer:
         self.start_epoch = 0
         self.events: list[dict[str, Any]] = []  # what happened on the way in (checkpoint fallbacks), for the logs
         self.diverged_total = 0  # simulations reset after a blow-up, over the whole run
-        sim_state = None
+        sim_state, env_seed = None, None
         if resume:
-            sim_state = self._load_latest()
-        self.env = self._make_env(self.curriculum.terrain, sim_state)
+            sim_state, env_seed = self._load_latest()
+        # on resume the curriculum index is the checkpoint's and the env is rebuilt with the
+        # seed it had: its randomized models are not in the state, they come from the seed
+        self.env = self._make_env(self.curriculum.index, sim_state, env_seed)
         if initial_command_scale is not None and sim_state is None:
             self.env.command_scale = initial_command_scale  # continue where the previous stage got to
         self.collector = self._make_collector()
         self._stop_requested = False
 
     # ------------------------------------------------------------------ construction
-    def _make_env(self, terrain: str, sim_state: dict | None = None) -> AgileEnv:
-        env_cfg = self.cfg.env.model_copy(update={"terrain": terrain})
-        env = AgileEnv(env_cfg, seed=self.cfg.seed)
+    def _make_env(self, index: int, sim_state: dict | None = None, seed: int | None = None) -> AgileEnv:
+        """The env of terrain `index` of the schedule, seeded for (run seed, stage, index)
+        unless `seed` (a resumed checkpoint's) is given."""
+        env_cfg = self.cfg.env.model_copy(update={"terrain": self.curriculum.terrains[index]})
+        self.env_seed = stage_seed(self.cfg.seed, self.stage, index) if seed is None else int(seed)
+        env = AgileEnv(env_cfg, seed=self.env_seed)
         if sim_state is not None:
             env.restore(sim_state)
         return env
@@ -156,7 +170,8 @@ class Trainer:
             trust_policy=True, auto_register_policy_transforms=False,
         )
 
-    def _load_latest(self) -> dict:
+    def _load_latest(self) -> tuple[dict, int]:
+        """Restore everything from the newest intact checkpoint; returns the env's state and seed."""
         point = find_resume_checkpoint(self.ckpt_dir)  # CheckpointError if every file is damaged
         if point is None:
             raise CheckpointError(f"{self.ckpt_dir}: no checkpoint to resume from")
@@ -167,6 +182,10 @@ class Trainer:
             self.events.append({"kind": "checkpoint_fallback", "damaged": [str(p) for p, _ in point.damaged],
                                 "reasons": [why for _, why in point.damaged], "used": str(path)})
         ckpt = load_checkpoint(path)
+        stage = ckpt.get("stage", self.stage)  # checkpoints before per-stage seeds carry none
+        if stage != self.stage:
+            raise CheckpointError(f"{path}: written by the {stage!r} stage, not {self.stage!r}; "
+                                  "resume it as that stage")
         self.actor_net.load_state_dict(ckpt["actor"])
         self.critic_net.load_state_dict(ckpt["critic"])
         self.ppo.load_state_dict(ckpt["ppo"])
@@ -175,7 +194,9 @@ class Trainer:
         self.start_epoch = int(ckpt["epoch"]) + 1
         self.diverged_total = int(ckpt["diverged_total"])
         MetricsLog.truncate_after(self.out_dir / "metrics.jsonl", int(ckpt["epoch"]))
-        return from_checkpointable(ckpt["env"])
+        # before per-stage seeds every env was built with the run seed: resume those exactly too
+        env_seed = int(ckpt.get("env_seed", self.cfg.seed))
+        return from_checkpointable(ckpt["env"]), env_seed
 
     def _checkpoint(self, epoch: int) -> Path:
         payload = {
@@ -185,6 +206,8 @@ class Trainer:
             "ppo": self.ppo.state_dict(),
             "curriculum": self.curriculum.state_dict(),
             "terrain": self.curriculum.terrain,
+            "stage": self.stage,
+            "env_seed": self.env_seed,
             "env": to_checkpointable(self.env.state_dict()),
             "diverged_total": self.diverged_total,
             "rng": rng_state_dict(),
@@ -239,7 +262,7 @@ class Trainer:
                 if tensorboard is not None:
                     tensorboard.write(record)
                 if next_terrain is not None:
-                    self._switch_terrain(next_terrain)
+                    self._switch_terrain()
                     iterator = iter(self.collector)
                 mcap.flush()
                 if time_budget_s is not None and time.perf_counter() - started >= time_budget_s:
@@ -255,11 +278,12 @@ class Trainer:
                 tensorboard.close()
         return record
 
-    def _switch_terrain(self, terrain: str) -> None:
+    def _switch_terrain(self) -> None:
+        """Move to the curriculum's current terrain (`observe` has advanced the index)."""
         scale = self.env.command_scale  # the command curriculum carries over to the new ground
         self.collector.shutdown()
         self.env.close()
-        self.env = self._make_env(terrain)
+        self.env = self._make_env(self.curriculum.index)
         self.env.command_scale = scale
         self.collector = self._make_collector()
 

@@ -7,12 +7,13 @@ What `agile runs list` and `agile runs compare` print. A run is a folder with a
 from __future__ import annotations
 
 import fnmatch
+import json
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from agile_cli.run.run import INCOMPLETE_FILE
+from agile_cli.run.layout import INCOMPLETE_FILE
 from agile_cli.run.stages import MARKER_NAME
 from agile_cli.run.stages import STAGES as STAGE_NAMES
 from agile_cli.tracking.manifest import MetricsLog, RunFileError, RunManifest
@@ -64,7 +65,7 @@ class RunSummary:
         for stage in STAGE_NAMES:
             folder = self.path / stage
             if (folder / MARKER_NAME).exists():
-                out[stage] = "complete"
+                out[stage] = "incomplete" if stage == "export" and _exported_before_training_ended(folder) else "complete"
             elif (folder / INCOMPLETE_FILE).exists():
                 out[stage] = "incomplete"
             else:
@@ -80,6 +81,14 @@ class RunSummary:
             "final": {k: self.last.get(k) for k in FINAL_METRICS},
             "stages": self.stage_statuses(), "error": self.error,
         }
+
+
+def _exported_before_training_ended(export_dir: Path) -> bool:
+    """`agile export-controller --allow-incomplete` exported a checkpoint of an unfinished training."""
+    try:
+        return json.loads((export_dir / "controller.json").read_text()).get("train_complete") is False
+    except (OSError, ValueError):
+        return False
 
 
 def load_run(path: Path) -> RunSummary:

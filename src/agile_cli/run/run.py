@@ -34,12 +34,9 @@ from agile_cli.rl.config import TrainConfig
 from agile_cli.run.stages import marker_path, require_complete, stage_dir
 from agile_cli.tracking.manifest import RunManifest
 
-POLICY_FILE = "policy.pt"  # a stage's final policy (train/, curriculum/)
-INCOMPLETE_FILE = "INCOMPLETE.json"  # a curriculum that never reached its last terrain ...
-INCOMPLETE_POLICY_FILE = "policy-incomplete.pt"  # ... and its policy, never taken for a finished one
-COMPOSITE_FILE = "composite.pt"  # mirror/: the composite controller's payload
-MANIFEST_FILE = "manifest.json"
-CONFIG_FILE = "config.toml"
+from agile_cli.run.layout import (  # noqa: F401  (re-exported)
+    COMPOSITE_FILE, CONFIG_FILE, INCOMPLETE_FILE, INCOMPLETE_POLICY_FILE, MANIFEST_FILE, POLICY_FILE,
+)
 log = logging.getLogger(__name__)  # unconfigured, warnings reach stderr as bare lines
 
 

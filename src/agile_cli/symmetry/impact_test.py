@@ -51,6 +51,7 @@ from pydantic import BaseModel, ConfigDict, NonNegativeFloat, PositiveFloat, Pos
 
 from agile_cli.env.batched import A1Batch
 from agile_cli.env.config import EnvConfig
+from agile_cli.env.seeding import rng as seeded_rng
 from agile_cli.evaluation.quick import evaluation_env_config, policy_actions
 from agile_cli.run.run import load_policy
 from agile_cli.run.stages import inputs_hash, require_complete, run_stage, stage_dir
@@ -218,7 +219,7 @@ def run_impact_test(act: Policy, env_cfg: EnvConfig, cfg: ImpactTestConfig,
     """Rounds of push tests with the V_max rule until a side is weaker or max_rounds."""
     push_sign = round_push_signs(cfg)
     sim = A1Batch(push_test_env_config(env_cfg, cfg, cfg.num_envs), seed=cfg.seed)
-    rng = np.random.default_rng([cfg.seed, 1])  # push magnitudes, apart from the sim's resets
+    rng = seeded_rng(cfg.seed, "push_test_magnitudes")  # apart from the sim's resets
     rounds: list[RoundRecord] = []
     v_max = cfg.v_max0
     try:

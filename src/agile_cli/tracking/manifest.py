@@ -33,6 +33,7 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, Field, ValidationError
 
+from agile_cli.choices import RUN_STATUSES
 from agile_cli.errors import AgileError
 
 # src/agile_cli: the code whose identity code_version() reports.
@@ -52,7 +53,7 @@ TRACKED_DISTRIBUTIONS = (
     "rich",
 )
 
-RunStatus = Literal["running", "finished", "interrupted", "failed"]
+RunStatus = Literal[RUN_STATUSES]
 
 
 class RunFileError(AgileError):

@@ -1,0 +1,17 @@
+"""The names a user chooses among, defined once: presets, terrains, controllers, export
+formats, train-time symmetry modes and run statuses.
+
+The modules that own each concept (`rl.config`, `env.terrain`, `export`, `tracking.manifest`)
+take their names from here, and the CLI turns them into typed choice options, so `--help`
+lists the values and shell completion offers them. This module imports nothing: the CLI
+reads it without loading the simulator or torch.
+"""
+
+PRESETS: tuple[str, ...] = ("smoke", "small", "paper")
+TRAINING_TERRAINS: tuple[str, ...] = ("flat", "slopes", "steps")
+EVALUATION_TERRAINS: tuple[str, ...] = ("rough", "tiles", "soft", "slopes20", "slippery")
+TERRAINS: tuple[str, ...] = TRAINING_TERRAINS + EVALUATION_TERRAINS
+CONTROLLERS: tuple[str, ...] = ("policy", "composite")  # the trained network; with the mirror world (Fig. 5E)
+EXPORT_FORMATS: tuple[str, ...] = ("onnx", "pt2")
+SYMMETRY_MODES: tuple[str, ...] = ("none", "augment", "loss")
+RUN_STATUSES: tuple[str, ...] = ("running", "finished", "interrupted", "failed")
