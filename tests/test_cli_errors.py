@@ -47,6 +47,9 @@ def bad(tmp_path_factory):
     shutil.copytree(run, evaluated)
     (evaluated / "evaluate").mkdir()
     (evaluated / "evaluate" / "metrics.json").write_text(json.dumps({"context": {"controller": "composite"}}))
+    # a pipeline file edited after its run started (seed 0 -> 5): the run is not silently continued
+    (root / "edited.toml").write_text(f'preset = "smoke"\nseed = 5\nepochs = 2\ntorch_threads = 1\n[env]\nthreads = 2\n'
+                                      f'[pipeline]\nrun_dir = "{run}"\nstages = ["train"]\n')
     return root
 
 
@@ -92,6 +95,7 @@ CASES = [
     ("train --preset smoke --symmetry sideways", "--symmetry"),
     ("train --preset smoke --seed 7 --run-dir {root}/run", "seed 0 -> 7"),
     ("train --resume {root}/run --force", "--force starts a run over and --resume continues one"),
+    ("pipeline {root}/edited.toml", "seed 0 -> 5"),
     ("train --resume {root}/run --set epochs=3", "--resume continues RUN with its own config"),
     ("evaluate {root}/run --quick --envs-per-command 0", "--envs-per-command"),
     ("evaluate {root}/run --quick --envs-per-command -3", "--envs-per-command"),

@@ -129,20 +129,24 @@ def train(
         fail("--resume continues RUN with its own config; --config, --set, --symmetry and --run-dir do not apply")
     if accept_changes and not resume:
         fail("--accept-changes applies to --resume only")
+    with interrupts_held():  # the config first (a fraction of a second): its errors come at once
+        from agile_cli.rl.config import resolve_config
+        from agile_cli.run.run import read_run_config
+    if resume:
+        path = resolve_run(resume)
+        cfg = read_run_config(path)
+    else:
+        overrides = list(set_) + ([f'symmetry="{value(symmetry)}"'] if symmetry else [])
+        cfg = resolve_config(value(preset), config, overrides, seed=seed)
     with interrupts_held():
         from agile_cli.cli.display import TrainDisplay
         from agile_cli.pipeline import runs
         from agile_cli.pipeline.registry import StageOptions, run_stage
-        from agile_cli.rl.config import resolve_config
 
     if resume:
-        path = resolve_run(resume)
-        cfg = runs.read_run_config(path)
         options = StageOptions(train=None, accept_changes=accept_changes)
         start = _last_epoch(path) + 1
     else:
-        overrides = list(set_) + ([f'symmetry="{value(symmetry)}"'] if symmetry else [])
-        cfg = resolve_config(value(preset), config, overrides, seed=seed)
         path = run_dir or RUNS_ROOT / runs.default_run_name(cfg)
         if path.exists() and not path.is_dir():
             fail(f"--run-dir {path}: exists and is not a directory")

@@ -19,6 +19,7 @@ from agile_cli.rl.config import TrainConfig
 from agile_cli.rl.runner import Reporter, Trainer
 from agile_cli.run.compare import config_differences
 from agile_cli.run.layout import CONFIG_FILE, LOCK_FILE, MANIFEST_FILE
+from agile_cli.run.lock import run_lock
 from agile_cli.run.run import (  # noqa: F401  (re-exported: the read side of a run, for callers of pipeline.runs)
     INCOMPLETE_FILE, INCOMPLETE_POLICY_FILE, POLICY_FILE, Run, RunError, curriculum_incomplete, load_policy,
     read_run_config, resolved_dict,
@@ -61,6 +62,14 @@ def start_training(cfg: TrainConfig, run_dir: Path, *, force: bool = False, repo
     TensorBoard included). With a wall-clock budget the run stops (checkpointed,
     resumable) when it is spent."""
     run_dir = Path(run_dir)
+    if run_dir.exists() and not run_dir.is_dir():
+        raise RunError(f"{run_dir}: exists and is not a directory; choose another --run-dir")
+    with run_lock(run_dir, "agile train"):  # every caller (CLI, pipeline, benches, sweeps) writes alone
+        return _start_training(cfg, run_dir, force=force, reporter=reporter, time_budget_s=time_budget_s)
+
+
+def _start_training(cfg: TrainConfig, run_dir: Path, *, force: bool, reporter: Reporter | None,
+                    time_budget_s: float | None) -> dict:
     h = train_inputs_hash(cfg)
     status = stage_status(run_dir, "train", h) if run_dir.is_dir() else "missing"
     if status == "complete" and not force:
@@ -112,6 +121,11 @@ def resume_training(run_dir: Path, *, accept_changes: bool = False, reporter: Re
     """Continue a killed or interrupted run from its last checkpoint, bit-identically.
     A config file or code changed since the run started is refused unless `accept_changes`."""
     run_dir = Path(run_dir)
+    with run_lock(run_dir, "agile train --resume"):
+        return _resume_training(run_dir, accept_changes=accept_changes, reporter=reporter)
+
+
+def _resume_training(run_dir: Path, *, accept_changes: bool, reporter: Reporter | None) -> dict:
     manifest = RunManifest.load(run_dir / MANIFEST_FILE)
     cfg = read_run_config(run_dir)
     if config_hash(resolved_dict(cfg)) != manifest.config_hash and not accept_changes:
@@ -170,6 +184,11 @@ def run_curriculum(run_dir: Path, *, force: bool = False, reporter: Reporter | N
     terrain it reached, so `load_policy` does not take it for a finished curriculum.
     Every transition is in the result, the stage's metrics and its MCAP (`/curriculum`)."""
     run_dir = Path(run_dir)
+    with run_lock(run_dir, "agile curriculum"):
+        return _run_curriculum(run_dir, force=force, reporter=reporter, epochs=epochs)
+
+
+def _run_curriculum(run_dir: Path, *, force: bool, reporter: Reporter | None, epochs: int | None) -> dict:
     require_complete(run_dir, "train")
     cfg = read_run_config(run_dir)
     policy_file = stage_dir(run_dir, "train") / POLICY_FILE

@@ -22,14 +22,9 @@ import logging
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import torch
-
-from agile_cli.env.observation import ACTION_SIZE, OBS_SIZE
 from agile_cli.errors import AgileError
-from agile_cli.rl.actor_critic import ActorMean
-from agile_cli.rl.checkpoint import latest_checkpoint, load_checkpoint
 from agile_cli.rl.config import TrainConfig
 from agile_cli.run.stages import marker_path, require_complete, stage_dir
 from agile_cli.tracking.manifest import RunManifest
@@ -37,6 +32,9 @@ from agile_cli.tracking.manifest import RunManifest
 from agile_cli.run.layout import (  # noqa: F401  (re-exported)
     COMPOSITE_FILE, CONFIG_FILE, INCOMPLETE_FILE, INCOMPLETE_POLICY_FILE, MANIFEST_FILE, POLICY_FILE,
 )
+
+if TYPE_CHECKING:  # torch is imported by the methods that load weights: reading a config stays light
+    from agile_cli.rl.actor_critic import ActorMean
 log = logging.getLogger(__name__)  # unconfigured, warnings reach stderr as bare lines
 
 
@@ -104,6 +102,8 @@ class Run:
     def policy_path(self, stage: str | None = None) -> Path:
         """The file of the run's trained actor: the curriculum's if finished, else train's,
         else the latest training checkpoint (or exactly `stage`'s policy)."""
+        from agile_cli.rl.checkpoint import latest_checkpoint
+
         for name in [stage] if stage else ["curriculum", "train"]:
             file = self.stage_dir(name) / POLICY_FILE
             if file.exists():
@@ -117,6 +117,10 @@ class Run:
     def load_policy(self, stage: str | None = None) -> tuple[ActorMean, TrainConfig, str]:
         """The trained actor (see `policy_path`), the run's config and the file it came from.
         An incomplete curriculum is said so on stderr: its policy is not the one served."""
+        from agile_cli.env.observation import ACTION_SIZE, OBS_SIZE
+        from agile_cli.rl.actor_critic import ActorMean
+        from agile_cli.rl.checkpoint import load_checkpoint
+
         cfg = self.config()
         path = self.policy_path(stage)
         weights = load_checkpoint(path)
@@ -134,6 +138,10 @@ class Run:
         current policy (`served`: what `load_policy()` returned, if the caller has it): a
         composite built from another policy (a later curriculum or a retraining) is stale,
         and is refused rather than evaluated or exported."""
+        import torch
+
+        from agile_cli.rl.checkpoint import load_checkpoint
+
         self.require("mirror")
         payload = load_checkpoint(self.stage_dir("mirror") / COMPOSITE_FILE)
         actor, _, source = served or self.load_policy()
