@@ -9,7 +9,7 @@ from agile_cli.env import core
 from agile_cli.env.observation import OBS_LAYOUT
 from agile_cli.robot import a1
 from agile_cli.robot.layout import JOINT_NAMES
-from agile_cli.symmetry.mirror import ACTION_MIRROR, OBS_MIRROR, mirror_qpos, mirror_qvel
+from agile_cli.env.mirror import ACTION_MIRROR, OBS_MIRROR, mirror_qpos, mirror_qvel
 
 
 def test_mirror_is_an_involution_and_a_signed_permutation():

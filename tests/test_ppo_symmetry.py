@@ -6,7 +6,7 @@ from tensordict import TensorDict
 from agile_cli.rl.actor_critic import ActorMean
 from agile_cli.rl.config import resolve_config
 from agile_cli.rl.ppo import AUGMENT_KEYS, linear_lr_ceiling, mirror_minibatch, symmetry_loss
-from agile_cli.symmetry.mirror import ACTION_MIRROR, OBS_MIRROR
+from agile_cli.env.mirror import A1_SYMMETRY, ACTION_MIRROR, OBS_MIRROR
 
 
 def minibatch(n=16):
@@ -20,13 +20,13 @@ def minibatch(n=16):
 
 def test_mirrored_minibatch_reflects_states_and_actions_and_keeps_returns():
     mb = minibatch()
-    m = mirror_minibatch(mb)
+    m = mirror_minibatch(mb, A1_SYMMETRY)
     assert set(m.keys()) == set(AUGMENT_KEYS)
     assert torch.equal(m["observation"], OBS_MIRROR(mb["observation"]))
     assert torch.equal(m["action"], ACTION_MIRROR(mb["action"]))
     assert torch.equal(m["advantage"], mb["advantage"]) and torch.equal(m["value_target"], mb["value_target"])
     assert (m["scale"] > 0).all()
-    twice = mirror_minibatch(m)
+    twice = mirror_minibatch(m, A1_SYMMETRY)
     for k in AUGMENT_KEYS:
         assert torch.equal(twice[k], mb[k]), k
 
@@ -35,7 +35,7 @@ def test_mirror_loss_is_zero_exactly_for_an_equivariant_policy():
     torch.manual_seed(0)
     actor = ActorMean(48, 12, (32,), 1.0)
     obs = torch.randn(64, 48)
-    assert symmetry_loss(actor, obs) > 1e-3  # a random network is not equivariant
+    assert symmetry_loss(actor, obs, A1_SYMMETRY) > 1e-3  # a random network is not equivariant
 
     class Symmetrized(torch.nn.Module):  # (pi(s) + M_a pi(M s)) / 2 is equivariant by construction
         def __init__(self, inner):
@@ -45,7 +45,7 @@ def test_mirror_loss_is_zero_exactly_for_an_equivariant_policy():
         def act(self, s):
             return 0.5 * (self.inner.act(s) + ACTION_MIRROR(self.inner.act(OBS_MIRROR(s))))
 
-    assert symmetry_loss(Symmetrized(actor), obs) < 1e-10
+    assert symmetry_loss(Symmetrized(actor), obs, A1_SYMMETRY) < 1e-10
 
 
 def test_learning_rate_ceiling_decays_linearly_to_the_floor():

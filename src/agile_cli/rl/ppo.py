@@ -21,8 +21,8 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.objectives import ClipPPOLoss, KLAdaptiveLR
 from torchrl.objectives.value import GAE
 
+from agile_cli.env.mirror import SymmetryMaps
 from agile_cli.rl.config import TrainConfig
-from agile_cli.symmetry.mirror import ACTION_MIRROR, OBS_MIRROR
 
 
 def linear_lr_ceiling(cfg: TrainConfig, epoch: int) -> float:
@@ -48,8 +48,13 @@ class UpdateStats:
 class PPO:
     """Holds the loss modules, the optimizer and the learning-rate schedule."""
 
-    def __init__(self, cfg: TrainConfig, actor, critic, actor_net):
+    def __init__(self, cfg: TrainConfig, actor, critic, actor_net, symmetry: SymmetryMaps | None = None):
+        """`symmetry`: the robot's observation and action reflections, needed (and only
+        used) when `cfg.symmetry` is augment or loss."""
+        if cfg.symmetry != "none" and symmetry is None:
+            raise ValueError(f"symmetry={cfg.symmetry!r} needs the robot's SymmetryMaps")
         self.cfg = cfg
+        self.symmetry = symmetry
         p = cfg.ppo
         self.actor_net = actor_net
         self.advantage = GAE(gamma=p.gamma, lmbda=p.lam, value_network=critic, average_gae=False)
@@ -99,13 +104,13 @@ class PPO:
                 mb = flat[order[k * mb_size : (k + 1) * mb_size]]
                 if cfg.symmetry == "augment":
                     mb = mb.select(*AUGMENT_KEYS)
-                    mb = torch.cat([mb, mirror_minibatch(mb)], 0)
+                    mb = torch.cat([mb, mirror_minibatch(mb, self.symmetry)], 0)
                 out, current = self._loss_with_policy_output(mb)
                 kl = self._kl(mb, out, current)
                 loss = out["loss_objective"] + out["loss_critic"] + out["loss_entropy"]
                 sym = None
                 if cfg.symmetry == "loss":
-                    sym = symmetry_loss(self.actor_net, mb.get("observation"))
+                    sym = symmetry_loss(self.actor_net, mb.get("observation"), self.symmetry)
                     loss = loss + cfg.symmetry_coef * sym
                 self.optimizer.zero_grad(set_to_none=True)
                 loss.backward()
@@ -180,22 +185,22 @@ def minibatch_size(samples: int, minibatches: int) -> int:
     return samples // minibatches
 
 
-def mirror_minibatch(mb: TensorDictBase) -> TensorDictBase:
+def mirror_minibatch(mb: TensorDictBase, maps: SymmetryMaps) -> TensorDictBase:
     """The mirror image of a minibatch (keys AUGMENT_KEYS): mirrored observations, actions and
     action statistics; the same advantages and value targets (a reflected state is worth the
     same) and, as in rsl_rl's augmentation, the same behaviour log-probabilities."""
     return TensorDict(
         {
-            "observation": OBS_MIRROR(mb.get("observation")),
-            "action": ACTION_MIRROR(mb.get("action")),
-            "loc": ACTION_MIRROR(mb.get("loc")),
-            "scale": ACTION_MIRROR(mb.get("scale")).abs(),
+            "observation": maps.observation(mb.get("observation")),
+            "action": maps.action(mb.get("action")),
+            "loc": maps.action(mb.get("loc")),
+            "scale": maps.action(mb.get("scale")).abs(),
             **{k: mb.get(k) for k in ("action_log_prob", "advantage", "value_target", "state_value")},
         },
         batch_size=mb.batch_size,
     )
 
 
-def symmetry_loss(actor_net, obs: torch.Tensor) -> torch.Tensor:
+def symmetry_loss(actor_net, obs: torch.Tensor, maps: SymmetryMaps) -> torch.Tensor:
     """Mean squared equivariance error of the policy mean: ||pi(M s) - M_a pi(s)||^2."""
-    return ((actor_net.act(OBS_MIRROR(obs)) - ACTION_MIRROR(actor_net.act(obs))) ** 2).sum(-1).mean()
+    return ((actor_net.act(maps.observation(obs)) - maps.action(actor_net.act(obs))) ** 2).sum(-1).mean()

@@ -28,6 +28,7 @@ from torchrl.collectors import Collector
 
 from agile_cli.env.batched import FinishedEpisodes
 from agile_cli.env.core import REWARD_TERMS, SIDE_NAMES
+from agile_cli.env.mirror import A1_SYMMETRY
 from agile_cli.env.seeding import stage_seed
 from agile_cli.env.observation import ACTION_SIZE, OBS_SIZE
 from agile_cli.env.torchrl_env import AgileEnv, finished_episodes, step_statistics
@@ -138,7 +139,7 @@ class Trainer:
         if init_weights is not None:
             self.actor_net.load_state_dict(init_weights["actor"])
             self.critic_net.load_state_dict(init_weights["critic"])
-        self.ppo = PPO(cfg, self.actor, self.critic, self.actor_net)
+        self.ppo = PPO(cfg, self.actor, self.critic, self.actor_net, symmetry=A1_SYMMETRY)
         self.start_epoch = 0
         self.events: list[dict[str, Any]] = []  # what happened on the way in (checkpoint fallbacks), for the logs
         self.diverged_total = 0  # simulations reset after a blow-up, over the whole run

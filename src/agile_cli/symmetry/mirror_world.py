@@ -34,7 +34,7 @@ chatter. Every selector starts (and restarts after `reset_selector`) on the orig
 network, which is the plain trained policy until a disturbance drives the robot to its
 weak side.
 
-Mirror layers are the dense signed permutation matrices of `symmetry.mirror` (built from
+Mirror layers are the dense signed permutation matrices of `env.mirror` (built from
 the observation layout, not typed by hand), frozen `nn.Linear` layers without bias, as
 in Fig. 8. Everything here is tensor code, so the controller exports with torch.export
 (to ONNX or a .pt2 program); `CompositeController.act_with_state` is the stateless form (the
@@ -60,7 +60,7 @@ from agile_cli.rl.config import TrainConfig
 from agile_cli.run.run import COMPOSITE_FILE, load_policy, resolved_dict
 from agile_cli.run.stages import StageError, inputs_hash, require_complete, run_stage, stage_dir
 from agile_cli.symmetry.impact_test import RESULT_FILE, read_result
-from agile_cli.symmetry.mirror import ACTION_MIRROR, SignedPermutation, observation_mirror
+from agile_cli.env.mirror import ACTION_MIRROR, SignedPermutation, observation_mirror
 from agile_cli.tracking.manifest import atomic_write_bytes, code_version, config_hash
 
 Side = Literal["left", "right"]

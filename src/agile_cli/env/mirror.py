@@ -10,10 +10,16 @@ it M: y = sign * x[perm], i.e. the matrix with M[i, perm[i]] = sign[i].
 Under y -> -y: polar vectors (velocity, gravity) flip their y component; axial vectors
 (angular velocity) flip x and z; the command (vx, vy, wz) becomes (vx, -vy, -wz); joints
 swap legs with their partners and the hip-abduction angles change sign.
+
+The maps are derived from the observation layout (`env.observation`) and the joint layout
+(`robot.layout`) alone, so they live in `env/`: PPO receives them as `SymmetryMaps`
+(`A1_SYMMETRY`) and knows nothing of the robot, as rsl_rl's PPO takes its symmetry
+function from its config.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -87,6 +93,18 @@ def observation_mirror(layout: ObservationLayout = OBS_LAYOUT) -> SignedPermutat
 
 
 OBS_MIRROR = observation_mirror()
+
+
+@dataclass(frozen=True)
+class SymmetryMaps:
+    """What train-time symmetry needs of a robot: its observation and action reflections
+    (each an involution: applying it twice gives the input back)."""
+
+    observation: Callable
+    action: Callable
+
+
+A1_SYMMETRY = SymmetryMaps(observation=OBS_MIRROR, action=ACTION_MIRROR)
 
 
 def mirror_qpos(qpos: np.ndarray) -> np.ndarray:
