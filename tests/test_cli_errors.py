@@ -297,22 +297,25 @@ def test_a_second_writer_is_refused_at_once_naming_the_holder(bad, tmp_path):
     assert f"pid {holder.pid}" in result.stderr and "taking it over" in result.stderr
 
 
-def test_two_trainings_of_one_run_never_interleave(bad, tmp_path):
-    """Two `train --resume` of the same interrupted run at once: one trains, the other is
-    refused before touching a file; the metrics stay one epoch per line, in order."""
-    run = tmp_path / "interrupted"
-    shutil.copytree(bad / "interrupted", run)
-    first = subprocess.Popen([*AGILE, "train", "--resume", str(run)], stdout=subprocess.PIPE,
-                             stderr=subprocess.PIPE, text=True)
-    deadline = time.time() + 60
-    while not (run / ".lock.json").exists() and time.time() < deadline:
-        time.sleep(0.02)
-    second = subprocess.run([*AGILE, "train", "--resume", str(run)], capture_output=True, text=True)
-    out, err = first.communicate(timeout=300)
-    assert first.returncode == 0, err
-    assert second.returncode == 2 and "is in use: pid" in second.stderr, second.stderr
+def test_two_trainings_of_one_run_never_interleave(tmp_path):
+    """A second `train --resume` of a run that is training is refused before it touches a
+    file; the first goes on, and its metrics stay one epoch per line, in order."""
+    run = tmp_path / "run"
+    first = subprocess.Popen([*AGILE, "train", "--preset", "smoke", "--set", "epochs=100000", "--set", "torch_threads=1",
+                              "--run-dir", str(run)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.time() + 120
+        while not (run / "metrics.jsonl").exists() and time.time() < deadline:  # training, lock held
+            time.sleep(0.05)
+        second = subprocess.run([*AGILE, "train", "--resume", str(run)], capture_output=True, text=True)
+        assert second.returncode == 2 and f"is in use: pid {first.pid}" in second.stderr, second.stderr
+        assert first.poll() is None  # still training
+    finally:
+        first.send_signal(signal.SIGINT)
+        out, err = first.communicate(timeout=120)
+    assert first.returncode == 130, err
     epochs = [json.loads(line)["epoch"] for line in (run / "metrics.jsonl").read_text().splitlines()]
-    assert epochs == list(range(40))
+    assert epochs == list(range(len(epochs))) and epochs
 
 
 def test_ctrl_c_while_the_cli_loads_is_exit_130_and_one_line(tmp_path):

@@ -4,7 +4,6 @@ loading from a run directory, and the video fallback."""
 
 import dataclasses
 import json
-import sys
 
 import mujoco
 import numpy as np
@@ -380,7 +379,7 @@ def test_report_metrics_figures_and_mcap(results, tmp_path):
 
 
 # ------------------------------------------------------------------ controllers, suite
-def test_composite_controller_errors_and_loading(tmp_path, monkeypatch):
+def test_composite_controller_errors_and_loading(tmp_path):
     run, cfg, actor = make_run(tmp_path)
     with pytest.raises(ControllerError, match=r"mirror/composite\.pt does not exist.*mirror stage"):
         make_controller(run, "composite")
@@ -411,9 +410,6 @@ def test_composite_controller_errors_and_loading(tmp_path, monkeypatch):
         assert actions.shape == (n, 12)
         np.testing.assert_allclose(actions, policy.act(upright[:n]), atol=1e-5)
 
-    monkeypatch.setitem(sys.modules, "agile_cli.symmetry.mirror_world", None)
-    with pytest.raises(ControllerError, match="not available"):
-        make_controller(run, "composite")
 
 
 def test_run_suite_writes_the_evaluate_folder(tmp_path):

@@ -19,7 +19,6 @@ from agile_cli.cli.symmetry_stage_cmds import register
 from agile_cli.env.batched import A1Batch
 from agile_cli.env.config import EnvConfig
 from agile_cli.env.core import body_frame_quantities
-from agile_cli.evaluation.quick import evaluation_env_config
 from agile_cli.evaluation.symmetry_eval import wilson_interval
 from agile_cli.pipeline import runs
 from agile_cli.rl.config import resolve_config
@@ -91,7 +90,7 @@ def test_config_needs_an_even_number_of_tests_and_replicates_them():
 
 
 def test_a_push_sets_the_lateral_velocity_across_the_heading():
-    sim = A1Batch(evaluation_env_config(EnvConfig(threads=1), 3, duration_s=1.0), seed=3)  # random headings
+    sim = A1Batch(EnvConfig(threads=1).nominal(3, duration_s=1.0), seed=3)  # random headings
     try:
         forward_before = body_frame_quantities(sim.state[:, 1:20], sim.state[:, 20:38])["lin_vel"][:, 0]
         set_lateral_velocity(sim, np.array([0.7, -0.4, 9.0]), np.array([True, True, False]))

@@ -9,6 +9,7 @@ LAYERS = [
     {"errors", "choices", "interrupts", "robot"},
     {"env", "tracking"},
     {"rl"},
+    {"control"},
     {"run"},
     {"evaluation", "symmetry", "export"},
     {"pipeline"},

@@ -8,7 +8,6 @@ from agile_cli.env import core
 from agile_cli.env.batched import A1Batch
 from agile_cli.env.config import EnvConfig
 from agile_cli.env.observation import ACTION_SIZE, OBS_LAYOUT, OBS_SIZE
-from agile_cli.evaluation.quick import evaluation_env_config
 from agile_cli.rl.actor_critic import ActorMean
 from agile_cli.robot import a1
 from agile_cli.symmetry.impact_test import set_lateral_velocity
@@ -74,7 +73,7 @@ def test_roll_convention_left_side_down_is_negative():
 
 def test_a_push_to_the_left_rolls_the_trunk_left_side_down():
     """The physics behind the advantage mapping: moving left means roll < 0."""
-    sim = A1Batch(evaluation_env_config(EnvConfig(threads=1), 2, duration_s=2.0), seed=0)
+    sim = A1Batch(EnvConfig(threads=1).nominal(2, duration_s=2.0), seed=0)
     try:
         sim.set_command(np.zeros(3))
         for _ in range(25):  # stand (zero action holds theta0)

@@ -9,7 +9,8 @@ from typer.testing import CliRunner
 from agile_cli.cli.main import app
 from agile_cli.pipeline import runs
 from agile_cli.rl.config import resolve_config
-from agile_cli.run.compare import compare_runs, config_differences, load_run
+from agile_cli.run.compare import compare_runs, config_differences
+from agile_cli.run.summary import load_run
 from agile_cli.tracking.curves import curve_lines, load_curves, plot_runs
 from agile_cli.tracking.manifest import RunManifest
 

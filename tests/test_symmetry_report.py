@@ -23,11 +23,11 @@ from agile_cli.pipeline.sweep import (
 )
 from agile_cli.rl.checkpoint import checkpoint_path, save_checkpoint
 from agile_cli.rl.config import resolve_config
+from agile_cli.run.compare import expand_run_paths
+from agile_cli.run.summary import load_run
 from agile_cli.symmetry.fig6 import plot_fig6
-from agile_cli.symmetry.report import (
-    ReportError, binomial_sign_test, build_report, differing_fields, expand_run_paths, first_persistent_epoch,
-    group_runs, load_run, mean_ci, run_ratio_interval, t_quantile,
-)
+from agile_cli.symmetry.report import ReportError, build_report, differing_fields, group_runs
+from agile_cli.symmetry.stats import binomial_sign_test, first_persistent_epoch, mean_ci, run_ratio_interval, t_quantile
 from agile_cli.tracking.manifest import MetricsLog, RunManifest, config_hash
 from agile_cli.tracking.mcap_log import McapLogWriter
 

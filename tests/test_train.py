@@ -187,6 +187,10 @@ def test_curriculum_stage_moves_through_terrains_and_records_transitions(tmp_pat
     assert runs.run_curriculum(run)["skipped"] is True
     _, _, source = runs.load_policy(run)
     assert source.endswith("curriculum/policy.pt")
+    redone = runs.run_curriculum(run, force=True)  # from the flat policy again: nothing of the old stage is kept
+    assert redone["transitions"] == [{"epoch": 1, "from": "slopes", "to": "steps"}]
+    assert len(MetricsLog.read(run / "curriculum" / "metrics.jsonl")) == 6
+    assert sorted(p.name for p in (run / "curriculum").glob("rollouts*.mcap")) == ["rollouts.mcap"]
 
 
 def test_curriculum_that_runs_out_of_budget_is_incomplete_and_not_served_as_finished(tmp_path, caplog):

@@ -1,5 +1,5 @@
 """The names a user chooses among, defined once: presets, terrains, controllers, export
-formats, train-time symmetry modes and run statuses.
+formats, train-time symmetry modes, run statuses and the evaluation's experiments.
 
 The modules that own each concept (`rl.config`, `env.terrain`, `export`, `tracking.manifest`)
 take their names from here, and the CLI turns them into typed choice options, so `--help`
@@ -15,3 +15,6 @@ CONTROLLERS: tuple[str, ...] = ("policy", "composite")  # the trained network; w
 EXPORT_FORMATS: tuple[str, ...] = ("onnx", "pt2")
 SYMMETRY_MODES: tuple[str, ...] = ("none", "augment", "loss")
 RUN_STATUSES: tuple[str, ...] = ("running", "finished", "interrupted", "failed")
+# The evaluation suite's experiments, in its order (`evaluation.experiments.EXPERIMENTS` holds them)
+EXPERIMENTS: tuple[str, ...] = ("linear_speed", "angular_speed", "omnidirectional", "foot_trajectories", "disturbance",
+                                "drop", "terrains", "energy", "rope")

@@ -32,8 +32,8 @@ import torch
 
 from agile_cli.env.batched import A1Batch
 from agile_cli.errors import AgileError
-from agile_cli.evaluation.controllers import PolicyController
 from agile_cli.evaluation.experiments import omnidirectional_tracking
+from agile_cli.control.batched import PolicyController
 from agile_cli.evaluation.quick import quick_evaluate
 from agile_cli.rl.config import TrainConfig, resolve_config
 
@@ -199,7 +199,7 @@ def train_agile(cfg: TrainConfig, budget_s: float, run_dir: Path) -> tuple[Any, 
 
 
 def evaluate_learner(actor, cfg: TrainConfig, seed: int = 0) -> dict[str, Any]:
-    quick = quick_evaluate(actor, cfg.env)
+    quick = quick_evaluate(PolicyController(actor), cfg.env)
     omni = omnidirectional_tracking(PolicyController(actor), cfg.env, seed)
     return {"quick": quick, "omnidirectional": omni.summary}
 

@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from agile_cli.control.batched import PolicyController
 from agile_cli.evaluation.quick import quick_evaluate
 from agile_cli.pipeline import runs
 from agile_cli.rl.config import resolve_config
@@ -36,7 +37,7 @@ def bench_train(preset: str, seed: int, budget_s: float, run_dir: Path, epochs: 
     wall = time.perf_counter() - t0
     recs = MetricsLog.read(run_dir / "metrics.jsonl")
     actor, _, _ = runs.load_policy(run_dir)
-    quick = quick_evaluate(actor, cfg.env)
+    quick = quick_evaluate(PolicyController(actor), cfg.env)
     collect = np.array([r["time_collect"] for r in recs])
     update = np.array([r["time_update"] for r in recs])
     return {

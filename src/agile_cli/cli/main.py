@@ -19,6 +19,7 @@ from typer.exceptions import Abort
 from typer.core import TyperGroup
 
 from agile_cli.cli.arguments import RUNS_ROOT, Controller, Preset, Symmetry, Terrain, resolve_run, value
+from agile_cli.choices import EXPERIMENTS as EXPERIMENT_NAMES
 from agile_cli.cli.console import console, err_console, fail, print_error
 from agile_cli.errors import AgileError
 from agile_cli.interrupts import interrupts_held
@@ -199,9 +200,10 @@ def curriculum(
         from agile_cli.cli.display import TrainDisplay
         from agile_cli.pipeline import runs
         from agile_cli.pipeline.registry import StageOptions, run_stage
+        from agile_cli.rl.curriculum import curriculum_epochs
 
     cfg = runs.read_run_config(path)
-    total = epochs or cfg.curriculum.epochs_per_terrain * max(len([t for t in cfg.curriculum.terrains if t != "flat"]), 1)
+    total = curriculum_epochs(cfg, epochs)
     try:
         with TrainDisplay(total, 0, quiet) as display:
             outcome = run_stage("curriculum", path, StageOptions(reporter=display, curriculum_epochs=epochs), force=force)
@@ -256,7 +258,7 @@ def evaluate(
     controller: Annotated[Optional[Controller], typer.Option(
         help="policy (the trained network) or composite (with the mirror-world network); "
              "default: composite if the run's mirror stage is complete, else policy.", show_default=False)] = None,
-    only: Annotated[list[str], typer.Option("--only", help="Run only these experiments (repeatable): linear_speed, angular_speed, omnidirectional, foot_trajectories, disturbance, drop, terrains, energy, rope.")] = [],
+    only: Annotated[list[str], typer.Option("--only", help=f"Run only these experiments (repeatable): {', '.join(EXPERIMENT_NAMES)}.")] = [],
     video: Annotated[bool, typer.Option(help="Render GIF clips offscreen (EGL, else OSMesa).")] = False,
     quick: Annotated[bool, typer.Option(help="Only forward-speed tracking and falls on flat ground (0.5/1.0/1.5 m/s).")] = False,
     as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,

@@ -50,11 +50,12 @@ def play(run_dir: Path, terrain: str = "flat") -> None:
 
     with interrupts_held():
         from agile_cli.env.batched import A1Batch
-        from agile_cli.evaluation.quick import evaluation_env_config, policy_actions
-        from agile_cli.pipeline.runs import load_policy
+        from agile_cli.run.controller import load_controller
 
-    actor, cfg, source = load_policy(run_dir)
-    sim = A1Batch(evaluation_env_config(cfg.env, 1, terrain=terrain, duration_s=3600.0), seed=0)
+    controller = load_controller(run_dir)  # what the run deploys: the composite once the mirror stage is done
+    source = f"the {controller.kind} controller ({controller.source})"
+    sim = A1Batch(controller.cfg.env.nominal(1, terrain=terrain, duration_s=3600.0), seed=0)
+    controller.reset(np.ones(1, dtype=bool))
     command = np.zeros(3)
     obs = sim.set_command(command[None])
     data = mujoco.MjData(sim.model)
@@ -68,10 +69,11 @@ def play(run_dir: Path, terrain: str = "flat") -> None:
         while viewer.is_running():
             start = time.perf_counter()
             obs = sim.set_command(command[None])
-            r = sim.step(policy_actions(actor, obs))
+            r = sim.step(controller.act(obs))
             obs = r.obs
             if r.terminated[0] or r.truncated[0]:
                 obs = sim.reset(np.ones(1, dtype=bool))
+                controller.reset(np.ones(1, dtype=bool))
             data.qpos[:] = sim.qpos[0]
             data.qvel[:] = sim.qvel[0]
             mujoco.mj_forward(sim.model, data)

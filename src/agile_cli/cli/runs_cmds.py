@@ -17,7 +17,8 @@ from rich.table import Table
 
 from agile_cli.cli.arguments import Preset, RunStatus, resolve_run, value
 from agile_cli.cli.console import console, fail
-from agile_cli.run.compare import FINAL_METRICS, STAGE_NAMES, compare_runs, discover_runs, filter_runs, load_run
+from agile_cli.run.compare import compare_runs, discover_runs, filter_runs
+from agile_cli.run.summary import FINAL_METRICS, STAGE_NAMES, load_run
 from agile_cli.interrupts import interrupts_held
 
 runs_app = typer.Typer(help="List, inspect, compare and plot runs.", no_args_is_help=True)
@@ -44,7 +45,7 @@ def _millions(samples: int) -> str:
 
 def _runs(paths: list[str]) -> list:
 
-    return [load_run(resolve_run(p)) for p in paths]
+    return [load_run(resolve_run(p), listing=True) for p in paths]
 
 
 # ------------------------------------------------------------------------------- list
@@ -61,7 +62,7 @@ def runs_list(
     if root.exists() and not root.is_dir():
         fail(f"{root}: not a folder of runs")
     status, preset = value(status), value(preset)
-    runs = filter_runs([load_run(p) for p in discover_runs(root)], status=status, preset=preset, glob=glob)
+    runs = filter_runs([load_run(p, listing=True) for p in discover_runs(root)], status=status, preset=preset, glob=glob)
     if as_json:
         print(json.dumps([r.as_dict() for r in runs], indent=1))
         return
@@ -100,7 +101,7 @@ def runs_show(
     recs = MetricsLog.read(path / "metrics.jsonl") if (path / "metrics.jsonl").exists() else []
     if as_json:
         print(json.dumps({"run": str(path), "manifest": m.model_dump(mode="json"),
-                          "stages": load_run(path).stage_statuses(), "last_epochs": recs[-10:]}, indent=1))
+                          "stages": load_run(path, listing=True).stage_statuses(), "last_epochs": recs[-10:]}, indent=1))
         return
     info = Table(show_header=False)
     for key, field in [("run", m.run_id), ("status", m.status), ("seed", m.seed), ("config hash", m.config_hash),

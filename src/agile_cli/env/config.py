@@ -12,6 +12,7 @@ from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, PositiveFloat, PositiveInt, field_validator, model_validator
 
+from agile_cli.choices import PRESETS
 from agile_cli.env.terrain import parse_terrain
 from agile_cli.robot.a1 import PHYSICS_DT
 
@@ -187,5 +188,17 @@ class EnvConfig(Strict):
     def max_episode_steps(self) -> int:
         return int(round(self.episode_length_s / self.control_dt))
 
+    def nominal(self, num_envs: int, terrain: str = "flat", duration_s: float = 10.0) -> "EnvConfig":
+        """This config as every evaluation runs it: the nominal model (randomization off), no
+        command resampling, `num_envs` robots on `terrain`, one episode longer than `duration_s`."""
+        cfg = self.model_copy(deep=True)
+        cfg.num_envs = num_envs
+        cfg.terrain = terrain
+        cfg.episode_length_s = duration_s + 1.0
+        cfg.randomization.enabled = False
+        cfg.random_initial_episode_step = False
+        cfg.commands.resample_interval_s = 0.0
+        return cfg
 
-Preset = Literal["smoke", "small", "paper"]
+
+Preset = Literal[PRESETS]

@@ -10,44 +10,22 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from agile_cli.control.batched import Controller
 from agile_cli.env.batched import A1Batch
 from agile_cli.env.config import EnvConfig
 
 QUICK_SPEEDS = (0.5, 1.0, 1.5)
 
 
-def evaluation_env_config(base: EnvConfig, num_envs: int, terrain: str = "flat", duration_s: float = 10.0) -> EnvConfig:
-    """The training env config with randomization off and a long episode."""
-    cfg = base.model_copy(deep=True)
-    cfg.num_envs = num_envs
-    cfg.terrain = terrain
-    cfg.episode_length_s = duration_s + 1.0
-    cfg.randomization.enabled = False
-    cfg.random_initial_episode_step = False
-    cfg.commands.resample_interval_s = 0.0
-    return cfg
-
-
 @torch.no_grad()
-def policy_actions(actor, obs: np.ndarray) -> np.ndarray:
-    return actor.act(torch.as_tensor(obs, dtype=torch.float32)).numpy().astype(np.float64)
-
-
-@torch.no_grad()
-def quick_evaluate(controller, env_cfg: EnvConfig, *, speeds=QUICK_SPEEDS, envs_per_command: int = 32,
+def quick_evaluate(controller: Controller, env_cfg: EnvConfig, *, speeds=QUICK_SPEEDS, envs_per_command: int = 32,
                    duration_s: float = 8.0, settle_s: float = 2.0, seed: int = 12345) -> dict[str, dict[str, float]]:
-    """`controller`: an actor (`act(obs tensor)`) or an evaluation controller with
-    `act(obs array)` and `reset(mask)` (`evaluation.controllers`, e.g. the composite)."""
+    """`controller`: any `control.batched.Controller` (a run's, `run.controller.load_controller`)."""
     if envs_per_command < 1:
         raise ValueError(f"envs_per_command must be at least 1, got {envs_per_command}")
     n = len(speeds) * envs_per_command
-    if hasattr(controller, "reset"):
-        controller.reset(np.ones(n, dtype=bool))
-        act = controller.act
-    else:
-        def act(obs: np.ndarray) -> np.ndarray:
-            return policy_actions(controller, obs)
-    cfg = evaluation_env_config(env_cfg, n, duration_s=duration_s)
+    controller.reset(np.ones(n, dtype=bool))
+    cfg = env_cfg.nominal(n, duration_s=duration_s)
     sim = A1Batch(cfg, seed)
     command = np.zeros((n, 3))
     command[:, 0] = np.repeat(np.asarray(speeds, dtype=float), envs_per_command)
@@ -58,7 +36,7 @@ def quick_evaluate(controller, env_cfg: EnvConfig, *, speeds=QUICK_SPEEDS, envs_
     err_sum = np.zeros(n)
     err_count = np.zeros(n)
     for t in range(steps):
-        r = sim.step(act(obs))
+        r = sim.step(controller.act(obs))
         obs = r.obs
         alive &= ~r.terminated
         if t >= settle:

@@ -5,7 +5,7 @@
                   are defined, a table of headline numbers, a table per group, the figure
                   and (with --video) the clip;
   metrics.json    the same numbers, machine-readable (NaN written as null);
-  <name>.png      the figures (`evaluation.plots`);
+  <name>.png      the figures (each experiment's `plot`);
   episodes.mcap   the experiments' representative episodes for Foxglove (`evaluation.foxglove`).
 """
 
@@ -16,9 +16,8 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from agile_cli.evaluation.experiments import ExperimentResult, json_safe
+from agile_cli.evaluation.experiments import EXPERIMENTS, ExperimentResult, json_safe
 from agile_cli.evaluation.foxglove import write_episodes_mcap
-from agile_cli.evaluation.plots import PLOTTERS
 from agile_cli.evaluation.video import VideoResult, clip_name
 from agile_cli.tracking.manifest import write_json_atomic
 
@@ -65,7 +64,7 @@ def write_report(results: Sequence[ExperimentResult], out_dir: Path, *, context:
     heads the report and metrics.json. Returns the paths written, by kind."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    figures = {r.name: PLOTTERS[r.name](r, out_dir) for r in results}
+    figures = {r.name: EXPERIMENTS[r.name].plot(r, out_dir) for r in results}
     episodes = [episode for r in results for episode in r.episodes]
     mcap_path = out_dir / MCAP_FILE
     starts = write_episodes_mcap(mcap_path, episodes)

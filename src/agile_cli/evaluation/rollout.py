@@ -1,7 +1,7 @@
 """One experiment's batch of robots: step them with a controller and record everything.
 
 `Rollout` wraps an `A1Batch` built for evaluation (no domain randomization, pushes or
-observation noise; see `evaluation.quick.evaluation_env_config`). The experiment keeps
+observation noise; see `env.config.EnvConfig.nominal`). The experiment keeps
 its own loop over control steps, because each one changes commands or the physics state
 between steps in its own way (speed schedules, pushes, a lift, a rope), and calls
 `Rollout.step()` once per control step; everything inside a step is vectorized over the
@@ -22,7 +22,6 @@ from agile_cli.env import core
 from agile_cli.env.batched import A1Batch, StepResult
 from agile_cli.env.config import EnvConfig
 from agile_cli.evaluation.controllers import Controller
-from agile_cli.evaluation.quick import evaluation_env_config
 from agile_cli.evaluation.signals import tilt_deg, yaw_of
 from agile_cli.robot import a1
 from agile_cli.robot.layout import LEGS
@@ -134,7 +133,7 @@ class Rollout:
 
     def __init__(self, controller: Controller, env_cfg: EnvConfig, num_envs: int, seed: int, *,
                  duration_s: float, terrain: str = "flat", external_forces: bool = False):
-        self.cfg = evaluation_env_config(env_cfg, num_envs, terrain=terrain, duration_s=duration_s)
+        self.cfg = env_cfg.nominal(num_envs, terrain=terrain, duration_s=duration_s)
         self.sim = A1Batch(self.cfg, seed, external_forces=external_forces, leg_distances=True)
         self.controller = controller
         self.num_envs = num_envs

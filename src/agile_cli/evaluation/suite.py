@@ -1,14 +1,15 @@
 """`agile evaluate RUN`: the full evaluation suite of a trained controller.
 
 `run_suite` loads the run's controller (`--controller policy|composite`), runs the
-experiments of `EXPERIMENTS` (all, or those named by `--only`) one after another, renders
-clips if asked (`--video`), and writes `report.md`, `metrics.json`, the figures and
-`episodes.mcap` into `RUN/evaluate/` (or `out_dir`). A complete suite written to
-`RUN/evaluate/` also gets the stage marker `RUN/evaluate/COMPLETE.json`, so `agile runs
-list` shows the stage; partial runs (`--only`) and other folders do not.
+experiments of `EXPERIMENTS` (the registry of `evaluation.experiments`: all, or those
+named by `--only`) one after another, renders clips if asked (`--video`), and writes
+`report.md`, `metrics.json`, the figures and `episodes.mcap` into `RUN/evaluate/` (or
+`out_dir`). A complete suite written to `RUN/evaluate/` also gets the stage marker
+`RUN/evaluate/COMPLETE.json`, so `agile runs list` shows the stage; partial runs
+(`--only`) and other folders do not.
 
-Sizes: every experiment function has keyword knobs (robots per group, durations) whose
-defaults are the suite's default size; `overrides` replaces them per experiment, e.g.
+Sizes: every experiment's run function has keyword knobs (robots per group, durations)
+whose defaults are the suite's default size; `overrides` replaces them per experiment, e.g.
 `{"terrains": {"envs_per_terrain": 2}}` (the tests run the suite tiny that way).
 """
 
@@ -22,26 +23,10 @@ from typing import Any
 from agile_cli.env.config import EnvConfig
 from agile_cli.errors import AgileError
 from agile_cli.evaluation.controllers import Controller, ControllerKind, make_controller
-from agile_cli.evaluation.experiments import (
-    ExperimentResult, angular_speed_tracking, anti_disturbance, drop_test, energy_and_impacts, foot_trajectories,
-    linear_speed_tracking, omnidirectional_tracking, rope_guidance, terrain_traversal,
-)
+from agile_cli.evaluation.experiments import EXPERIMENTS, ExperimentResult
 from agile_cli.evaluation.report import CLIPS_DIR, write_report
 from agile_cli.evaluation.video import render_clips
 
-Experiment = Callable[..., ExperimentResult]
-
-EXPERIMENTS: dict[str, Experiment] = {
-    "linear_speed": linear_speed_tracking,  # Fig. 1A
-    "angular_speed": angular_speed_tracking,  # Fig. 1B
-    "omnidirectional": omnidirectional_tracking,  # the training command ranges, all directions
-    "foot_trajectories": foot_trajectories,  # Fig. 2
-    "disturbance": anti_disturbance,  # Movie S4: pushes
-    "drop": drop_test,  # Movie S4: lifted while walking, dropped
-    "terrains": terrain_traversal,  # Movie S5 and unseen terrains
-    "energy": energy_and_impacts,  # Movie S6
-    "rope": rope_guidance,  # Movie S3
-}
 STAGE = "evaluate"
 DEFAULT_SEED = 0
 
@@ -67,7 +52,7 @@ def run_experiments(controller: Controller, env_cfg: EnvConfig, names: Sequence[
     results, seconds = [], {}
     for name in names:
         start = time.perf_counter()
-        results.append(EXPERIMENTS[name](controller, env_cfg, seed, **dict((overrides or {}).get(name, {}))))
+        results.append(EXPERIMENTS[name].run(controller, env_cfg, seed, **dict((overrides or {}).get(name, {}))))
         seconds[name] = round(time.perf_counter() - start, 2)
         log(f"evaluate: {name} done in {seconds[name]:.1f} s")
     return results, seconds

@@ -31,11 +31,11 @@ from torch import nn
 
 from agile_cli.env.batched import A1Batch
 from agile_cli.env.seeding import rng as seeded_rng
-from agile_cli.rl.config import TrainConfig
-from agile_cli.run.run import Run
+from agile_cli.control.batched import CompositeBatchController
+from agile_cli.run.controller import load_controller
 from agile_cli.run.stages import require_complete, stage_dir
 from agile_cli.symmetry.impact_test import ImpactTestConfig, Policy, push_test_env_config, read_result, run_push_tests
-from agile_cli.symmetry.mirror_world import CompositeController, composite_from_payload
+from agile_cli.control.composite import CompositeController
 from agile_cli.tracking.manifest import write_json_atomic
 
 REPORT_FILE = "symmetry.json"
@@ -95,13 +95,14 @@ def evaluate_symmetry(run_dir: Path, *, tests_per_side: int = 60, v_max: float |
     run_dir = Path(run_dir)
     require_complete(run_dir, "mirror")
     n = 2 * tests_per_side
-    payload = Run(run_dir).composite_payload()  # refused if stale
-    composite = composite_from_payload(payload, num_envs=n)
+    controller = load_controller(run_dir, "composite")  # refused if stale
+    composite = controller.composite
+    composite.resize(n)
     impact = read_result(run_dir)
     protocol = ImpactTestConfig.model_validate({**impact.config.model_dump(), "seed": seed})
     v_max = impact.v_max if v_max is None else v_max
     push_sign = np.where(np.arange(n) % 2 == 0, -1.0, 1.0)
-    env_cfg = push_test_env_config(TrainConfig.model_validate(payload["config"]).env, protocol, n)
+    env_cfg = push_test_env_config(controller.cfg.env, protocol, n)
     visited: list[np.ndarray] = []
     step = 0
 
@@ -119,14 +120,14 @@ def evaluate_symmetry(run_dir: Path, *, tests_per_side: int = 60, v_max: float |
         finally:
             sim.close()
 
-    plain_fell = run(numpy_policy(composite.policy))
-    composite_fell = run(numpy_policy(composite),
-                         on_reset=lambda mask: composite.reset_selector(torch.as_tensor(mask)))
+    plain_fell = run(numpy_policy(composite.policy))  # the composite's own copy of the policy: the same network
+    both = CompositeBatchController(composite)
+    composite_fell = run(both.act, on_reset=both.reset)
     report = {
         "run": str(run_dir),
-        "policy": payload["policy_source"],
-        "advantage": payload["advantage"],
-        "band": payload["band"],
+        "policy": str(controller.policy_source),
+        "advantage": controller.advantage,
+        "band": controller.band,
         "v_max": v_max,
         "tests_per_side": tests_per_side,
         "protocol": protocol.model_dump(mode="json", include={"interval_s", "pushes_per_test", "settle_s", "seed"}),

@@ -48,7 +48,6 @@ import time
 import warnings
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
-from dataclasses import dataclass
 from importlib import metadata
 from pathlib import Path
 from types import ModuleType
@@ -58,21 +57,22 @@ import numpy as np
 import torch
 from torch import nn
 
-from agile_cli.choices import CONTROLLERS, EXPORT_FORMATS
+from agile_cli.choices import EXPORT_FORMATS
+from agile_cli.control.batched import PolicyController
 from agile_cli.env.batched import A1Batch
 from agile_cli.env.config import EnvConfig
 from agile_cli.env.observation import ACTION_SIZE, OBS_LAYOUT, OBS_SIZE
 from agile_cli.errors import AgileError
 from agile_cli.interrupts import import_held
-from agile_cli.evaluation.quick import evaluation_env_config, policy_actions
 from agile_cli.rl.actor_critic import ActorMean
 from agile_cli.rl.config import TrainConfig
 from agile_cli.robot import a1
 from agile_cli.robot.layout import JOINT_NAMES
-from agile_cli.run.run import COMPOSITE_FILE, Run, RunError
+from agile_cli.run.controller import RunController, load_controller
+from agile_cli.run.run import RunError
 from agile_cli.run.stages import inputs_hash, marker_path, run_stage, stage_dir
 from agile_cli.symmetry.impact_test import set_lateral_velocity
-from agile_cli.symmetry.mirror_world import SIDE_SIGN, CompositeController, composite_from_payload, deterministic_policy
+from agile_cli.control.composite import CompositeController, deterministic_policy
 from agile_cli.tracking.manifest import (
     RunManifest,
     atomic_write_bytes,
@@ -84,7 +84,6 @@ from agile_cli.tracking.manifest import (
 )
 
 Format = Literal[EXPORT_FORMATS]
-ControllerKind = Literal[CONTROLLERS]
 
 FORMATS: tuple[str, ...] = EXPORT_FORMATS
 MODEL_FILES: dict[str, str] = {"onnx": "controller.onnx", "pt2": "controller.pt2"}
@@ -160,65 +159,17 @@ class DeployedPolicy(nn.Module):
         return self.policy(obs), torch.zeros_like(mirror_active, dtype=obs.dtype)
 
 
-@dataclass
-class RunController:
-    """The controller a run deploys, and where it came from."""
-
-    kind: ControllerKind
-    module: nn.Module  # DeployedComposite or DeployedPolicy, in eval mode
-    composite: CompositeController | None
-    actor: ActorMean
-    cfg: TrainConfig
-    policy_source: Path
-    composite_source: Path | None
-
-    @property
-    def advantage(self) -> str | None:
-        if self.composite is None:
-            return None
-        return next(side for side, sign in SIDE_SIGN.items() if sign == self.composite.advantage)
-
-    @property
-    def band(self) -> float | None:
-        return None if self.composite is None else self.composite.band
-
-    @torch.no_grad()
-    def reference_step(self, obs: torch.Tensor, mirror_active: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """The PyTorch controller itself (not the export wrapper): actions and next bool state."""
-        if self.composite is None:
-            return self.actor.act(obs), torch.zeros_like(mirror_active)
-        return self.composite.act_with_state(obs, mirror_active)
-
-
 def _require_run_dir(run_dir: Path) -> None:
     for required in ("config.toml", MANIFEST_FILE):
         if not (run_dir / required).exists():
             raise ExportError(f"{run_dir}: not a run directory (no {required}); pass the folder `agile train` wrote")
 
 
-def load_run_controller(run_dir: Path) -> RunController:
-    """The run's composite controller if its mirror stage is complete, else its policy.
-
-    The composite file holds its own copy of the actor; it must be the run's current
-    policy (a later curriculum or retraining makes the mirror stage out of date).
-    """
-    run_dir = Path(run_dir)
-    _require_run_dir(run_dir)
-    run = Run(run_dir)
-    served = run.load_policy()
-    actor, cfg, source = served
-    if not marker_path(run_dir, "mirror").exists():
-        return RunController("policy", DeployedPolicy(deterministic_policy(actor)).eval(), None, actor, cfg,
-                             Path(source), None)
-    composite_path = stage_dir(run_dir, "mirror") / COMPOSITE_FILE
-    try:
-        payload = run.composite_payload(served)  # the stale check lives in the run layer
-    except RunError as e:
-        raise ExportError(str(e)) from None
-    composite = composite_from_payload(payload)
-    composite.eval()
-    return RunController("composite", DeployedComposite(composite).eval(), composite, actor, cfg, Path(source),
-                         composite_path)
+def deployed_module(controller: RunController) -> nn.Module:
+    """The module that is exported: the composite, or the plain policy behind its interface."""
+    if controller.composite is None:
+        return DeployedPolicy(deterministic_policy(controller.actor)).eval()
+    return DeployedComposite(controller.composite).eval()
 
 
 # ----------------------------------------------------------------------------- writing
@@ -240,7 +191,10 @@ def export_controller(run_dir: Path, fmt: str = "onnx", out_dir: Path | None = N
         raise ExportError(f"run {run_dir.name} has not finished its train stage (no {marker_path(run_dir, 'train')}): "
                           f"finish it with `agile train --resume {run_dir}`, or export its latest checkpoint "
                           "with --allow-incomplete (recorded in controller.json)")
-    controller = load_run_controller(run_dir)
+    try:
+        controller = load_controller(run_dir)  # the composite once the mirror stage is complete
+    except RunError as e:  # e.g. a composite built from another policy: not exported
+        raise ExportError(str(e)) from None
 
     def build(out: Path) -> list[Path]:
         return write_export(controller, run_dir, fmt, out, train_complete=train_complete)
@@ -270,7 +224,8 @@ def write_export(controller: RunController, run_dir: Path, fmt: str, out: Path, 
     for stale in [out / name for other, name in MODEL_FILES.items() if other != fmt] + [out / PARITY_FILE]:
         stale.unlink(missing_ok=True)
     model_path = out / MODEL_FILES[fmt]
-    data = onnx_bytes(controller.module) if fmt == "onnx" else pt2_bytes(controller.module)
+    module = deployed_module(controller)
+    data = onnx_bytes(module) if fmt == "onnx" else pt2_bytes(module)
     atomic_write_bytes(model_path, data)
     metadata_path = out / METADATA_FILE
     write_json_atomic(metadata_path, {**controller_metadata(controller, run_dir, fmt, model_path),
@@ -435,7 +390,8 @@ def record_observations(actor: ActorMean, env_cfg: EnvConfig, *, num_envs: int =
     Nominal model, flat ground, no noise. Pushes come half an interval into each
     interval; a robot that falls keeps lying there (no reset), which is just more data.
     """
-    cfg = evaluation_env_config(env_cfg, num_envs, duration_s=duration_s)
+    cfg = env_cfg.nominal(num_envs, duration_s=duration_s)
+    policy = PolicyController(actor)
     steps = int(round(duration_s / cfg.control_dt))
     interval = max(1, int(round(push_interval_s / cfg.control_dt)))
     first_side = np.where(np.arange(num_envs) % 2 == 0, 1.0, -1.0)  # +1 = push to the left
@@ -447,7 +403,7 @@ def record_observations(actor: ActorMean, env_cfg: EnvConfig, *, num_envs: int =
             if t % interval == interval // 2:
                 set_lateral_velocity(sim, push_speed * first_side * (-1.0) ** (t // interval), everyone)
             frames[t] = sim.obs
-            sim.step(policy_actions(actor, sim.obs))
+            sim.step(policy.act(sim.obs))
     finally:
         sim.close()
     return frames
@@ -496,7 +452,8 @@ def verify_export(run_dir: Path, export_dir: Path | None = None, *, num_envs: in
     """
     run_dir = Path(run_dir)
     export_dir = stage_dir(run_dir, "export") if export_dir is None else Path(export_dir)
-    controller = load_run_controller(run_dir)
+    controller = load_controller(run_dir)
+    module = deployed_module(controller)
     exported, meta = load_exported(export_dir)
     frames = record_observations(controller.actor, controller.cfg.env, num_envs=num_envs, duration_s=duration_s,
                                  seed=seed)
@@ -505,7 +462,7 @@ def verify_export(run_dir: Path, export_dir: Path | None = None, *, num_envs: in
     exp_state = np.zeros(num_envs, dtype=STATE_DTYPE)
     max_diff, mismatches, switches = 0.0, 0, 0
     for frame in frames:
-        ref_action, ref_next = controller.reference_step(torch.from_numpy(frame), ref_state)
+        ref_action, ref_next = controller.act_with_state(torch.from_numpy(frame), ref_state)
         action, exp_state = exported(frame, exp_state)
         max_diff = max(max_diff, float(np.abs(action - ref_action.numpy()).max()))
         mismatches += int(((exp_state != 0) != ref_next.numpy()).sum())
@@ -514,7 +471,7 @@ def verify_export(run_dir: Path, export_dir: Path | None = None, *, num_envs: in
 
     def eager(obs: np.ndarray, state: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
         with torch.no_grad():
-            return controller.module(torch.from_numpy(obs), torch.from_numpy(state))
+            return module(torch.from_numpy(obs), torch.from_numpy(state))
 
     latency = {"exported": measure_latency(exported, frames, latency_calls),
                "pytorch_eager": measure_latency(eager, frames, latency_calls)}

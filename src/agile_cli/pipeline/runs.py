@@ -16,6 +16,7 @@ import torch
 
 from agile_cli.rl.checkpoint import load_checkpoint, save_checkpoint
 from agile_cli.rl.config import TrainConfig
+from agile_cli.rl.curriculum import curriculum_epochs, curriculum_terrains, relative_threshold
 from agile_cli.rl.runner import Reporter, Trainer
 from agile_cli.run.compare import config_differences
 from agile_cli.run.layout import CONFIG_FILE, LOCK_FILE, MANIFEST_FILE
@@ -192,17 +193,17 @@ def _run_curriculum(run_dir: Path, *, force: bool, reporter: Reporter | None, ep
     require_complete(run_dir, "train")
     cfg = read_run_config(run_dir)
     policy_file = stage_dir(run_dir, "train") / POLICY_FILE
-    terrains = tuple(t for t in cfg.curriculum.terrains if t != "flat") or cfg.curriculum.terrains
-    total = epochs or cfg.curriculum.epochs_per_terrain * len(terrains)
+    terrains = curriculum_terrains(cfg)
+    total = curriculum_epochs(cfg, epochs)
     stage_cfg = cfg.model_copy(update={"epochs": total})
     h = inputs_hash(resolved_dict(stage_cfg), policy_file, code_version(), list(terrains))
     if stage_status(run_dir, "curriculum", h) == "complete" and not force:
         return {"skipped": True, "status": "complete"}
     out = stage_dir(run_dir, "curriculum")
     resume = (out / "checkpoints" / "latest").exists() and not force
-    if force:
+    if force and out.exists():  # redo from the flat policy: the old stage's metrics, MCAP and checkpoints go
         clear_stage(run_dir, "curriculum")
-        (out / INCOMPLETE_FILE).unlink(missing_ok=True)
+        shutil.rmtree(out)
     weights = load_checkpoint(policy_file)
     last = MetricsLog.read(run_dir / "metrics.jsonl")[-1]
     threshold = curriculum_threshold(run_dir, cfg)
@@ -245,7 +246,7 @@ def curriculum_threshold(run_dir: Path, cfg: TrainConfig) -> float:
     """The reward per step the curriculum asks for on each terrain (see CurriculumConfig)."""
     if cfg.curriculum.reward_threshold is not None:
         return cfg.curriculum.reward_threshold
-    recent = [r["mean_reward"] for r in MetricsLog.read(Path(run_dir) / "metrics.jsonl")[-10:]]
-    if not recent:
+    rewards = [r["mean_reward"] for r in MetricsLog.read(Path(run_dir) / "metrics.jsonl")]
+    if not rewards:
         raise RunError(f"{run_dir}/metrics.jsonl: no training epochs to derive the curriculum threshold from")
-    return cfg.curriculum.relative_threshold * sum(recent) / len(recent)
+    return relative_threshold(cfg.curriculum, rewards)

@@ -30,16 +30,9 @@ class PPOConfig(Strict):
     min_learning_rate: PositiveFloat = 1e-6  # floor of the decay (Table S3)
     desired_kl: PositiveFloat = 0.008  # KL-d threshold (Table S3)
     kl_factor: float = Field(1.5, gt=1.0)
-    # What the KL-adaptive rule reads. "analytic": the exact KL between the behaviour and the
-    # current diagonal Gaussians over the minibatch (rsl_rl's choice; the current Gaussian is
-    # taken from the loss's own actor forward, see PPO._kl). "sample": TorchRL's kl_approx,
-    # |mean(log pi_old(a) - log pi(a))| over the sampled actions: noisy around 0 and, once the
-    # policy has moved, 5-25% above the exact value (measured side by side on the same
-    # minibatches: 0.0223 vs 0.0176, 0.0089 vs 0.0082), so it crosses 2 x desired_kl and cuts
-    # the rate more often. Measured, small preset, seed 0, 600 s each, alone: "sample" median
-    # lr 1.8e-5 (50% of epochs below 2e-5), omnidirectional error 0.215 m/s; "analytic" median
-    # lr 1.5e-4 (30% below 2e-5), 0.132 m/s. For every preset, the paper's included: it trained
-    # in Isaac Gym with the massively parallel PPO of its ref. 43 (rsl_rl), which reads this KL.
+    # What the KL-adaptive rule reads: "analytic", the exact KL of the diagonal Gaussians (rsl_rl's,
+    # from the loss's own forward), or "sample", TorchRL's kl_approx, which reads 5-25% high and cut
+    # the rate to ~1e-5 (omnidirectional error 0.215 vs 0.132 m/s; docs/measurements.md).
     kl_estimator: Literal["analytic", "sample"] = "analytic"
     clip: PositiveFloat = 0.2
     gamma: float = Field(0.99, gt=0, le=1)
@@ -49,11 +42,8 @@ class PPOConfig(Strict):
     entropy_coef: float = Field(0.01, ge=0)
     value_coef: float = Field(1.0, ge=0)
     max_grad_norm: PositiveFloat = 1.0
-    # "per_network": the actor's and the critic's gradients are clipped to max_grad_norm each
-    # (rsl_rl). "joint": one norm over both, so a large value-loss gradient also shrinks the
-    # policy's step. Measured (small preset, seed 0, 600 s, analytic KL): omnidirectional
-    # error 0.122 m/s per network against 0.132 joint: within one seed's noise, so the
-    # default stays joint.
+    # "joint": one gradient norm over actor and critic; "per_network": each clipped alone
+    # (rsl_rl). Within one seed's noise of each other (docs/measurements.md), so joint stays.
     clip_gradients: Literal["per_network", "joint"] = "joint"
     init_noise_std: PositiveFloat = 1.0
     normalize_advantage: bool = True
@@ -143,19 +133,12 @@ PRESETS: dict[str, dict[str, Any]] = {
     "small": {
         "epochs": 350, "steps_per_env": 24,
         "env": {"num_envs": 1024, "commands": {"curriculum": True, "resample_interval_s": 5.0}},
-        # desired_kl 0.01 (rsl_rl's) instead of Table S3's 0.008. With 0.008 the KL-adaptive rate
-        # collapses once the command curriculum widens (median lr 8e-6 over epochs 100-175, seed 1)
-        # and tracking stalls: the KL of one update grows only ~2x from lr 1e-5 to 1e-4 (5.0e-3 ->
-        # 1.1e-2, measured on a trained policy), so the cut at 2 x 0.008 slides the rate to its floor.
-        # Measured, `agile bench peer --budget-s 600 --learner agile --set ppo.desired_kl=0.01`,
-        # seeds 0 / 1 / 2, alone: omnidirectional error 0.093 / 0.123 / 0.167 m/s (0.008: 0.104 /
-        # 0.489 / 0.157; rsl_rl 0.098 / 0.168 / 0.151), full command ranges reached on every seed
-        # (0.008: 1.0 / 0.8 / 0.9), median lr over epochs 150-200 1.5e-4 on all three.
+        # desired_kl 0.01 (rsl_rl's) instead of Table S3's 0.008: with 0.008 the rate collapsed to
+        # ~1e-5 once the command ranges widened (mean omnidirectional error of seeds 0-2: 0.250 ->
+        # 0.127 m/s with 0.01; docs/measurements.md).
         "ppo": {"epochs": 5, "minibatches": 4, "desired_kl": 0.01},
-        # On box slopes (0-15 deg) the flat policy's training reward settles at ~0.6 of its flat
-        # reward (0.095-0.10 against 0.162 over curriculum epochs 40-65, seed 3, with pushes and
-        # randomization), so 0.8 is never held and the stage never reaches steps; 0.55 moves on
-        # once slopes are walked as well as that.
+        # 0.55, not 0.8: on slopes the flat policy's reward settles at ~0.6 of its flat reward, so
+        # 0.8 was never held and the stage never reached steps (docs/measurements.md).
         "curriculum": {"relative_threshold": 0.55},
     },
     "paper": {

@@ -3,12 +3,13 @@
 One epoch, top to bottom:
   1. collect `steps_per_env` steps in every environment (Collector over `AgileEnv`)
   2. PPO update on the batch (`rl.ppo`), then update the observation normalizer
-  3. record: metrics.jsonl line, MCAP messages (episodes and epoch), flushed to disk
-  4. checkpoint (atomic) with weights, optimizer, schedules, normalizer, env state and
+  3. terrain curriculum (`rl.curriculum`): move to the next terrain once the reward has
+     stayed above the threshold for the patience window, in a new env with its own random
+     streams (`env.seeding.stage_seed`: run seed, stage, terrain index)
+  4. record (`rl.training_log`): metrics.jsonl line, MCAP messages (episodes, epoch,
+     curriculum), TensorBoard scalars, flushed to disk
+  5. checkpoint (atomic) with weights, optimizer, schedules, normalizer, env state and
      every RNG state, so `--resume` continues bit-identically
-  5. terrain curriculum: move to the next terrain once the reward has stayed above the
-     threshold for the patience window, in a new env with its own random streams
-     (`env.seeding.stage_seed`: run seed, stage, terrain index)
 The loop stops after `cfg.epochs` epochs, or cleanly after the current checkpoint on Ctrl-C.
 """
 
@@ -18,7 +19,8 @@ import logging
 import random
 import signal
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -26,22 +28,20 @@ import numpy as np
 import torch
 from torchrl.collectors import Collector
 
-from agile_cli.env.batched import FinishedEpisodes
-from agile_cli.env.core import REWARD_TERMS, SIDE_NAMES
 from agile_cli.env.mirror import A1_SYMMETRY
 from agile_cli.env.seeding import stage_seed
 from agile_cli.env.observation import ACTION_SIZE, OBS_SIZE
-from agile_cli.env.torchrl_env import AgileEnv, finished_episodes, step_statistics
+from agile_cli.env.torchrl_env import AgileEnv
 from agile_cli.rl.actor_critic import build_actor_critic
 from agile_cli.rl.checkpoint import (
     CheckpointError, checkpoint_path, find_resume_checkpoint, load_checkpoint, prune_checkpoints, restore_rng_state,
     rng_state_dict, save_checkpoint,
 )
 from agile_cli.rl.config import TrainConfig
+from agile_cli.rl.curriculum import CurriculumState
 from agile_cli.rl.ppo import PPO
+from agile_cli.rl.training_log import TrainingLog, epoch_record
 from agile_cli.tracking.manifest import MetricsLog
-from agile_cli.tracking.mcap_log import ROLLOUT_LOG_NAME, McapLogWriter, next_segment_path
-from agile_cli.tracking.tensorboard import TensorBoardLog
 
 Reporter = Callable[[dict[str, Any]], None]
 log = logging.getLogger(__name__)  # unconfigured, warnings reach stderr as bare lines
@@ -75,33 +75,6 @@ def seed_everything(seed: int, torch_threads: int) -> None:
     random.seed(seed)
 
 
-class CurriculumState:
-    """Fig. 5C schedule: index into the terrain list and the run of good epochs."""
-
-    def __init__(self, terrains: tuple[str, ...], threshold: float, patience: int):
-        self.terrains, self.threshold, self.patience = terrains, threshold, patience
-        self.index, self.streak = 0, 0
-
-    @property
-    def terrain(self) -> str:
-        return self.terrains[self.index]
-
-    def observe(self, mean_reward: float) -> str | None:
-        """Feed one epoch's reward; returns the next terrain when it is time to move on."""
-        self.streak = self.streak + 1 if mean_reward >= self.threshold else 0
-        if self.streak >= self.patience and self.index + 1 < len(self.terrains):
-            self.index += 1
-            self.streak = 0
-            return self.terrain
-        return None
-
-    def state_dict(self) -> dict:
-        return {"index": self.index, "streak": self.streak}
-
-    def load_state_dict(self, d: dict) -> None:
-        self.index, self.streak = int(d["index"]), int(d["streak"])
-
-
 class Trainer:
     """Trains (or continues) one policy in `out_dir`; see the module docstring.
 
@@ -129,10 +102,7 @@ class Trainer:
         self.ckpt_dir = self.out_dir / "checkpoints"
         self.reporter = reporter or (lambda record: None)
         seed_everything(cfg.seed, cfg.torch_threads)
-        schedule = terrains or (cfg.env.terrain,)
-        threshold = curriculum_threshold if curriculum_threshold is not None else cfg.curriculum.reward_threshold
-        self.curriculum = CurriculumState(schedule, float("inf") if threshold is None else threshold,
-                                          cfg.curriculum.patience_epochs)
+        self.curriculum = CurriculumState.for_training(cfg, terrains, curriculum_threshold)
         self.actor, self.critic, self.actor_net, self.critic_net = build_actor_critic(
             OBS_SIZE, ACTION_SIZE, cfg.network.hidden, cfg.ppo.init_noise_std, cfg.network.bf16 is True
         )
@@ -220,6 +190,15 @@ class Trainer:
         return path
 
     # ------------------------------------------------------------------ loop
+    @contextmanager
+    def _ctrl_c_stops(self) -> Iterator[None]:
+        """While inside: Ctrl-C (SIGINT) stops the loop after the current epoch's checkpoint."""
+        previous_handler = signal.signal(signal.SIGINT, self._request_stop)
+        try:
+            yield
+        finally:
+            signal.signal(signal.SIGINT, previous_handler)
+
     def _request_stop(self, signum, frame) -> None:
         if self._stop_requested:  # second Ctrl-C: stop now (checkpoints are atomic)
             raise KeyboardInterrupt
@@ -230,17 +209,12 @@ class Trainer:
         checkpoint and stop); returns the last epoch's record (or {} if none ran)."""
         cfg = self.cfg
         started = time.perf_counter()
-        self.out_dir.mkdir(parents=True, exist_ok=True)
-        metrics = MetricsLog(self.out_dir / "metrics.jsonl")
-        mcap = McapLogWriter(next_segment_path(self.out_dir / ROLLOUT_LOG_NAME), chunk_size=cfg.log.mcap_chunk_bytes)
-        tensorboard = TensorBoardLog(self.out_dir, cfg.samples_per_epoch, self.start_epoch) if cfg.log.tensorboard else None
-        previous_handler = signal.signal(signal.SIGINT, self._request_stop)
         record: dict[str, Any] = {}
-        try:
+        with TrainingLog(self.out_dir, cfg, self.start_epoch) as logs, self._ctrl_c_stops():
             if self.start_epoch > 0:
-                mcap.write("/event", {"kind": "resume", "epoch": self.start_epoch})
+                logs.event({"kind": "resume"}, self.start_epoch)
             for event in self.events:
-                mcap.write("/event", {**event, "epoch": self.start_epoch})
+                logs.event(event, self.start_epoch)
             iterator = iter(self.collector)
             epoch = self.start_epoch
             while epoch < cfg.epochs and not self._stop_requested:
@@ -250,33 +224,28 @@ class Trainer:
                 stats = self.ppo.update(batch, epoch)
                 self.actor_net.normalizer.update(batch.get("observation"))
                 t2 = time.perf_counter()
-                record, episodes = self._record(epoch, batch, stats, t1 - t0, t2 - t1)
+                record, episodes = epoch_record(
+                    epoch, batch, stats, terrain=self.curriculum.terrain, samples=cfg.samples_per_epoch,
+                    noise_std=float(self.actor_net.log_std.detach().exp().mean()),
+                    diverged_before=self.diverged_total, t_collect=t1 - t0, t_update=t2 - t1)
+                self.diverged_total = record["diverged_total"]
                 record["command_scale"] = self.env.command_scale
                 self.env.update_command_curriculum(record["term_lin_vel"])
                 next_terrain = self.curriculum.observe(record["mean_reward"])
                 if next_terrain is not None:
                     record["curriculum_transition"] = next_terrain
-                    mcap.write("/curriculum", {"epoch": epoch, "from_terrain": record["terrain"], "to_terrain": next_terrain,
-                                               "reason": f"reward >= {self.curriculum.threshold:.4g} for {cfg.curriculum.patience_epochs} epochs"})
-                self._log_mcap(mcap, epoch, record, episodes)
-                metrics.append(record)
-                if tensorboard is not None:
-                    tensorboard.write(record)
+                    logs.curriculum_transition(epoch, record["terrain"], next_terrain, self.curriculum.reason)
+                logs.epoch(record, episodes)
                 if next_terrain is not None:
                     self._switch_terrain()
                     iterator = iter(self.collector)
-                mcap.flush()
+                logs.flush()
                 if time_budget_s is not None and time.perf_counter() - started >= time_budget_s:
                     self._stop_requested = True
                 if (epoch + 1) % cfg.log.checkpoint_every == 0 or epoch + 1 == cfg.epochs or self._stop_requested:
                     self._checkpoint(epoch)
                 self.reporter(record)
                 epoch += 1
-        finally:
-            signal.signal(signal.SIGINT, previous_handler)
-            mcap.close()
-            if tensorboard is not None:
-                tensorboard.close()
         return record
 
     def _switch_terrain(self) -> None:
@@ -287,54 +256,6 @@ class Trainer:
         self.env = self._make_env(self.curriculum.index)
         self.env.command_scale = scale
         self.collector = self._make_collector()
-
-    def _record(self, epoch: int, batch, stats, t_collect: float, t_update: float) -> tuple[dict[str, Any], FinishedEpisodes]:
-        """The epoch's metrics record, and the episodes that finished during it, from the
-        collected batch alone (the env returns each step's statistics with the step)."""
-        episodes = finished_episodes(batch)
-        step_stats = step_statistics(batch)
-        self.diverged_total += step_stats.pop("diverged")
-        sides = {side: step_stats.pop(f"samples_{side}") for side in ("left", "right", "none")}
-        falls = {name: int((episodes.fell & (episodes.side == code)).sum()) for code, name in SIDE_NAMES.items()}
-        n = self.cfg.samples_per_epoch
-        return {
-            "epoch": epoch,
-            "terrain": self.curriculum.terrain,
-            "samples": n,
-            "mean_reward": float(batch.get(("next", "reward")).mean()),
-            "episodes": int(len(episodes.env)),
-            "mean_episode_return": float(episodes.ret.mean()) if len(episodes.env) else None,
-            "mean_episode_length": float(episodes.length.mean()) if len(episodes.env) else None,
-            "falls": int(episodes.fell.sum()),
-            "fall_rate": float(episodes.fell.mean()) if len(episodes.env) else None,
-            "samples_left": sides["left"], "samples_right": sides["right"], "samples_none": sides["none"],
-            "left_right_ratio": sides["left"] / sides["right"] if sides["right"] else None,
-            "falls_left": falls["left"], "falls_right": falls["right"], "falls_none": falls["none"],
-            **step_stats,
-            "lr": stats.lr, "kl": stats.kl, "loss_policy": stats.loss_policy, "loss_value": stats.loss_value,
-            "entropy": stats.entropy, "clip_fraction": stats.clip_fraction, "symmetry_loss": stats.symmetry_loss,
-            "noise_std": float(self.actor_net.log_std.detach().exp().mean()),
-            "time_collect": t_collect, "time_update": t_update,
-            "steps_per_s": n / max(t_collect + t_update, 1e-9),
-            "collect_steps_per_s": n / max(t_collect, 1e-9),
-            "diverged_total": self.diverged_total,
-        }, episodes
-
-    def _log_mcap(self, mcap: McapLogWriter, epoch: int, record: dict[str, Any], e: FinishedEpisodes) -> None:
-        for i in range(len(e.env)):  # one message per finished episode (logging, not the step path)
-            mcap.write("/episode", {
-                "epoch": epoch, "env": int(e.env[i]),
-                "command": {"vx": float(e.command[i, 0]), "vy": float(e.command[i, 1]), "wz": float(e.command[i, 2])},
-                "side": SIDE_NAMES[int(e.side[i])], "length": int(e.length[i]), "fell": bool(e.fell[i]),
-                "timed_out": bool(e.timed_out[i]), "return": float(e.ret[i]),
-                "reward_terms": {k: float(e.terms[k][i]) for k in REWARD_TERMS}, "terrain": record["terrain"],
-            })
-        mcap.write("/epoch", {
-            **{k: record[k] for k in ("epoch", "samples_left", "samples_right", "samples_none", "left_right_ratio",
-                                      "falls_left", "falls_right", "falls_none", "episodes", "mean_reward", "lr", "kl",
-                                      "loss_policy", "loss_value", "entropy", "clip_fraction", "steps_per_s", "terrain")},
-            "reward_terms": {k: record[f"term_{k}"] for k in REWARD_TERMS},
-        })
 
     def policy_weights(self) -> dict:
         return {"actor": self.actor_net.state_dict(), "critic": self.critic_net.state_dict()}

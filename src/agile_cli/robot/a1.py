@@ -107,10 +107,7 @@ class Ground:
     in rad), over a plane at z = 0 if `with_plane`; `heights` (nrow x ncol, metres, row 0 at
     y = -half_y) samples the surface for spawn heights.
     No kind is a MuJoCo height field: its collider lets small spheres (the A1's 2 cm feet)
-    sink in (google-deepmind/mujoco#2883). Measured here: on a height field of 0.1 mm bumps
-    every walking robot sank and fell within 0.5 s while on the plane none fell, and with the
-    composite controller of a default pipeline run (32 robots, 1 m/s, 8 s) 16% survived a
-    0.1 mm height field against 100% on the plane (see `env.terrain._rough`).
+    sink in (google-deepmind/mujoco#2883; the measurement is in docs/measurements.md).
     """
 
     kind: str = "plane"

@@ -1,111 +1,54 @@
 """Many runs side by side: find them, summarize each, and tell which config keys differ.
 
-What `agile runs list` and `agile runs compare` print. A run is a folder with a
-`manifest.json`; runs in progress and killed runs are read as far as they got.
+What `agile runs list` and `agile runs compare` print, and how `agile symmetry-report`
+finds its runs. A run is a folder with a `manifest.json`, read by `run.summary.load_run`;
+runs in progress and killed runs are read as far as they got.
 """
 
 from __future__ import annotations
 
 import fnmatch
-import json
-from collections.abc import Callable
-from dataclasses import dataclass, field
+import glob as globbing  # `glob` is filter_runs' option
+from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import Any
 
-from agile_cli.run.layout import INCOMPLETE_FILE
-from agile_cli.run.stages import MARKER_NAME
-from agile_cli.run.stages import STAGES as STAGE_NAMES
-from agile_cli.tracking.manifest import MetricsLog, RunFileError, RunManifest
-
-FINAL_METRICS = ("mean_reward", "err_vx", "err_vy", "err_wz", "fall_rate", "left_right_ratio")
-
-
-@dataclass
-class RunSummary:
-    """One run as the listing and the comparison show it."""
-
-    path: Path
-    manifest: RunManifest | None
-    error: str | None = None  # why the manifest could not be read
-    records: list[dict[str, Any]] = field(default_factory=list)
-
-    @property
-    def name(self) -> str:
-        return self.path.name
-
-    @property
-    def status(self) -> str:
-        return self.manifest.status if self.manifest else "unreadable"
-
-    @property
-    def preset(self) -> str | None:
-        return self.manifest.config.get("preset") if self.manifest else None
-
-    @property
-    def epochs_planned(self) -> int | None:
-        return self.manifest.config.get("epochs") if self.manifest else None
-
-    @property
-    def samples(self) -> int:
-        return sum(int(r.get("samples", 0)) for r in self.records)
-
-    @property
-    def wall_time_s(self) -> float:
-        """Seconds spent in epochs (collection + update), summed over every start and resume."""
-        return sum(float(r.get("time_collect", 0.0)) + float(r.get("time_update", 0.0)) for r in self.records)
-
-    @property
-    def last(self) -> dict[str, Any]:
-        return self.records[-1] if self.records else {}
-
-    def stage_statuses(self) -> dict[str, str]:
-        """complete / incomplete / missing per pipeline stage, from the stage folders."""
-        out = {}
-        for stage in STAGE_NAMES:
-            folder = self.path / stage
-            if (folder / MARKER_NAME).exists():
-                out[stage] = "incomplete" if stage == "export" and _exported_before_training_ended(folder) else "complete"
-            elif (folder / INCOMPLETE_FILE).exists():
-                out[stage] = "incomplete"
-            else:
-                out[stage] = "missing"
-        return out
-
-    def as_dict(self) -> dict[str, Any]:
-        return {
-            "run": str(self.path), "name": self.name, "status": self.status, "preset": self.preset,
-            "seed": self.manifest.seed if self.manifest else None,
-            "epochs": len(self.records), "epochs_planned": self.epochs_planned,
-            "samples": self.samples, "wall_time_s": round(self.wall_time_s, 3),
-            "final": {k: self.last.get(k) for k in FINAL_METRICS},
-            "stages": self.stage_statuses(), "error": self.error,
-        }
-
-
-def _exported_before_training_ended(export_dir: Path) -> bool:
-    """`agile export-controller --allow-incomplete` exported a checkpoint of an unfinished training."""
-    try:
-        return json.loads((export_dir / "controller.json").read_text()).get("train_complete") is False
-    except (OSError, ValueError):
-        return False
-
-
-def load_run(path: Path) -> RunSummary:
-    """A run folder's manifest and metrics; an unreadable manifest is kept as `error`."""
-    path = Path(path)
-    try:
-        manifest = RunManifest.load(path / "manifest.json")
-    except RunFileError as e:
-        return RunSummary(path, None, error=str(e))
-    metrics = path / "metrics.jsonl"
-    records = MetricsLog.read(metrics) if metrics.exists() else []
-    return RunSummary(path, manifest, records=records)
+from agile_cli.run.summary import RunError, RunSummary
 
 
 def discover_runs(root: Path) -> list[Path]:
     """Every run folder under `root` (any depth: sweeps nest their runs), sorted."""
     return sorted(p.parent for p in Path(root).glob("**/manifest.json"))
+
+
+def _has_glob_magic(text: str) -> bool:
+    return any(ch in text for ch in "*?[")
+
+
+def expand_run_paths(arguments: Iterable[str]) -> list[Path]:
+    """Run directories from command-line arguments.
+
+    Patterns the shell left unexpanded (it does so when nothing matches, or when they
+    are quoted) are expanded here; one that matches nothing is an error. The sweep
+    writes each run's output to `<run_dir>.log` next to it, so a file `X.log` beside a
+    run directory `X` is skipped: `runs/fig6/*` then means the runs of that sweep.
+    """
+    arguments = list(arguments)
+    if not arguments:
+        raise RunError("no runs given: pass run directories, e.g. runs/fig6/*")
+    paths: list[Path] = []
+    for argument in arguments:
+        if not Path(argument).exists() and _has_glob_magic(argument):
+            matches = sorted(globbing.glob(argument))
+            if not matches:
+                raise RunError(f"{argument}: no run directory matches this pattern")
+            paths.extend(Path(m) for m in matches)
+        else:
+            paths.append(Path(argument))
+    selected = [p for p in paths if not (p.suffix == ".log" and p.is_file() and p.with_suffix("").is_dir())]
+    if not selected:
+        raise RunError(f"no run directories among {' '.join(arguments)}")
+    return list(dict.fromkeys(selected))  # a run named twice counts once
 
 
 def filter_runs(runs: list[RunSummary], *, status: str | None = None, preset: str | None = None,

@@ -52,8 +52,7 @@ from pydantic import BaseModel, ConfigDict, NonNegativeFloat, PositiveFloat, Pos
 from agile_cli.env.batched import A1Batch
 from agile_cli.env.config import EnvConfig
 from agile_cli.env.seeding import rng as seeded_rng
-from agile_cli.evaluation.quick import evaluation_env_config, policy_actions
-from agile_cli.run.run import load_policy
+from agile_cli.run.controller import load_controller
 from agile_cli.run.stages import inputs_hash, require_complete, run_stage, stage_dir
 from agile_cli.tracking.manifest import code_version, config_hash, write_json_atomic
 from agile_cli.tracking.mcap_log import McapLogWriter
@@ -164,7 +163,7 @@ def set_lateral_velocity(sim: A1Batch, vy: np.ndarray, mask: np.ndarray) -> None
 
 def push_test_env_config(base: EnvConfig, cfg: ImpactTestConfig, num_envs: int) -> EnvConfig:
     """Nominal model, flat ground, no random pushes; episodes longer than one test."""
-    return evaluation_env_config(base, num_envs, terrain="flat", duration_s=cfg.test_duration_s)
+    return base.nominal(num_envs, terrain="flat", duration_s=cfg.test_duration_s)
 
 
 def run_push_tests(sim: A1Batch, act: Policy, push_sign: np.ndarray, v_max: float, cfg: ImpactTestConfig,
@@ -255,7 +254,8 @@ def impact_test_stage(run_dir: Path, cfg: ImpactTestConfig, *, force: bool = Fal
     """
     run_dir = Path(run_dir)
     require_complete(run_dir, "train")
-    actor, train_cfg, source = load_policy(run_dir)
+    controller = load_controller(run_dir, "policy")
+    train_cfg, source = controller.cfg, controller.source
     settings = cfg.model_dump(mode="json")
     h = inputs_hash(settings, Path(source), code_version())
     outcome: list[ImpactTestResult] = []
@@ -271,7 +271,7 @@ def impact_test_stage(run_dir: Path, cfg: ImpactTestConfig, *, force: bool = Fal
                 if on_round is not None:
                     on_round(r)
 
-            result = run_impact_test(lambda obs: policy_actions(actor, obs), train_cfg.env, cfg, on_round=record)
+            result = run_impact_test(controller.act, train_cfg.env, cfg, on_round=record)
             result.policy_source = source
             mcap.write(EVENT_TOPIC, {"event": "impact_test_result", "result": result.result, "v_max": result.v_max})
         write_json_atomic(result_path, result.model_dump(mode="json"))

@@ -9,23 +9,16 @@ plus on which side the robots fell.
 Why: the paper argues that a policy which happens to get better on one side survives
 longer there, so that side's commands fill more of the training batch ("the strong
 stronger"); with domain randomization the drift is smaller (Fig. 6A vs 6B). This module
-turns run directories into those numbers; `agile_cli.symmetry.fig6` draws them.
+groups runs and turns them into those numbers; `agile_cli.symmetry.fig6` draws them.
 
-Reading a run: the `/epoch` messages of the MCAP rollout log (every segment, including
-one cut short by a kill) are the primary source; `metrics.jsonl` fills in epochs the log
-lacks (the metrics line of an epoch is on disk before its MCAP chunk, so a killed run
-can have one more epoch there) and is the only source of a run without a rollout log.
-A resumed run starts a new segment with an `/event` `{"kind": "resume", "epoch": k}`:
-epochs >= k logged before it belong to the abandoned continuation and are dropped, and
-for any epoch logged twice the later message wins.
+Runs are found by `run.compare.expand_run_paths` and read by `run.summary.load_run`,
+whose epochs are `tracking.epochs.read_epoch_log`'s (a resumed or killed run is read
+like one clean run as far as it got); the statistics are `agile_cli.symmetry.stats`.
 
 Statistics (all definitions are also in the report's JSON under "definitions"):
-* per run and epoch, a 95% interval for the ratio. Within an epoch the robots are
-  independent of each other, so the left share p = L / (L + R) is a mean over n
-  independent robots of each robot's share of left-commanded steps, a number in [0, 1]
-  whose variance is at most 1/4 whatever the policy. p +- 1.96 * 0.5 / sqrt(n) is
-  therefore a conservative 95% interval for p, mapped to the ratio by p / (1 - p).
-  n is the number of robots times the share of steps with a left or right command.
+* per run and epoch, a conservative 95% interval for the ratio: the left share
+  p = L / (L + R) +- 1.96 * 0.5 / sqrt(n) over n independent robots, mapped to the
+  ratio by p / (1 - p) (why it is conservative: `stats.run_ratio_interval`).
 * per group and epoch, the mean ratio across seeds +- t(0.975, k - 1) * s / sqrt(k)
   (Student t over the k seeds that reached the epoch).
 * first significant epoch: the first epoch from which the interval excludes 1.0 on
@@ -47,13 +40,10 @@ Statistics (all definitions are also in the report's JSON under "definitions"):
   rather than at the learning dynamics).
 * between groups (`vs_<group>_p`): two-sided permutation test of the seeds'
   abs_log_ratio, group against group.
-
-Distributions come from scipy.stats.
 """
 
 from __future__ import annotations
 
-import glob
 import json
 import math
 import re
@@ -62,22 +52,16 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-from scipy import stats
-
-from agile_cli.errors import AgileError
-from agile_cli.run.compare import config_differences
-from agile_cli.tracking.manifest import MetricsLog, RunFileError, RunManifest
-from agile_cli.tracking.mcap_log import McapLogError, read_run_log, segment_paths
-from agile_cli.tracking.schemas import EPOCH_TOPIC, EVENT_TOPIC
+from agile_cli.run.compare import config_differences, expand_run_paths
+from agile_cli.run.summary import RunError, RunSummary, load_run
+from agile_cli.symmetry.stats import (
+    CONFIDENCE, MeanCI, binomial_sign_test, first_persistent_epoch, mean_ci, permutation_p_value, run_ratio_interval,
+)
 
 DEFAULT_GROUP_BY = "env.randomization.enabled"
 GROUP_BY_NAME = "name"  # group by the sweep group in the run folder's name (<group>-s<seed>)
-CONFIDENCE = 0.95
 PERSIST_EPOCHS = 3
 FINAL_REWARD_EPOCHS = 10  # a run's final reward: its mean reward per step over this many last epochs
-# z for a two-sided 95% normal interval (the per-run interval).
-Z_95 = 1.959963984540054
 
 # Config fields that may differ between runs of one group: the seed is what a group
 # varies, and thread counts and logging settings change how a run executes, not what
@@ -108,225 +92,9 @@ DEFINITIONS = {
 CSV_COLUMNS = ["group", "epoch", "runs", "ratio_mean", "ratio_low", "ratio_high", "reward_mean", "reward_low", "reward_high"]
 
 
-class ReportError(AgileError):
-    """The runs cannot be reported on as asked; the message says which run and why."""
-
-
-# ------------------------------------------------------------------------ statistics
-
-
-def t_quantile(p: float, df: float) -> float:
-    """The t with P(T <= t) = p for Student's t with `df` > 0 degrees of freedom."""
-    if not 0.0 < p < 1.0:
-        raise ValueError(f"t_quantile: p must be in (0, 1), got {p}")
-    if df <= 0:
-        raise ValueError(f"t_quantile: df must be positive, got {df}")
-    return float(stats.t.ppf(p, df))
-
-
-@dataclass(frozen=True)
-class MeanCI:
-    """A sample mean with its two-sided t confidence interval (None for fewer than 2 values)."""
-
-    mean: float
-    low: float | None
-    high: float | None
-    n: int
-
-    def excludes(self, value: float) -> int:
-        """+1 if the interval lies above `value`, -1 if below, 0 if it contains it or is undefined."""
-        if self.low is not None and self.low > value:
-            return 1
-        if self.high is not None and self.high < value:
-            return -1
-        return 0
-
-
-def mean_ci(values: Sequence[float], confidence: float = CONFIDENCE) -> MeanCI:
-    """mean +- t((1 + confidence) / 2, n - 1) * sd / sqrt(n), sd with n - 1 in the denominator."""
-    n = len(values)
-    if n == 0:
-        raise ValueError("mean_ci: no values")
-    mean = sum(values) / n
-    if n < 2:
-        return MeanCI(mean, None, None, n)
-    sd = math.sqrt(sum((v - mean) ** 2 for v in values) / (n - 1))
-    half = t_quantile(0.5 + confidence / 2.0, n - 1) * sd / math.sqrt(n)
-    return MeanCI(mean, mean - half, mean + half, n)
-
-
-def binomial_sign_test(k: int, n: int) -> float:
-    """Exact two-sided p-value of k successes in n trials under p0 = 1/2 (the sign test)."""
-    if not 0 <= k <= n:
-        raise ValueError(f"binomial_sign_test: need 0 <= k <= n, got k={k}, n={n}")
-    if n == 0:
-        return 1.0
-    return float(stats.binomtest(k, n, 0.5, alternative="two-sided").pvalue)
-
-
-def permutation_p_value(a: Sequence[float], b: Sequence[float]) -> float | None:
-    """Two-sided permutation test of a difference in means between two independent samples
-    (exact for small samples: every split of the pooled values); None if either is empty."""
-    if len(a) == 0 or len(b) == 0:
-        return None
-    if len(a) + len(b) < 3:
-        return 1.0
-    result = stats.permutation_test((list(a), list(b)), lambda x, y: np.mean(x) - np.mean(y),
-                                    permutation_type="independent", alternative="two-sided",
-                                    n_resamples=20_000, random_state=0)
-    return float(min(1.0, result.pvalue))
-
-
-def run_ratio_interval(left: int, right: int, none: int, num_envs: int) -> tuple[float, float] | None:
-    """Conservative 95% interval for one run's left/right ratio in one epoch (see the
-    module docstring), or None when the epoch has no left or right samples."""
-    sided = left + right
-    if sided == 0:
-        return None
-    n_eff = num_envs * sided / (sided + none)
-    p = left / sided
-    half = Z_95 * 0.5 / math.sqrt(n_eff)
-    lo, hi = max(p - half, 0.0), min(p + half, 1.0)
-    return lo / (1.0 - lo), (hi / (1.0 - hi) if hi < 1.0 else math.inf)
-
-
-def first_persistent_epoch(epochs: Sequence[int], sides: Sequence[int], persist: int = PERSIST_EPOCHS) -> int | None:
-    """The first epoch that starts `persist` consecutive epochs (by number) with the same
-    nonzero side (+1: interval above 1.0, -1: below); None if there is none."""
-    start, length, streak_side, previous = None, 0, 0, None
-    for epoch, side in zip(epochs, sides):
-        if side != 0 and side == streak_side and previous is not None and epoch == previous + 1:
-            length += 1
-        elif side != 0:
-            start, length, streak_side = epoch, 1, side
-        else:
-            length, streak_side = 0, 0
-        previous = epoch
-        if length >= persist:
-            return start
-    return None
-
-
-# ------------------------------------------------------------------------ loading runs
-
-
-@dataclass(frozen=True)
-class EpochCounts:
-    """What one epoch of one run contributes: samples and falls by side, and the reward."""
-
-    epoch: int
-    samples_left: int
-    samples_right: int
-    samples_none: int
-    falls_left: int
-    falls_right: int
-    mean_reward: float | None
-    source: str  # "mcap" or "metrics"
-
-    @property
-    def ratio(self) -> float | None:
-        return self.samples_left / self.samples_right if self.samples_right else None
-
-
-@dataclass
-class RunData:
-    path: Path
-    config: dict[str, Any]
-    seed: int
-    status: str
-    epochs: list[EpochCounts]
-
-    @property
-    def num_envs(self) -> int:
-        return int(self.config["env"]["num_envs"])
-
-    @property
-    def samples_per_epoch(self) -> int:
-        return self.num_envs * int(self.config["steps_per_env"])
-
-
-def _counts(record: dict[str, Any], source: str) -> EpochCounts:
-    return EpochCounts(
-        epoch=int(record["epoch"]),
-        samples_left=int(record["samples_left"]), samples_right=int(record["samples_right"]),
-        samples_none=int(record["samples_none"]),
-        falls_left=int(record["falls_left"]), falls_right=int(record["falls_right"]),
-        mean_reward=record.get("mean_reward"), source=source,
-    )
-
-
-def _epochs_from_mcap(run_dir: Path) -> dict[int, EpochCounts]:
-    epochs: dict[int, EpochCounts] = {}
-    try:
-        for message in read_run_log(run_dir, topics=[EPOCH_TOPIC, EVENT_TOPIC]):
-            if message.topic == EVENT_TOPIC:
-                if message.data.get("kind") == "resume":
-                    resumed_at = int(message.data["epoch"])
-                    epochs = {e: c for e, c in epochs.items() if e < resumed_at}
-                continue
-            counts = _counts(message.data, "mcap")
-            epochs[counts.epoch] = counts
-    except McapLogError as e:
-        raise ReportError(f"{run_dir}: unreadable rollout log: {e}") from None
-    return epochs
-
-
-def load_run(path: Path) -> RunData:
-    """One run directory's config and per-epoch counts (see the module docstring)."""
-    path = Path(path)
-    if not path.is_dir():
-        raise ReportError(f"{path}: no such run directory")
-    manifest_path = path / "manifest.json"
-    if not manifest_path.exists():
-        raise ReportError(f"{path}: not a run directory (no manifest.json)")
-    try:
-        manifest = RunManifest.load(manifest_path)
-    except RunFileError as e:
-        raise ReportError(str(e)) from None
-    has_mcap = bool(segment_paths(path))
-    metrics_path = path / "metrics.jsonl"
-    if not has_mcap and not metrics_path.exists():
-        raise ReportError(f"{path}: neither a rollout log (rollouts.mcap) nor metrics.jsonl: nothing to report")
-    epochs = _epochs_from_mcap(path) if has_mcap else {}
-    if metrics_path.exists():
-        try:
-            records = MetricsLog.read(metrics_path)
-        except RunFileError as e:
-            raise ReportError(str(e)) from None
-        for record in records:
-            epochs.setdefault(int(record["epoch"]), _counts(record, "metrics"))
-    return RunData(path=path, config=manifest.config, seed=manifest.seed, status=manifest.status,
-                   epochs=[epochs[e] for e in sorted(epochs)])
-
-
-def _has_glob_magic(text: str) -> bool:
-    return any(ch in text for ch in "*?[")
-
-
-def expand_run_paths(arguments: Iterable[str]) -> list[Path]:
-    """Run directories from command-line arguments.
-
-    Patterns the shell left unexpanded (it does so when nothing matches, or when they
-    are quoted) are expanded here; one that matches nothing is an error. The sweep
-    writes each run's output to `<run_dir>.log` next to it, so a file `X.log` beside a
-    run directory `X` is skipped: `runs/fig6/*` then means the runs of that sweep.
-    """
-    arguments = list(arguments)
-    if not arguments:
-        raise ReportError("no runs given: pass run directories, e.g. runs/fig6/*")
-    paths: list[Path] = []
-    for argument in arguments:
-        if not Path(argument).exists() and _has_glob_magic(argument):
-            matches = sorted(glob.glob(argument))
-            if not matches:
-                raise ReportError(f"{argument}: no run directory matches this pattern")
-            paths.extend(Path(m) for m in matches)
-        else:
-            paths.append(Path(argument))
-    selected = [p for p in paths if not (p.suffix == ".log" and p.is_file() and p.with_suffix("").is_dir())]
-    if not selected:
-        raise ReportError(f"no run directories among {' '.join(arguments)}")
-    return list(dict.fromkeys(selected))  # a run named twice counts once
+# The runs cannot be reported on as asked. One type with the run layer's: `load_run` and
+# `expand_run_paths` raise it from below this module, grouping from here.
+ReportError = RunError
 
 
 # ------------------------------------------------------------------------ grouping
@@ -346,7 +114,7 @@ def _run_specific(name: str) -> bool:
     return any(name == f or name.startswith(f + ".") for f in RUN_SPECIFIC_FIELDS)
 
 
-def differing_fields(runs: Sequence[RunData]) -> dict[str, list[tuple[Path, Any]]]:
+def differing_fields(runs: Sequence[RunSummary]) -> dict[str, list[tuple[Path, Any]]]:
     """Config fields (other than run-specific ones) whose value is not the same in every run."""
     diff = config_differences([r.config for r in runs], missing="<missing>", ignore=_run_specific)
     return {name: list(zip((r.path for r in runs), values)) for name, values in diff.items()}
@@ -360,14 +128,14 @@ def _value_text(value: Any) -> str:
 class RunGroup:
     group_by: str
     value: Any
-    runs: list[RunData]
+    runs: list[RunSummary]
 
     @property
     def label(self) -> str:
         return str(self.value) if self.group_by == GROUP_BY_NAME else f"{self.group_by}={_value_text(self.value)}"
 
 
-def group_runs(runs: Sequence[RunData], field: str = DEFAULT_GROUP_BY, allow_mixed: bool = False) -> list[RunGroup]:
+def group_runs(runs: Sequence[RunSummary], field: str = DEFAULT_GROUP_BY, allow_mixed: bool = False) -> list[RunGroup]:
     """Runs grouped by the value of config `field`, groups in ascending order of it.
 
     Runs of one group must share their config apart from `RUN_SPECIFIC_FIELDS`: a mean
@@ -432,7 +200,7 @@ def _side_of_one(interval: tuple[float, float] | None) -> int:
     return 1 if interval[0] > 1.0 else (-1 if interval[1] < 1.0 else 0)
 
 
-def run_stats(run: RunData) -> RunStats:
+def run_stats(run: RunSummary) -> RunStats:
     sides = [_side_of_one(run_ratio_interval(e.samples_left, e.samples_right, e.samples_none, run.num_envs))
              for e in run.epochs]
     logs = [abs(math.log(e.ratio)) for e in run.epochs if e.ratio]
@@ -447,7 +215,7 @@ def run_stats(run: RunData) -> RunStats:
         path=str(run.path), seed=run.seed, status=run.status, epochs=len(run.epochs), sources=sources,
         final_epoch=last.epoch if last else None, final_ratio=last.ratio if last else None,
         max_abs_log_ratio=max(logs) if logs else None,
-        first_significant_epoch=first_persistent_epoch([e.epoch for e in run.epochs], sides),
+        first_significant_epoch=first_persistent_epoch([e.epoch for e in run.epochs], sides, PERSIST_EPOCHS),
         falls_left=falls_left, falls_right=falls_right,
         falls_p_value=binomial_sign_test(falls_left, falls_left + falls_right),
         abs_log_ratio=_mean([abs(v) for v in half]),
@@ -486,7 +254,7 @@ class Series:
         self.high.append(ci.high)
 
 
-def _series(runs: Sequence[RunData], value) -> tuple[Series, dict[int, MeanCI]]:
+def _series(runs: Sequence[RunSummary], value) -> tuple[Series, dict[int, MeanCI]]:
     by_epoch: dict[int, list[float]] = {}
     for run in runs:
         for e in run.epochs:
@@ -546,7 +314,8 @@ def group_stats(group: RunGroup) -> GroupStats:
                      "ratio": [e.ratio for e in r.epochs]} for r in group.runs],
         final_epoch=final_epoch, final_ratio=ratio_cis.get(final_epoch) if final_epoch is not None else None,
         max_abs_log_ratio=_mean(logs),
-        first_significant_epoch=first_persistent_epoch(ratio.epoch, [ratio_cis[e].excludes(1.0) for e in ratio.epoch]),
+        first_significant_epoch=first_persistent_epoch(ratio.epoch, [ratio_cis[e].excludes(1.0) for e in ratio.epoch],
+                                                       PERSIST_EPOCHS),
         significant_runs=sum(r.first_significant_epoch is not None for r in runs),
         falls_left=falls_left, falls_right=falls_right,
         falls_p_value=binomial_sign_test(falls_left, falls_left + falls_right),

@@ -1,0 +1,49 @@
+"""The experiments of the paper's RESULTS section, in simulation (Fig. 1A/1B, Fig. 2, Movies S3-S6).
+
+Each experiment is one `Experiment` (result.py): its run function, its figure and its
+report text, next to each other in the module of its family:
+  speed.py        Fig. 1A linear speed, Fig. 1B angular speed, omnidirectional tracking
+  gait.py         Fig. 2 foot trajectories and stepping frequency, Movie S6 energy
+  disturbance.py  Movie S4: pushes, and the drop of a walking robot
+  terrain.py      Movie S5 and unseen terrains
+  rope.py         Movie S3: the rope-guided entertainment mode
+`EXPERIMENTS` lists them once, in the suite's order; the suite, the figures and the report
+all read it. protocol.py holds the protocol every experiment follows (settling, commands),
+result.py what an experiment returns and the statistics helpers.
+"""
+
+from __future__ import annotations
+
+from agile_cli.choices import EXPERIMENTS as EXPERIMENT_NAMES
+from agile_cli.evaluation.experiments.disturbance import DISTURBANCE, DROP, anti_disturbance, drop_test, recovery_ok
+from agile_cli.evaluation.experiments.gait import ENERGY, FOOT_TRAJECTORIES, energy_and_impacts, foot_trajectories
+from agile_cli.evaluation.experiments.result import Experiment, ExperimentResult, json_safe
+from agile_cli.evaluation.experiments.rope import (
+    ROPE, ROPE_DECAY, ROPE_GAIN, ROPE_MAX_FORCE, ROPE_SLACK, ROPE_STIFFNESS, rope_command, rope_force, rope_guidance,
+)
+from agile_cli.evaluation.experiments.speed import (
+    ANGULAR_SPEED, LINEAR_SPEED, OMNIDIRECTIONAL, analyse_turns, angular_speed_tracking, linear_speed_tracking,
+    omnidirectional_tracking,
+)
+from agile_cli.evaluation.experiments.terrain import TERRAINS, terrain_traversal
+
+EXPERIMENTS: dict[str, Experiment] = {experiment.name: experiment for experiment in (
+    LINEAR_SPEED,  # Fig. 1A
+    ANGULAR_SPEED,  # Fig. 1B
+    OMNIDIRECTIONAL,  # the training command ranges, all directions
+    FOOT_TRAJECTORIES,  # Fig. 2
+    DISTURBANCE,  # Movie S4: pushes
+    DROP,  # Movie S4: lifted while walking, dropped
+    TERRAINS,  # Movie S5 and unseen terrains
+    ENERGY,  # Movie S6
+    ROPE,  # Movie S3
+)}
+assert tuple(EXPERIMENTS) == EXPERIMENT_NAMES  # one list: the CLI's help reads the names without loading this package
+
+__all__ = [
+    "EXPERIMENTS", "Experiment", "ExperimentResult", "json_safe",
+    "linear_speed_tracking", "angular_speed_tracking", "omnidirectional_tracking", "foot_trajectories",
+    "anti_disturbance", "drop_test", "terrain_traversal", "energy_and_impacts", "rope_guidance",
+    "analyse_turns", "recovery_ok", "rope_command", "rope_force",
+    "ROPE_DECAY", "ROPE_GAIN", "ROPE_MAX_FORCE", "ROPE_SLACK", "ROPE_STIFFNESS",
+]

@@ -1,0 +1,127 @@
+"""What an experiment is and returns, and the statistics helpers the experiments share.
+
+An experiment's run function `(controller, env_cfg, seed, size knobs) -> ExperimentResult`
+runs all its robots at once in one batch (the terrain experiment runs one batch per
+terrain, because the ground is part of the MuJoCo model) and returns:
+  summary   headline numbers (JSON-able scalars),
+  groups    one row per group of robots (a speed, a terrain, a disturbance case),
+  series    arrays for the plots,
+  episodes  a few representative robots' full records (MCAP log, videos).
+
+The `_`-prefixed helpers are internal to the experiments package.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from agile_cli.evaluation.rollout import EpisodeLog
+
+
+@dataclass
+class ExperimentResult:
+    name: str
+    title: str
+    paper: str  # what the paper shows, one or two sentences
+    definitions: str  # how this experiment's numbers are defined
+    summary: dict[str, Any]
+    groups: list[dict[str, Any]]
+    series: dict[str, np.ndarray]
+    episodes: list[EpisodeLog] = field(default_factory=list)
+    easier: str = ""  # where this experiment is easier than the paper's (or differs), one sentence
+
+    def metrics(self) -> dict[str, Any]:
+        """The JSON-able part: title, summary and groups (NaN becomes null)."""
+        return json_safe({"title": self.title, "summary": self.summary, "groups": self.groups})
+
+
+def json_safe(value: Any) -> Any:
+    """numpy scalars to Python numbers, NaN and infinities to None, recursively."""
+    if isinstance(value, dict):
+        return {str(k): json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [json_safe(v) for v in value]
+    if isinstance(value, (bool, np.bool_)):
+        return bool(value)
+    if isinstance(value, (int, np.integer)):
+        return int(value)
+    if isinstance(value, (float, np.floating)):
+        return float(value) if math.isfinite(value) else None
+    return value
+
+
+@dataclass(frozen=True)
+class Experiment:
+    """One experiment of the suite: its run function, its figure and the report's text.
+
+    `definitions` depends on the run's size knobs, so the run function writes it; the rest
+    of the text is fixed and lives here, and `result` stamps it on every result."""
+
+    name: str  # the suite's key, the figure's file name, the key in metrics.json
+    title: str
+    paper: str  # what the paper shows, one or two sentences
+    easier: str  # where this experiment is easier than the paper's (or differs), one sentence
+    run: Callable[..., ExperimentResult]  # (controller, env_cfg, seed, **size knobs)
+    plot: Callable[[ExperimentResult, Path], Path]  # draws <out_dir>/<name>.png, returns its path
+
+    def result(self, *, definitions: str, summary: dict[str, Any], groups: list[dict[str, Any]],
+               series: dict[str, np.ndarray], episodes: list[EpisodeLog], paper: str | None = None) -> ExperimentResult:
+        """The run's numbers with this experiment's name and text (`paper` if the run formats it)."""
+        return ExperimentResult(name=self.name, title=self.title, paper=self.paper if paper is None else paper,
+                                definitions=definitions, summary=summary, groups=groups, series=series,
+                                episodes=episodes, easier=self.easier)
+
+
+def _median(values: np.ndarray) -> float:
+    """Median of the finite values; NaN if there are none."""
+    values = np.asarray(values, dtype=float)
+    values = values[np.isfinite(values)]
+    return float(np.median(values)) if values.size else math.nan
+
+
+def _mean(values: np.ndarray) -> float:
+    values = np.asarray(values, dtype=float)
+    values = values[np.isfinite(values)]
+    return float(values.mean()) if values.size else math.nan
+
+
+def _masked_mean(values: np.ndarray, mask: np.ndarray, axis: int) -> np.ndarray:
+    """Mean of `values` where `mask`, along `axis`; NaN where the mask is empty."""
+    count = mask.sum(axis=axis)
+    total = np.where(mask, values, 0.0).sum(axis=axis)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        return np.where(count > 0, total / np.maximum(count, 1), np.nan)
+
+
+def _masked_std(values: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """Standard deviation over robots (axis 1) where `mask`; NaN where the mask is empty."""
+    mean = _masked_mean(values, mask, axis=1)
+    return np.sqrt(np.maximum(_masked_mean(values**2, mask, axis=1) - mean**2, 0.0))
+
+
+def _masked_max(values: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """Maximum over time (axis 0) where `mask`; NaN where the mask is empty."""
+    return np.where(mask.any(axis=0), np.where(mask, values, -np.inf).max(axis=0), np.nan)
+
+
+def _nanmedian_rows(values: np.ndarray) -> np.ndarray:
+    """Median over axis 1 ignoring NaN; NaN for rows without any value (no warning)."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        return np.nanmedian(values, axis=1) if values.shape[1] else np.full(values.shape[0], np.nan)
+
+
+def _group_slices(num_groups: int, per_group: int) -> list[slice]:
+    return [slice(g * per_group, (g + 1) * per_group) for g in range(num_groups)]
+
+
+def _fraction(mask: np.ndarray) -> float:
+    return float(np.mean(mask)) if np.size(mask) else math.nan

@@ -1,0 +1,78 @@
+"""The terrain curriculum (Fig. 5C): which terrains, for how many epochs, and when to move on.
+
+The curriculum stage continues the flat-ground policy over `cfg.curriculum.terrains` without
+"flat" (it was the train stage's ground), moving to the next terrain once the mean reward per
+step has stayed at or above a threshold for `patience_epochs` consecutive epochs
+(`CurriculumState`). The threshold is `reward_threshold` if set, else `relative_threshold` x
+the mean reward of the train stage's last `THRESHOLD_EPOCHS` epochs (`relative_threshold`).
+The stage's budget is `epochs_per_terrain` per terrain unless given (`curriculum_epochs`).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+from agile_cli.rl.config import CurriculumConfig, TrainConfig
+
+THRESHOLD_EPOCHS = 10  # the train stage's last epochs whose mean reward a relative threshold scales
+
+
+def curriculum_terrains(cfg: TrainConfig) -> tuple[str, ...]:
+    """The curriculum stage's terrains, in order: the configured ones without "flat" (the
+    train stage's ground), or all of them if that leaves none."""
+    return tuple(t for t in cfg.curriculum.terrains if t != "flat") or cfg.curriculum.terrains
+
+
+def curriculum_epochs(cfg: TrainConfig, epochs: int | None = None) -> int:
+    """The curriculum stage's epoch total: `epochs` if given, else the per-terrain budget
+    times the number of terrains."""
+    return epochs or cfg.curriculum.epochs_per_terrain * len(curriculum_terrains(cfg))
+
+
+def relative_threshold(cfg: CurriculumConfig, train_rewards: Sequence[float]) -> float:
+    """`relative_threshold` x the mean of the last `THRESHOLD_EPOCHS` of the train stage's
+    per-epoch mean rewards (at least one)."""
+    recent = list(train_rewards)[-THRESHOLD_EPOCHS:]
+    return cfg.relative_threshold * sum(recent) / len(recent)
+
+
+class CurriculumState:
+    """Fig. 5C schedule: index into the terrain list and the run of good epochs."""
+
+    def __init__(self, terrains: tuple[str, ...], threshold: float, patience: int):
+        self.terrains, self.threshold, self.patience = terrains, threshold, patience
+        self.index, self.streak = 0, 0
+
+    @classmethod
+    def for_training(cls, cfg: TrainConfig, terrains: tuple[str, ...] | None = None,
+                     threshold: float | None = None) -> CurriculumState:
+        """The schedule of a training stage: `terrains` (default: just `cfg.env.terrain`),
+        moving on at `threshold` (default: `cfg.curriculum.reward_threshold`; never if neither)."""
+        if threshold is None:
+            threshold = cfg.curriculum.reward_threshold
+        return cls(terrains or (cfg.env.terrain,), float("inf") if threshold is None else threshold,
+                   cfg.curriculum.patience_epochs)
+
+    @property
+    def terrain(self) -> str:
+        return self.terrains[self.index]
+
+    @property
+    def reason(self) -> str:
+        """Why the schedule moves on, for the `/curriculum` message."""
+        return f"reward >= {self.threshold:.4g} for {self.patience} epochs"
+
+    def observe(self, mean_reward: float) -> str | None:
+        """Feed one epoch's reward; returns the next terrain when it is time to move on."""
+        self.streak = self.streak + 1 if mean_reward >= self.threshold else 0
+        if self.streak >= self.patience and self.index + 1 < len(self.terrains):
+            self.index += 1
+            self.streak = 0
+            return self.terrain
+        return None
+
+    def state_dict(self) -> dict:
+        return {"index": self.index, "streak": self.streak}
+
+    def load_state_dict(self, d: dict) -> None:
+        self.index, self.streak = int(d["index"]), int(d["streak"])

@@ -1,0 +1,119 @@
+"""The statistics of the symmetry report as small pure functions: Student t intervals,
+the exact sign test, a permutation test, a conservative interval for a left/right
+ratio, and the first run of consecutive significant epochs.
+
+They know nothing of runs or epoch logs (`agile_cli.symmetry.report` applies them);
+distributions come from scipy.stats.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import stats
+
+CONFIDENCE = 0.95
+# z for a two-sided 95% normal interval (the per-run interval).
+Z_95 = 1.959963984540054
+
+
+def t_quantile(p: float, df: float) -> float:
+    """The t with P(T <= t) = p for Student's t with `df` > 0 degrees of freedom."""
+    if not 0.0 < p < 1.0:
+        raise ValueError(f"t_quantile: p must be in (0, 1), got {p}")
+    if df <= 0:
+        raise ValueError(f"t_quantile: df must be positive, got {df}")
+    return float(stats.t.ppf(p, df))
+
+
+@dataclass(frozen=True)
+class MeanCI:
+    """A sample mean with its two-sided t confidence interval (None for fewer than 2 values)."""
+
+    mean: float
+    low: float | None
+    high: float | None
+    n: int
+
+    def excludes(self, value: float) -> int:
+        """+1 if the interval lies above `value`, -1 if below, 0 if it contains it or is undefined."""
+        if self.low is not None and self.low > value:
+            return 1
+        if self.high is not None and self.high < value:
+            return -1
+        return 0
+
+
+def mean_ci(values: Sequence[float], confidence: float = CONFIDENCE) -> MeanCI:
+    """mean +- t((1 + confidence) / 2, n - 1) * sd / sqrt(n), sd with n - 1 in the denominator."""
+    n = len(values)
+    if n == 0:
+        raise ValueError("mean_ci: no values")
+    mean = sum(values) / n
+    if n < 2:
+        return MeanCI(mean, None, None, n)
+    sd = math.sqrt(sum((v - mean) ** 2 for v in values) / (n - 1))
+    half = t_quantile(0.5 + confidence / 2.0, n - 1) * sd / math.sqrt(n)
+    return MeanCI(mean, mean - half, mean + half, n)
+
+
+def binomial_sign_test(k: int, n: int) -> float:
+    """Exact two-sided p-value of k successes in n trials under p0 = 1/2 (the sign test)."""
+    if not 0 <= k <= n:
+        raise ValueError(f"binomial_sign_test: need 0 <= k <= n, got k={k}, n={n}")
+    if n == 0:
+        return 1.0
+    return float(stats.binomtest(k, n, 0.5, alternative="two-sided").pvalue)
+
+
+def permutation_p_value(a: Sequence[float], b: Sequence[float]) -> float | None:
+    """Two-sided permutation test of a difference in means between two independent samples
+    (exact for small samples: every split of the pooled values); None if either is empty."""
+    if len(a) == 0 or len(b) == 0:
+        return None
+    if len(a) + len(b) < 3:
+        return 1.0
+    result = stats.permutation_test((list(a), list(b)), lambda x, y: np.mean(x) - np.mean(y),
+                                    permutation_type="independent", alternative="two-sided",
+                                    n_resamples=20_000, random_state=0)
+    return float(min(1.0, result.pvalue))
+
+
+def run_ratio_interval(left: int, right: int, none: int, num_envs: int) -> tuple[float, float] | None:
+    """Conservative 95% interval for one run's left/right ratio in one epoch, or None when
+    the epoch has no left or right samples.
+
+    Within an epoch the robots are independent of each other, so the left share
+    p = L / (L + R) is a mean over n independent robots of each robot's share of
+    left-commanded steps, a number in [0, 1] whose variance is at most 1/4 whatever the
+    policy: p +- 1.96 * 0.5 / sqrt(n) is a 95% interval for p, mapped to the ratio by
+    p / (1 - p). n is the number of robots times the share of steps with a side.
+    """
+    sided = left + right
+    if sided == 0:
+        return None
+    n_eff = num_envs * sided / (sided + none)
+    p = left / sided
+    half = Z_95 * 0.5 / math.sqrt(n_eff)
+    lo, hi = max(p - half, 0.0), min(p + half, 1.0)
+    return lo / (1.0 - lo), (hi / (1.0 - hi) if hi < 1.0 else math.inf)
+
+
+def first_persistent_epoch(epochs: Sequence[int], sides: Sequence[int], persist: int = 3) -> int | None:
+    """The first epoch that starts `persist` consecutive epochs (by number) with the same
+    nonzero side (+1: interval above 1.0, -1: below); None if there is none."""
+    start, length, streak_side, previous = None, 0, 0, None
+    for epoch, side in zip(epochs, sides):
+        if side != 0 and side == streak_side and previous is not None and epoch == previous + 1:
+            length += 1
+        elif side != 0:
+            start, length, streak_side = epoch, 1, side
+        else:
+            length, streak_side = 0, 0
+        previous = epoch
+        if length >= persist:
+            return start
+    return None
