@@ -13,7 +13,7 @@ from agile_cli.run.stages import (
     inputs_hash,
     mark_complete,
     require_complete,
-    run_stage,
+    run_checkpointed,
     stage_status,
 )
 
@@ -73,13 +73,13 @@ def test_inputs_hash_of_a_folder(tmp_path):
     assert inputs_hash(folder) != first
 
 
-# --- run_stage ----------------------------------------------------------------
+# --- run_checkpointed ----------------------------------------------------------------
 
 
 def test_first_run_writes_outputs_and_marker(tmp_path):
     stage = FakeStage()
     messages = []
-    result = run_stage(tmp_path, "evaluate", "h1", "cfg1", stage, log=messages.append)
+    result = run_checkpointed(tmp_path, "evaluate", "h1", "cfg1", stage, log=messages.append)
 
     assert stage.calls == 1 and not result.skipped
     marker = json.loads((tmp_path / "evaluate" / MARKER_NAME).read_text())
@@ -94,19 +94,19 @@ def test_first_run_writes_outputs_and_marker(tmp_path):
 
 def test_same_inputs_skip(tmp_path):
     stage = FakeStage()
-    run_stage(tmp_path, "mirror", "h1", "cfg", stage, log=lambda _: None)
+    run_checkpointed(tmp_path, "mirror", "h1", "cfg", stage, log=lambda _: None)
     messages = []
-    result = run_stage(tmp_path, "mirror", "h1", "cfg", stage, log=messages.append)
+    result = run_checkpointed(tmp_path, "mirror", "h1", "cfg", stage, log=messages.append)
     assert result.skipped and stage.calls == 1
     assert result.marker["outputs"] == ["mirror/report.json"]
     assert len(messages) == 1 and "skipping" in messages[0] and "--force" in messages[0]
 
 
 def test_changed_inputs_rerun(tmp_path):
-    run_stage(tmp_path, "mirror", "h1", "cfg", FakeStage("old"), log=lambda _: None)
+    run_checkpointed(tmp_path, "mirror", "h1", "cfg", FakeStage("old"), log=lambda _: None)
     assert stage_status(tmp_path, "mirror", "h2") == "stale"
     messages = []
-    result = run_stage(tmp_path, "mirror", "h2", "cfg", FakeStage("new"), log=messages.append)
+    result = run_checkpointed(tmp_path, "mirror", "h2", "cfg", FakeStage("new"), log=messages.append)
     assert not result.skipped
     assert messages == ["mirror: running (inputs changed or earlier result damaged)"]
     assert result.marker["inputs_hash"] == "h2"
@@ -116,30 +116,30 @@ def test_changed_inputs_rerun(tmp_path):
 
 def test_force_reruns_a_complete_stage(tmp_path):
     stage = FakeStage()
-    run_stage(tmp_path, "export", "h1", "cfg", stage, log=lambda _: None)
+    run_checkpointed(tmp_path, "export", "h1", "cfg", stage, log=lambda _: None)
     messages = []
-    result = run_stage(tmp_path, "export", "h1", "cfg", stage, force=True, log=messages.append)
+    result = run_checkpointed(tmp_path, "export", "h1", "cfg", stage, force=True, log=messages.append)
     assert not result.skipped and stage.calls == 2
     assert messages == ["export: running (forced)"]
 
 
 def test_failing_stage_leaves_no_marker(tmp_path):
     with pytest.raises(RuntimeError, match="diverged"):
-        run_stage(tmp_path, "impact-test", "h1", "cfg", failing_stage, log=lambda _: None)
+        run_checkpointed(tmp_path, "impact-test", "h1", "cfg", failing_stage, log=lambda _: None)
     assert not (tmp_path / "impact-test" / MARKER_NAME).exists()
     assert stage_status(tmp_path, "impact-test", "h1") == "missing"
 
 
 def test_failed_rerun_removes_the_old_marker(tmp_path):
-    run_stage(tmp_path, "curriculum", "h1", "cfg", FakeStage(), log=lambda _: None)
+    run_checkpointed(tmp_path, "curriculum", "h1", "cfg", FakeStage(), log=lambda _: None)
     with pytest.raises(RuntimeError):
-        run_stage(tmp_path, "curriculum", "h2", "cfg", failing_stage, log=lambda _: None)
+        run_checkpointed(tmp_path, "curriculum", "h2", "cfg", failing_stage, log=lambda _: None)
     # The folder may be half rewritten: the old marker must not vouch for it any more.
     assert stage_status(tmp_path, "curriculum", "h1") == "missing"
 
 
 def test_stage_whose_outputs_vanished_is_stale(tmp_path):
-    run_stage(tmp_path, "evaluate", "h1", "cfg", FakeStage(), log=lambda _: None)
+    run_checkpointed(tmp_path, "evaluate", "h1", "cfg", FakeStage(), log=lambda _: None)
     (tmp_path / "evaluate" / "report.json").unlink()
     assert stage_status(tmp_path, "evaluate", "h1") == "stale"
     expected = re.escape("outputs of its evaluate stage are missing (evaluate/report.json)")
@@ -148,7 +148,7 @@ def test_stage_whose_outputs_vanished_is_stale(tmp_path):
 
 
 def test_damaged_marker_is_stale(tmp_path):
-    run_stage(tmp_path, "train", "h1", "cfg", FakeStage(), log=lambda _: None)
+    run_checkpointed(tmp_path, "train", "h1", "cfg", FakeStage(), log=lambda _: None)
     marker = tmp_path / "train" / MARKER_NAME
     marker.write_text('{"stage": "tra')
     assert stage_status(tmp_path, "train", "h1") == "stale"
@@ -157,7 +157,7 @@ def test_damaged_marker_is_stale(tmp_path):
 
 
 def test_clear_stage_removes_only_the_marker(tmp_path):
-    run_stage(tmp_path, "train", "h1", "cfg", FakeStage(), log=lambda _: None)
+    run_checkpointed(tmp_path, "train", "h1", "cfg", FakeStage(), log=lambda _: None)
     clear_stage(tmp_path, "train")
     assert stage_status(tmp_path, "train", "h1") == "missing"
     assert (tmp_path / "train" / "report.json").exists()
@@ -196,7 +196,7 @@ def test_require_complete_explains_what_to_run(tmp_path, monkeypatch):
     with pytest.raises(StageError, match=re.escape(message)):
         require_complete(run_dir, "train")
 
-    run_stage(run_dir, "train", "h1", "cfg", FakeStage(), log=lambda _: None)
+    run_checkpointed(run_dir, "train", "h1", "cfg", FakeStage(), log=lambda _: None)
     assert require_complete(run_dir, "train")["inputs_hash"] == "h1"
 
 

@@ -11,7 +11,7 @@ import enum
 from pathlib import Path
 
 from agile_cli import choices
-from agile_cli.cli.console import fail
+from agile_cli.run.layout import require_run_dir
 
 RUNS_ROOT = Path("runs")
 
@@ -38,6 +38,4 @@ def resolve_run(run: str) -> Path:
     path = Path(run)
     if not path.exists() and (RUNS_ROOT / run).exists():
         path = RUNS_ROOT / run
-    if not (path / "config.toml").is_file():
-        fail(f"{run}: not a run directory (expected {path}/config.toml)")
-    return path
+    return require_run_dir(path)  # RunError: one error line

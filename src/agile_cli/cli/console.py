@@ -22,3 +22,13 @@ def fail(message: str, code: int = 2) -> None:
     """Print `error: message` and end the command with `code`."""
     print_error(message)
     raise typer.Exit(code)
+
+
+def number(value, spec: str = "{:.3f}") -> str:
+    """A value as the CLI's tables show it: a number `spec`-formatted, "-" where there is
+    none, anything else as it is."""
+    if value is None:
+        return "-"
+    if isinstance(value, (int, float)) and not isinstance(value, bool):
+        return spec.format(value)
+    return str(value)

@@ -11,7 +11,7 @@ from rich.live import Live
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 from rich.table import Table
 
-from agile_cli.cli.console import console
+from agile_cli.cli.console import console, number
 
 COLUMNS = (
     ("epoch", "epoch", "{}"),
@@ -27,9 +27,9 @@ COLUMNS = (
 )
 
 
-def _fmt(record: dict[str, Any], key: str, fmt: str) -> str:
-    value = record.get(key)
-    return "-" if value is None else fmt.format(value)
+def cell(record: dict[str, Any], key: str, spec: str) -> str:
+    """One epoch record's field as a table cell."""
+    return number(record.get(key), spec)
 
 
 class TrainDisplay:
@@ -65,13 +65,13 @@ class TrainDisplay:
         for _, title, _ in COLUMNS:
             table.add_column(title, justify="right")
         for rec in self.rows:
-            table.add_row(*(_fmt(rec, key, fmt) for key, _, fmt in COLUMNS))
+            table.add_row(*(cell(rec, key, fmt) for key, _, fmt in COLUMNS))
         return Group(table, self.progress)
 
     def __call__(self, record: dict[str, Any]) -> None:
         self.progress.update(self.task, completed=record["epoch"] + 1)
         if self.quiet:
-            print(" ".join(f"{title}={_fmt(record, key, fmt)}" for key, title, fmt in COLUMNS), flush=True)
+            print(" ".join(f"{title}={cell(record, key, fmt)}" for key, title, fmt in COLUMNS), flush=True)
             return
         self.rows.append(record)
         if self.live is not None:

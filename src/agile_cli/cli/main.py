@@ -269,16 +269,16 @@ def evaluate(
     """Replay the paper's experiments in simulation; writes RUN/evaluate/report.md, plots, metrics.json, episodes.mcap."""
     path = resolve_run(run)
     with interrupts_held():
+        from agile_cli.pipeline.registry import StageOptions, run_stage
         from agile_cli.run.stages import marker_path
 
     kind = value(controller) or ("composite" if marker_path(path, "mirror").exists() else "policy")
+    log = (lambda m: None) if as_json or quick else console.print
+    options = StageOptions(evaluate_controller=kind, evaluate_video=video, evaluate_quick=quick,
+                           evaluate_only=tuple(only), quick_envs_per_command=envs_per_command)
+    out = run_stage("evaluate", path, options, force=force, log=log).detail  # one route for every flag
     if quick:
-        with interrupts_held():
-            from agile_cli.evaluation.controllers import make_controller
-            from agile_cli.evaluation.quick import quick_evaluate
-
-        chosen, env_cfg, source = make_controller(path, kind)
-        result = quick_evaluate(chosen, env_cfg, envs_per_command=envs_per_command)
+        result, source = out["quick"], out["source"]
         if as_json:
             print(json.dumps({**result, "controller": kind, "source": source}))
             return
@@ -289,21 +289,11 @@ def evaluate(
             table.add_row(speed, "-" if r["abs_vx_err"] is None else f"{r['abs_vx_err']:.3f}", f"{r['fall_rate']:.0%}")
         console.print(table)
         return
-    with interrupts_held():
-        from agile_cli.evaluation.suite import EXPERIMENTS, read_metrics, run_suite
-        from agile_cli.pipeline.registry import StageOptions, run_stage
-        from agile_cli.run.lock import run_lock
-
-    log = (lambda m: None) if as_json else console.print
-    if only and set(only) != set(EXPERIMENTS):  # a part of the suite: not the stage, always run
-        with run_lock(path, "agile evaluate --only"):
-            out = run_suite(path, kind, only, video, None, replace_other_controller=force, log=log)
-    else:  # the evaluate stage: skipped when complete with the same inputs, unless --force
-        options = StageOptions(evaluate_controller=kind, evaluate_video=video)
-        out = run_stage("evaluate", path, options, force=force, log=log).detail
-        if out.get("skipped"):
-            log(f"evaluate: already complete with the same inputs (use --force to redo): {path}/evaluate/report.md")
-            out = {"report": str(path / "evaluate" / "report.md"), "metrics": read_metrics(path)}
+    if out.get("skipped"):
+        with interrupts_held():
+            from agile_cli.evaluation.suite import read_metrics
+        log(f"evaluate: already complete with the same inputs (use --force to redo): {path}/evaluate/report.md")
+        out = {"report": str(path / "evaluate" / "report.md"), "metrics": read_metrics(path)}
     if as_json:
         err_console.print(f"evaluate: the {kind} controller; report {out['report']}", highlight=False)  # stdout: JSON only
         print(json.dumps(out["metrics"]))

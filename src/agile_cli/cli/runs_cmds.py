@@ -16,21 +16,13 @@ import typer
 from rich.table import Table
 
 from agile_cli.cli.arguments import Preset, RunStatus, resolve_run, value
-from agile_cli.cli.console import console, fail
+from agile_cli.cli.console import console, fail, number
 from agile_cli.run.compare import compare_runs, discover_runs, filter_runs
 from agile_cli.run.summary import FINAL_METRICS, STAGE_NAMES, load_run
 from agile_cli.interrupts import interrupts_held
 
 runs_app = typer.Typer(help="List, inspect, compare and plot runs.", no_args_is_help=True)
 STAGE_MARK = {"complete": "[green]✓[/]", "incomplete": "[yellow]~[/]", "missing": "[dim]·[/]"}
-
-
-def _fmt(value: Any, spec: str = "{:.3f}") -> str:
-    if value is None:
-        return "-"
-    if isinstance(value, float):
-        return spec.format(value)
-    return str(value)
 
 
 def _duration(seconds: float) -> str:
@@ -78,7 +70,7 @@ def runs_list(
         last = run.last
         table.add_row(run.name, run.status, str(run.preset), str(run.manifest.seed),
                       f"{len(run.records)}/{run.epochs_planned}", _millions(run.samples), _duration(run.wall_time_s),
-                      _fmt(last.get("mean_reward")), _fmt(last.get("err_vx")), _fmt(last.get("fall_rate"), "{:.0%}"),
+                      number(last.get("mean_reward")), number(last.get("err_vx")), number(last.get("fall_rate"), "{:.0%}"),
                       "".join(STAGE_MARK[s] for s in run.stage_statuses().values()))
     console.print(table)
     if not runs:
@@ -93,7 +85,7 @@ def runs_show(
 ) -> None:
     """Manifest summary and the last epochs of a run."""
     with interrupts_held():
-        from agile_cli.cli.display import COLUMNS, _fmt as fmt_cell
+        from agile_cli.cli.display import COLUMNS, cell
         from agile_cli.tracking.manifest import MetricsLog, RunManifest
 
     path = resolve_run(run)
@@ -115,7 +107,7 @@ def runs_show(
     for _, title, _ in COLUMNS:
         table.add_column(title, justify="right")
     for rec in recs[-10:]:
-        table.add_row(*(fmt_cell(rec, key, spec) for key, _, spec in COLUMNS))
+        table.add_row(*(cell(rec, key, spec) for key, _, spec in COLUMNS))
     console.print(table)
 
 
@@ -148,7 +140,7 @@ def runs_compare(
         final.add_column(name, justify="right")
     rows = [("status", [r.status for r in summaries]), ("epochs", [f"{len(r.records)}/{r.epochs_planned}" for r in summaries]),
             ("samples", [f"{r.samples:,}" for r in summaries]), ("wall", [_duration(r.wall_time_s) for r in summaries])]
-    rows += [(key, [_fmt(r.last.get(key)) for r in summaries]) for key in FINAL_METRICS]
+    rows += [(key, [number(r.last.get(key)) for r in summaries]) for key in FINAL_METRICS]
     rows += [(f"stage {stage}", [r.stage_statuses()[stage] for r in summaries]) for stage in STAGE_NAMES]
     for label, cells in rows:
         final.add_row(label, *cells)

@@ -15,17 +15,13 @@ from typing import Annotated, Optional
 import typer
 from rich.table import Table
 
-from agile_cli.cli.console import console, fail
+from agile_cli.cli.console import console, fail, number
 from agile_cli.interrupts import interrupts_held
 
 
 
 def _group_text(value) -> str:
     return value if isinstance(value, str) else json.dumps(value)
-
-
-def _num(value: float | None, fmt: str = "{:.3f}") -> str:
-    return "-" if value is None else fmt.format(value)
 
 
 def _p_value(p: float) -> str:
@@ -72,14 +68,14 @@ def symmetry_report(
         final, interval = "-", "-"
         if g.final_ratio is not None:
             final = f"{g.final_ratio.mean:.3f}"
-            interval = f"[{_num(g.final_ratio.low, '{:.2f}')}, {_num(g.final_ratio.high, '{:.2f}')}]"
+            interval = f"[{number(g.final_ratio.low, '{:.2f}')}, {number(g.final_ratio.high, '{:.2f}')}]"
         value = _group_text(g.value)
         size = g.abs_log_ratio
-        drift = "-" if size is None else f"{size['mean']:.3f} [{_num(size['low'])}, {_num(size['high'])}]"
+        drift = "-" if size is None else f"{size['mean']:.3f} [{number(size['low'])}, {number(size['high'])}]"
         versus = ", ".join(f"{label}: {'-' if p is None else _p_value(p)}" for label, p in g.comparisons.items()) or "-"
         table.add_row(value, f"{len(g.runs)} ({g.significant_runs})", epochs, final, interval, drift,
                       f"{g.drift_left}/{g.drift_right} ({_p_value(g.sign_consistency_p)})", versus,
-                      _num(g.first_significant_epoch, "{}"), f"{g.falls_left} / {g.falls_right}", _p_value(g.falls_p_value),
+                      number(g.first_significant_epoch, "{}"), f"{g.falls_left} / {g.falls_right}", _p_value(g.falls_p_value),
                       "-" if g.final_reward is None else f"{g.final_reward['mean']:.3f}")
     console.print(table)
     console.print(f"final L/R: mean over seeds at the last epoch all runs reached. 1st sig.: first epoch from which "

@@ -11,8 +11,7 @@ import numpy as np
 from agile_cli.env.config import RewardConfig
 from agile_cli.env.observation import OBS_LAYOUT, OBS_SIZE
 
-# Physics state vector (mjSTATE_FULLPHYSICS of the A1): time, qpos (19), qvel (18).
-STATE_TIME = 0
+# Physics state vector (mjSTATE_FULLPHYSICS of the A1): time (index 0), qpos (19), qvel (18).
 STATE_QPOS = slice(1, 20)
 STATE_QVEL = slice(20, 38)
 STATE_SIZE = 38

@@ -73,7 +73,7 @@ def run_suite(run_dir: Path, controller_kind: ControllerKind = "policy", only: S
     Raises SuiteError (unknown experiment) or controllers.ControllerError (no policy, no
     composite controller) before any simulation starts.
     """
-    from agile_cli.run.stages import clear_stage, inputs_hash, mark_complete, stage_dir, stage_status
+    from agile_cli.run.stages import clear_stage, inputs_hash, run_checkpointed, stage_dir, stage_status
     from agile_cli.tracking.manifest import code_version, config_hash
 
     run_dir = Path(run_dir)
@@ -81,36 +81,44 @@ def run_suite(run_dir: Path, controller_kind: ControllerKind = "policy", only: S
     controller, env_cfg, source = make_controller(run_dir, controller_kind)
     default_out = stage_dir(run_dir, STAGE)
     out = Path(out_dir) if out_dir is not None else default_out
-    complete_suite = names == list(EXPERIMENTS) and out.resolve() == default_out.resolve()
+    into_stage_folder = out.resolve() == default_out.resolve()
+    complete_suite = names == list(EXPERIMENTS) and into_stage_folder
     settings = {"controller": controller_kind, "seed": seed, "overrides": dict(overrides or {})}
     stage_hash = inputs_hash(Path(source), settings, code_version())
-    if complete_suite and not force and stage_status(run_dir, STAGE, stage_hash) == "complete":
-        log(f"evaluate: complete with the same inputs; skipped ({default_out})")
-        return {"skipped": True, "out_dir": out}
-    if out.resolve() == default_out.resolve():
+    will_skip = complete_suite and not force and stage_status(run_dir, STAGE, stage_hash) == "complete"
+    if into_stage_folder and not will_skip:
         previous = _evaluated_controller(default_out)
         if previous not in (None, controller_kind) and not replace_other_controller:
             raise SuiteError(f"{default_out} holds the {previous} controller's results; evaluate it with "
                              f"--controller {previous}, or pass --force to replace them with the {controller_kind}'s")
-        clear_stage(run_dir, STAGE)  # a failed or partial rerun must not leave the old marker standing
-    log(f"evaluate: {controller_kind} controller from {source}, experiments {', '.join(names)}")
-    results, seconds = run_experiments(controller, env_cfg, names, seed=seed, overrides=overrides, log=log)
-    videos = None
-    if video:
-        log("evaluate: rendering clips (software OpenGL: about a minute)")
-        videos = render_clips([r.episodes[0] for r in results if r.episodes], out / CLIPS_DIR)
-        log(f"evaluate: {len(videos.files)} clips with MUJOCO_GL={videos.backend}" if videos.backend
-            else f"evaluate: no video, {videos.error}")
-    context = {"run": run_dir.name, "controller": controller_kind, "source": source, "seed": seed,
-               "experiments": ", ".join(names), "simulation_s": round(sum(seconds.values()), 1),
-               "seconds_per_experiment": seconds}
-    paths = write_report(results, out, context=context, videos=videos)
-    if complete_suite:
-        mark_complete(run_dir, STAGE, stage_hash, config_hash(settings),
-                      [paths["report"], paths["metrics"], paths["mcap"]])
-    log(f"evaluate: report {paths['report']}")
-    return {"skipped": False, "out_dir": out, **paths, "videos": videos,
-            "metrics": {r.name: r.metrics() for r in results}, "seconds": seconds}
+    written: dict[str, Any] = {}
+
+    def evaluate_into(folder: Path) -> list[Path]:
+        log(f"evaluate: {controller_kind} controller from {source}, experiments {', '.join(names)}")
+        results, seconds = run_experiments(controller, env_cfg, names, seed=seed, overrides=overrides, log=log)
+        videos = None
+        if video:
+            log("evaluate: rendering clips (software OpenGL: about a minute)")
+            videos = render_clips([r.episodes[0] for r in results if r.episodes], folder / CLIPS_DIR)
+            log(f"evaluate: {len(videos.files)} clips with MUJOCO_GL={videos.backend}" if videos.backend
+                else f"evaluate: no video, {videos.error}")
+        context = {"run": run_dir.name, "controller": controller_kind, "source": source, "seed": seed,
+                   "experiments": ", ".join(names), "simulation_s": round(sum(seconds.values()), 1),
+                   "seconds_per_experiment": seconds}
+        paths = write_report(results, folder, context=context, videos=videos)
+        log(f"evaluate: report {paths['report']}")
+        written.update({"skipped": False, "out_dir": folder, **paths, "videos": videos,
+                        "metrics": {r.name: r.metrics() for r in results}, "seconds": seconds})
+        return [paths["report"], paths["metrics"], paths["mcap"]]
+
+    if complete_suite:  # the stage: skipped when complete with the same inputs, marked when done
+        outcome = run_checkpointed(run_dir, STAGE, stage_hash, config_hash(settings), evaluate_into, force=force,
+                                   log=log)
+        return {"skipped": True, "out_dir": out} if outcome.skipped else written
+    if into_stage_folder:
+        clear_stage(run_dir, STAGE)  # a part of the suite there: the folder no longer holds the whole suite
+    evaluate_into(out)
+    return written
 
 
 def _evaluated_controller(out: Path) -> str | None:

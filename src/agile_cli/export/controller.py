@@ -69,8 +69,8 @@ from agile_cli.rl.config import TrainConfig
 from agile_cli.robot import a1
 from agile_cli.robot.layout import JOINT_NAMES
 from agile_cli.run.controller import RunController, load_controller
-from agile_cli.run.run import RunError
-from agile_cli.run.stages import inputs_hash, marker_path, run_stage, stage_dir
+from agile_cli.run.layout import RunError, require_run_dir
+from agile_cli.run.stages import inputs_hash, marker_path, run_checkpointed, stage_dir
 from agile_cli.symmetry.impact_test import set_lateral_velocity
 from agile_cli.control.composite import CompositeController, deterministic_policy
 from agile_cli.tracking.manifest import (
@@ -159,10 +159,13 @@ class DeployedPolicy(nn.Module):
         return self.policy(obs), torch.zeros_like(mirror_active, dtype=obs.dtype)
 
 
-def _require_run_dir(run_dir: Path) -> None:
-    for required in ("config.toml", MANIFEST_FILE):
-        if not (run_dir / required).exists():
-            raise ExportError(f"{run_dir}: not a run directory (no {required}); pass the folder `agile train` wrote")
+@contextmanager
+def _as_export_error() -> Iterator[None]:
+    """A run that cannot be exported says so as an ExportError (the run layer's RunError reworded)."""
+    try:
+        yield
+    except RunError as e:
+        raise ExportError(str(e)) from None
 
 
 def deployed_module(controller: RunController) -> nn.Module:
@@ -185,16 +188,15 @@ def export_controller(run_dir: Path, fmt: str = "onnx", out_dir: Path | None = N
     if fmt not in FORMATS:
         raise ExportError(f"unknown export format {fmt!r}; formats: {', '.join(FORMATS)}")
     run_dir = Path(run_dir)
-    _require_run_dir(run_dir)
+    with _as_export_error():
+        require_run_dir(run_dir, manifest=True)  # the metadata names the run's manifest
     train_complete = marker_path(run_dir, "train").exists()
     if not train_complete and not allow_incomplete:
         raise ExportError(f"run {run_dir.name} has not finished its train stage (no {marker_path(run_dir, 'train')}): "
                           f"finish it with `agile train --resume {run_dir}`, or export its latest checkpoint "
                           "with --allow-incomplete (recorded in controller.json)")
-    try:
+    with _as_export_error():  # e.g. a composite built from another policy: not exported
         controller = load_controller(run_dir)  # the composite once the mirror stage is complete
-    except RunError as e:  # e.g. a composite built from another policy: not exported
-        raise ExportError(str(e)) from None
 
     def build(out: Path) -> list[Path]:
         return write_export(controller, run_dir, fmt, out, train_complete=train_complete)
@@ -207,7 +209,7 @@ def export_controller(run_dir: Path, fmt: str = "onnx", out_dir: Path | None = N
             sources.append(controller.composite_source)
         settings = {"format": fmt, "opset": ONNX_OPSET if fmt == "onnx" else None, "train_complete": train_complete}
         h = inputs_hash(settings, *sources, code_version())
-        skipped = run_stage(run_dir, "export", h, config_hash(settings), build, force=force, log=log).skipped
+        skipped = run_checkpointed(run_dir, "export", h, config_hash(settings), build, force=force, log=log).skipped
     else:
         out = Path(out_dir)
         out.mkdir(parents=True, exist_ok=True)

@@ -14,18 +14,18 @@ same for every stage, and every stage answers with a `StageOutcome`.
 from __future__ import annotations
 
 from collections.abc import Callable
+from contextlib import nullcontext
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any
 
 from agile_cli.rl.config import TrainConfig
 from agile_cli.run.layout import MANIFEST_FILE
 from agile_cli.run.lock import run_lock
 from agile_cli.run.run import RunError
 from agile_cli.run.stages import STAGES as STAGE_ORDER
-from agile_cli.run.stages import require_complete
+from agile_cli.run.stages import StageOutcome, require_complete
 
-Status = Literal["complete", "skipped", "incomplete", "interrupted"]
 Log = Callable[[str], None]
 
 
@@ -42,21 +42,11 @@ class StageOptions:
     mirror_band: float = 0.05  # mirror: selector hysteresis (rad)
     evaluate_controller: str = "composite"  # evaluate: policy | composite
     evaluate_video: bool = False  # evaluate: render clips too
+    evaluate_only: tuple[str, ...] = ()  # evaluate: a part of the suite (the stage stays incomplete)
+    evaluate_quick: bool = False  # evaluate: only the flat-ground check; writes nothing into the run
+    quick_envs_per_command: int = 32  # evaluate --quick: robots per command
     export_format: str = "onnx"  # export: onnx | pt2
     export_allow_incomplete: bool = False  # export: a run whose train stage has not finished (recorded)
-
-
-@dataclass(frozen=True)
-class StageOutcome:
-    """What running a stage did, the same shape for every stage."""
-
-    stage: str
-    status: Status
-    detail: dict[str, Any]
-
-    @property
-    def skipped(self) -> bool:
-        return self.status == "skipped"
 
 
 @dataclass(frozen=True)
@@ -65,6 +55,7 @@ class Stage:
     requires: tuple[str, ...]
     inputs: str  # what the stage's inputs hash covers
     work: Callable[[Path, StageOptions, bool, Log], StageOutcome]
+    writes: Callable[[StageOptions], bool] = lambda options: True  # False: a read-only use, no lock
 
 
 # ----------------------------------------------------------------------------- the stages
@@ -108,12 +99,22 @@ def _mirror(run_dir: Path, o: StageOptions, force: bool, log: Log) -> StageOutco
 
 
 def _evaluate(run_dir: Path, o: StageOptions, force: bool, log: Log) -> StageOutcome:
+    """Every route of `agile evaluate`: --quick (writes nothing), --only (a part of the suite:
+    the stage stays incomplete) and the whole suite (the stage)."""
+    if o.evaluate_quick:
+        from agile_cli.evaluation.quick import quick_evaluate
+        from agile_cli.run.controller import load_controller
+
+        controller = load_controller(run_dir, o.evaluate_controller)
+        result = quick_evaluate(controller, controller.cfg.env, envs_per_command=o.quick_envs_per_command)
+        return StageOutcome("evaluate", "incomplete", {"quick": result, "controller": controller.kind,
+                                                       "source": controller.source})
     from agile_cli.evaluation.suite import run_suite
 
-    result = run_suite(run_dir, o.evaluate_controller, video=o.evaluate_video, force=force,  # type: ignore[arg-type]
-                       replace_other_controller=force, log=log)
-    return StageOutcome("evaluate", "skipped" if result.get("skipped") else "complete",
-                        {k: str(v) if isinstance(v, Path) else v for k, v in result.items()})
+    result = run_suite(run_dir, o.evaluate_controller, only=o.evaluate_only or None, video=o.evaluate_video,  # type: ignore[arg-type]
+                       force=force or bool(o.evaluate_only), replace_other_controller=force, log=log)
+    status = "skipped" if result.get("skipped") else ("incomplete" if o.evaluate_only else "complete")
+    return StageOutcome("evaluate", status, {k: str(v) if isinstance(v, Path) else v for k, v in result.items()})
 
 
 def _export(run_dir: Path, o: StageOptions, force: bool, log: Log) -> StageOutcome:
@@ -130,7 +131,8 @@ STAGES: dict[str, Stage] = {stage.name: stage for stage in (
     Stage("mirror", ("impact-test",), "the band, the served policy, the impact-test result, the code", _mirror),
     # evaluate and export read the served policy, which may be a run's latest checkpoint:
     # a run in progress can be evaluated and exported
-    Stage("evaluate", (), "the controller's file, the suite settings, the code", _evaluate),
+    Stage("evaluate", (), "the controller's file, the suite settings, the code", _evaluate,
+          writes=lambda options: not options.evaluate_quick),
     Stage("export", (), "the format, the policy, the composite (if any), the manifest, the code", _export),
 )}
 assert tuple(STAGES) == STAGE_ORDER  # one order: the markers' (run.stages) and the registry's
@@ -143,7 +145,8 @@ def run_stage(name: str, run_dir: Path, options: StageOptions | None = None, *, 
     run_dir = Path(run_dir)
     if run_dir.exists() and not run_dir.is_dir():
         raise RunError(f"{run_dir}: exists and is not a directory; choose another --run-dir")
-    with run_lock(run_dir, f"agile {name}"):  # one writer per run: a second one is refused at once
+    options = options or StageOptions()
+    with run_lock(run_dir, f"agile {name}") if stage.writes(options) else nullcontext():  # one writer per run
         for required in stage.requires:
             require_complete(run_dir, required)  # StageError naming the command to run first
-        return stage.work(run_dir, options or StageOptions(), force, log)
+        return stage.work(run_dir, options, force, log)

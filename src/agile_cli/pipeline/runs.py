@@ -22,7 +22,7 @@ from agile_cli.run.compare import config_differences
 from agile_cli.run.layout import CONFIG_FILE, LOCK_FILE, MANIFEST_FILE
 from agile_cli.run.lock import run_lock
 from agile_cli.run.run import (  # noqa: F401  (re-exported: the read side of a run, for callers of pipeline.runs)
-    INCOMPLETE_FILE, INCOMPLETE_POLICY_FILE, POLICY_FILE, Run, RunError, curriculum_incomplete, load_policy,
+    INCOMPLETE_FILE, INCOMPLETE_POLICY_FILE, POLICY_FILE, Run, RunError, load_policy,
     read_run_config, resolved_dict,
 )
 from agile_cli.run.stages import clear_stage, inputs_hash, mark_complete, require_complete, stage_dir, stage_status

@@ -24,22 +24,18 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from agile_cli.errors import AgileError
 from agile_cli.rl.config import TrainConfig
 from agile_cli.run.stages import marker_path, require_complete, stage_dir
 from agile_cli.tracking.manifest import RunManifest
 
 from agile_cli.run.layout import (  # noqa: F401  (re-exported)
-    COMPOSITE_FILE, CONFIG_FILE, INCOMPLETE_FILE, INCOMPLETE_POLICY_FILE, MANIFEST_FILE, POLICY_FILE,
+    COMPOSITE_FILE, CONFIG_FILE, INCOMPLETE_FILE, INCOMPLETE_POLICY_FILE, MANIFEST_FILE, POLICY_FILE, RunError,
+    require_run_dir,
 )
 
 if TYPE_CHECKING:  # torch is imported by the methods that load weights: reading a config stays light
     from agile_cli.rl.actor_critic import ActorMean
 log = logging.getLogger(__name__)  # unconfigured, warnings reach stderr as bare lines
-
-
-class RunError(AgileError):
-    """A run cannot be started, resumed or read; the message says why."""
 
 
 def resolved_dict(cfg: TrainConfig) -> dict[str, Any]:
@@ -55,10 +51,7 @@ class Run:
     @classmethod
     def open(cls, path: Path) -> "Run":
         """The run at `path`; RunError if it is not a run directory."""
-        path = Path(path)
-        if not (path / CONFIG_FILE).is_file():
-            raise RunError(f"{path}: not a run directory (no {CONFIG_FILE})")
-        return cls(path)
+        return cls(require_run_dir(path))
 
     @property
     def name(self) -> str:
@@ -162,6 +155,3 @@ def read_run_config(run_dir: Path) -> TrainConfig:
 def load_policy(run_dir: Path, stage: str | None = None) -> tuple[ActorMean, TrainConfig, str]:
     return Run(Path(run_dir)).load_policy(stage)
 
-
-def curriculum_incomplete(run_dir: Path) -> dict | None:
-    return Run(Path(run_dir)).curriculum_incomplete()

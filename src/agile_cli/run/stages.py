@@ -5,13 +5,17 @@ A run goes through the stages train -> curriculum -> impact-test -> mirror -> ev
 finished, a marker ``<run_dir>/<stage>/COMPLETE.json``::
 
     {"stage": "evaluate", "inputs_hash": "...", "config_hash": "...",
-     "finished_at": "2024-05-01T12:00:00+00:00", "outputs": ["evaluate/report.json"]}
+     "finished_at": "2024-05-01T12:00:00+00:00", "outputs": ["evaluate/report.md", ...]}
 
 ``inputs_hash`` covers everything the stage's result depends on (its config section and
 the files it reads, e.g. the policy it evaluates). Rerunning a command therefore skips a
 stage whose marker carries the same hash, and redoes it when an input changed or when
 ``--force`` is given. The marker is written last, atomically, and removed before a stage
 is redone, so a crashed or failed stage never looks complete.
+
+This module is the marker side of a stage only: `run_checkpointed` (skip, clear, work,
+mark) is what every stage's work goes through, and `pipeline.registry.run_stage` is the
+one way to run a stage (lock, prerequisites, then the stage's work).
 """
 
 from __future__ import annotations
@@ -32,6 +36,7 @@ STAGES = ("train", "curriculum", "impact-test", "mirror", "evaluate", "export")
 MARKER_NAME = "COMPLETE.json"
 
 StageStatus = Literal["missing", "complete", "stale"]
+Status = Literal["complete", "skipped", "incomplete", "interrupted"]
 
 
 class StageError(AgileError):
@@ -50,12 +55,21 @@ class StageMarker(BaseModel):
 
 
 @dataclass(frozen=True)
-class StageResult:
-    """What ``run_stage`` did: ``skipped`` is True when the stage was already complete."""
+class StageOutcome:
+    """What running a stage did, the same shape for every stage: its status and what the
+    stage reports (JSON-able); `detail["marker"]` is the stage marker where there is one."""
 
     stage: str
-    skipped: bool
-    marker: dict[str, Any]
+    status: Status
+    detail: dict[str, Any]
+
+    @property
+    def skipped(self) -> bool:
+        return self.status == "skipped"
+
+    @property
+    def marker(self) -> dict[str, Any] | None:
+        return self.detail.get("marker")
 
 
 def _check_stage(stage: str) -> None:
@@ -181,7 +195,7 @@ def clear_stage(run_dir: Path, stage: str) -> None:
     marker_path(run_dir, stage).unlink(missing_ok=True)
 
 
-def run_stage(
+def run_checkpointed(
     run_dir: Path,
     stage: str,
     inputs_hash: str,
@@ -190,7 +204,7 @@ def run_stage(
     *,
     force: bool = False,
     log: Callable[[str], None] = print,
-) -> StageResult:
+) -> StageOutcome:
     """Run ``fn(stage_dir)`` unless the stage is already complete for ``inputs_hash``.
 
     ``fn`` returns the paths it wrote; they go into the marker. If ``fn`` raises, the
@@ -202,7 +216,7 @@ def run_stage(
             f"{stage}: already complete for these inputs ({marker_path(run_dir, stage)}); "
             "skipping, use --force to redo it"
         )
-        return StageResult(stage=stage, skipped=True, marker=marker.model_dump())
+        return StageOutcome(stage, "skipped", {"marker": marker.model_dump()})
 
     reason = {
         "missing": "not done yet",
@@ -216,7 +230,7 @@ def run_stage(
     directory.mkdir(parents=True, exist_ok=True)
     outputs = fn(directory)
     marker = mark_complete(run_dir, stage, inputs_hash, config_hash, outputs)
-    return StageResult(stage=stage, skipped=False, marker=marker)
+    return StageOutcome(stage, "complete", {"marker": marker})
 
 
 def require_complete(run_dir: Path, stage: str) -> dict[str, Any]:

@@ -13,18 +13,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from agile_cli.errors import AgileError
-from agile_cli.run.layout import INCOMPLETE_FILE, MANIFEST_FILE
+from agile_cli.run.layout import INCOMPLETE_FILE, MANIFEST_FILE, RunError  # noqa: F401  (RunError: re-exported)
 from agile_cli.run.stages import MARKER_NAME
 from agile_cli.run.stages import STAGES as STAGE_NAMES
 from agile_cli.tracking.epochs import METRICS_FILE, EpochCounts, read_epoch_log
 from agile_cli.tracking.manifest import MetricsLog, RunFileError, RunManifest
 
 FINAL_METRICS = ("mean_reward", "err_vx", "err_vy", "err_wz", "fall_rate", "left_right_ratio")
-
-
-class RunError(AgileError):
-    """A run, or a set of runs, cannot be used as asked; the message says which run and why."""
 
 
 @dataclass

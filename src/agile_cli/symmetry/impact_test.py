@@ -53,7 +53,7 @@ from agile_cli.env.batched import A1Batch
 from agile_cli.env.config import EnvConfig
 from agile_cli.env.seeding import rng as seeded_rng
 from agile_cli.run.controller import load_controller
-from agile_cli.run.stages import inputs_hash, require_complete, run_stage, stage_dir
+from agile_cli.run.stages import inputs_hash, require_complete, run_checkpointed, stage_dir
 from agile_cli.tracking.manifest import code_version, config_hash, write_json_atomic
 from agile_cli.tracking.mcap_log import McapLogWriter
 from agile_cli.tracking.schemas import EVENT_TOPIC, IMPACT_TEST_TOPIC
@@ -278,7 +278,7 @@ def impact_test_stage(run_dir: Path, cfg: ImpactTestConfig, *, force: bool = Fal
         outcome.append(result)
         return [result_path, log_path]
 
-    stage = run_stage(run_dir, "impact-test", h, config_hash(settings), run, force=force, log=log)
+    stage = run_checkpointed(run_dir, "impact-test", h, config_hash(settings), run, force=force, log=log)
     if stage.skipped:
         return True, read_result(run_dir)
     return False, outcome[0]

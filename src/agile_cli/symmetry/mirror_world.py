@@ -20,7 +20,7 @@ from agile_cli.control.composite import (  # noqa: F401  (the controller's modul
     deterministic_policy, load_composite, mirror_layer, roll_from_gravity, select,
 )
 from agile_cli.run.run import COMPOSITE_FILE, load_policy, resolved_dict
-from agile_cli.run.stages import StageError, inputs_hash, require_complete, run_stage, stage_dir
+from agile_cli.run.stages import StageError, inputs_hash, require_complete, run_checkpointed, stage_dir
 from agile_cli.symmetry.impact_test import RESULT_FILE, read_result
 from agile_cli.tracking.manifest import atomic_write_bytes, code_version, config_hash
 
@@ -61,7 +61,7 @@ def mirror_stage(run_dir: Path, band: float = DEFAULT_BAND, *, force: bool = Fal
         atomic_write_bytes(path, buffer.getvalue())
         return [path]
 
-    stage = run_stage(run_dir, "mirror", h, config_hash({"band": band}), build, force=force, log=log)
+    stage = run_checkpointed(run_dir, "mirror", h, config_hash({"band": band}), build, force=force, log=log)
     return {"skipped": stage.skipped, "advantage": impact.result, "band": band,
             "advantage_p_value": impact.p_value, "advantage_significant": impact.significant,
             "path": str(stage_dir(run_dir, "mirror") / COMPOSITE_FILE)}
