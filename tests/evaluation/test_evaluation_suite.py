@@ -4,6 +4,7 @@ loading from a run directory, and the video fallback."""
 
 import dataclasses
 import json
+import sys
 
 import mujoco
 import numpy as np
@@ -447,3 +448,28 @@ def test_complete_suite_marks_the_stage_and_is_skipped_unless_forced(tmp_path):
     assert first["skipped"] is False and (run / "evaluate" / "COMPLETE.json").exists()
     assert run_suite(run, "policy", overrides=TINY, force=False, log=lambda _: None)["skipped"] is True
     assert run_suite(run, "policy", overrides={**TINY}, seed=7, force=False, log=lambda _: None)["skipped"] is False
+
+
+def test_every_figure_draws_its_results_series(results, tmp_path, monkeypatch):
+    """A figure shows the numbers of its experiment: the linear-speed panel's measured line
+    is the result's mean speed series, its command staircase the commanded speeds; every
+    experiment's plot saves one figure with at least one drawn panel."""
+    from agile_cli.evaluation import plots
+
+    figures = {}
+    real_save = plots._save
+
+    def keep(fig, out_dir, name):
+        figures[name] = fig
+        return real_save(fig, out_dir, name)
+
+    for module in {EXPERIMENTS[name].plot.__module__ for name in EXPERIMENTS}:
+        monkeypatch.setattr(sys.modules[module], "_save", keep)
+    for name, experiment in EXPERIMENTS.items():
+        path = experiment.plot(results[name], tmp_path)
+        assert path == tmp_path / f"{name}.png" and path.stat().st_size > 1000
+        assert any(ax.has_data() for ax in figures[name].axes), name
+    s = results["linear_speed"].series
+    lines = {line.get_label(): line for line in figures["linear_speed"].axes[0].get_lines()}
+    np.testing.assert_allclose(lines["measured (mean of standing robots)"].get_ydata(), s["measured_mean_mps"])
+    np.testing.assert_allclose(lines["command"].get_ydata(), s["command_mps"])

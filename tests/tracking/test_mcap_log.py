@@ -32,7 +32,7 @@ from agile_cli.tracking.schemas import (
     TOPICS,
 )
 
-SRC_DIR = Path(__file__).resolve().parents[1] / "src"
+SRC_DIR = Path(__file__).resolve().parents[2] / "src"
 
 
 def episode(epoch: int = 0, env: int = 0, **overrides):

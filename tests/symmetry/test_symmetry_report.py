@@ -31,7 +31,7 @@ from agile_cli.symmetry.stats import binomial_sign_test, first_persistent_epoch,
 from agile_cli.tracking.manifest import MetricsLog, RunManifest, config_hash
 from agile_cli.tracking.mcap_log import McapLogWriter
 
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 
 
 @contextmanager
