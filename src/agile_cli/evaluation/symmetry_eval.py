@@ -20,7 +20,6 @@ stage's marker belongs to the full evaluation suite).
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -31,6 +30,7 @@ from torch import nn
 
 from agile_cli.env.batched import A1Batch
 from agile_cli.env.seeding import rng as seeded_rng
+from agile_cli.evaluation.experiments.result import wilson_interval  # noqa: F401  (re-exported)
 from agile_cli.control.batched import CompositeBatchController
 from agile_cli.run.controller import load_controller
 from agile_cli.run.stages import require_complete, stage_dir
@@ -39,18 +39,6 @@ from agile_cli.control.composite import CompositeController
 from agile_cli.tracking.manifest import write_json_atomic
 
 REPORT_FILE = "symmetry.json"
-Z_95 = 1.959963984540054  # two-sided 95% standard normal quantile
-
-
-def wilson_interval(falls: int, tests: int, z: float = Z_95) -> tuple[float, float]:
-    """Wilson score interval of a binomial proportion falls / tests (0, 1 when tests = 0)."""
-    if tests == 0:
-        return 0.0, 1.0
-    p = falls / tests
-    denom = 1.0 + z * z / tests
-    center = (p + z * z / (2 * tests)) / denom
-    half = z * math.sqrt(p * (1 - p) / tests + z * z / (4 * tests * tests)) / denom
-    return max(0.0, center - half), min(1.0, center + half)
 
 
 def side_stats(fell: np.ndarray, push_sign: np.ndarray) -> dict[str, dict[str, Any]]:

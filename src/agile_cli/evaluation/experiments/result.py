@@ -125,3 +125,17 @@ def _group_slices(num_groups: int, per_group: int) -> list[slice]:
 
 def _fraction(mask: np.ndarray) -> float:
     return float(np.mean(mask)) if np.size(mask) else math.nan
+
+
+Z_95 = 1.959963984540054  # two-sided 95% standard normal quantile
+
+
+def wilson_interval(falls: int, tests: int, z: float = Z_95) -> tuple[float, float]:
+    """Wilson score interval of a binomial proportion falls / tests (0, 1 when tests = 0)."""
+    if tests == 0:
+        return 0.0, 1.0
+    p = falls / tests
+    denom = 1.0 + z * z / tests
+    center = (p + z * z / (2 * tests)) / denom
+    half = z * math.sqrt(p * (1 - p) / tests + z * z / (4 * tests * tests)) / denom
+    return max(0.0, center - half), min(1.0, center + half)
