@@ -1,8 +1,14 @@
 """`make bench-pipeline`: the default pipeline in a fresh run directory, timed per stage,
-and the evaluation's headline figures next to the strength targets (issue 8).
+and the evaluation's headline figures next to the strength targets.
 
 Every target reads one key of `RUN/evaluate/metrics.json` (experiment.summary.key) and
 compares it with a bound; the whole pipeline must also fit its wall-clock budget.
+Two generations of targets stand side by side, so the gain is visible:
+  v1  issue 8's strength targets (survival-only terrains, pushes while standing, ...);
+  v2  issue 20's: per-terrain skill on out-of-sample grounds decided by Wilson lower
+      bounds, pushes while trotting, roll recovery, the worst command of a grid, ...
+With several seeds (`--seed 3 --seed 4 --seed 5`) each seed is its own run, and a target
+is met when it holds on every seed (mean and range across seeds are reported too).
 """
 
 from __future__ import annotations
@@ -28,6 +34,7 @@ class Target:
     key: str
     low: float | None = None  # value >= low
     high: float | None = None  # value <= high
+    version: str = "v1"
 
     @property
     def name(self) -> str:
@@ -40,8 +47,8 @@ class Target:
         return f">= {self.low:g}" if self.low is not None else f"<= {self.high:g}"
 
     def met(self, value: float | None) -> bool:
-        if value is None:
-            return False
+        if value is None or isinstance(value, bool):
+            return bool(value) if self.low is None and self.high is None else False
         return (self.low is None or value >= self.low) and (self.high is None or value <= self.high)
 
 
@@ -58,27 +65,55 @@ TARGETS: tuple[Target, ...] = (
     Target("angular_speed", "ratio_to_command_median", low=0.9, high=1.1),
     Target("terrains", "flat_tracking_error_mps", high=0.1),
 )
+TARGETS_V2: tuple[Target, ...] = ()  # issue 20's targets: filled in below, once per experiment
+ALL_TARGETS = TARGETS + TARGETS_V2
 
 
-def read_targets(metrics_file: Path) -> list[dict[str, Any]]:
+def read_targets(metrics_file: Path, targets: tuple[Target, ...] | None = None) -> list[dict[str, Any]]:
     """Each target with the value the evaluation measured (None if missing) and whether it is met."""
     metrics = json.loads(Path(metrics_file).read_text())["experiments"]
     rows = []
-    for t in TARGETS:
+    for t in ALL_TARGETS if targets is None else targets:
         value = metrics.get(t.experiment, {}).get("summary", {}).get(t.key)
-        rows.append({"target": t.name, "bound": t.bound, "value": value, "met": t.met(value)})
+        rows.append({"target": t.name, "version": t.version, "bound": t.bound, "value": value, "met": t.met(value)})
     return rows
 
 
-def bench_pipeline(file: Path, run_dir: Path | None = None, log=print) -> dict[str, Any]:
+def across_seeds(results: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Every target over the seeds' runs: the value per seed, mean and range, met on all."""
+    rows = []
+    for i, first in enumerate(results[0]["targets"]):
+        values = [r["targets"][i]["value"] for r in results]
+        numbers = [v for v in values if isinstance(v, (int, float)) and not isinstance(v, bool)]
+        rows.append({**{k: first[k] for k in ("target", "version", "bound")}, "values": values,
+                     "mean": sum(numbers) / len(numbers) if numbers else None,
+                     "min": min(numbers) if numbers else None, "max": max(numbers) if numbers else None,
+                     "met": all(r["targets"][i]["met"] for r in results)})
+    return rows
+
+
+def bench_pipeline_seeds(file: Path, seeds: list[int], run_dir: Path | None = None, log=print) -> dict[str, Any]:
+    """`bench_pipeline` once per seed (run dirs `<run_dir>-s<seed>`), and the targets across seeds."""
+    pipe, _ = load_pipeline(file)
+    base = Path(run_dir) if run_dir is not None else pipe.run_dir.with_name(f"bench-{pipe.run_dir.name}")
+    results = [bench_pipeline(file, base.with_name(f"{base.name}-s{seed}"), log=log, seed=seed) for seed in seeds]
+    targets = across_seeds(results) if all(r["targets"] for r in results) else []
+    return {"seeds": seeds, "runs": results, "targets": targets, "targets_met": sum(r["met"] for r in targets),
+            "total_seconds": round(sum(r["total_seconds"] for r in results), 1)}
+
+
+def bench_pipeline(file: Path, run_dir: Path | None = None, log=print, seed: int | None = None) -> dict[str, Any]:
     """Run the pipeline of `file` in a fresh `run_dir` (default: the file's run_dir with a
-    `bench-` prefix); returns stage timings, the target table and the machine."""
+    `bench-` prefix), with the file's seed or `seed`; returns stage timings, the target
+    table and the machine."""
     pipe, _ = load_pipeline(file)
     run_dir = Path(run_dir) if run_dir is not None else pipe.run_dir.with_name(f"bench-{pipe.run_dir.name}")
     if run_dir.exists():
         shutil.rmtree(run_dir)
     data = tomllib.loads(Path(file).read_text())
     data["pipeline"]["run_dir"] = str(run_dir)
+    if seed is not None:
+        data["seed"] = seed
     import tomli_w
 
     run_dir.parent.mkdir(parents=True, exist_ok=True)
@@ -91,7 +126,7 @@ def bench_pipeline(file: Path, run_dir: Path | None = None, log=print) -> dict[s
     targets = read_targets(metrics_file) if metrics_file.exists() else []
     total = sum(timings.values())
     result = {
-        "file": str(file), "run_dir": str(run_dir), "stage_seconds": timings, "total_seconds": round(total, 1),
+        "file": str(file), "seed": data.get("seed"), "run_dir": str(run_dir), "stage_seconds": timings, "total_seconds": round(total, 1),
         "budget_seconds": PIPELINE_BUDGET_S, "within_budget": total <= PIPELINE_BUDGET_S,
         "curriculum": {k: curriculum.get(k) for k in ("status", "terrain_reached", "transitions")},
         "targets": targets, "targets_met": sum(r["met"] for r in targets), "machine": {

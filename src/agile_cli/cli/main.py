@@ -20,7 +20,7 @@ from typer.core import TyperGroup
 
 from agile_cli.cli.arguments import RUNS_ROOT, Controller, Preset, Symmetry, Terrain, resolve_run, value
 from agile_cli.choices import EXPERIMENTS as EXPERIMENT_NAMES
-from agile_cli.cli.console import console, err_console, fail, print_error
+from agile_cli.cli.console import console, err_console, fail, number, print_error
 from agile_cli.errors import AgileError
 from agile_cli.interrupts import interrupts_held
 
@@ -369,30 +369,70 @@ def bench_train_cmd(
 @bench_app.command("pipeline")
 def bench_pipeline_cmd(
     file: Annotated[Path, typer.Argument(help="Pipeline TOML.")] = Path("experiments/pipeline.toml"),
-    run_dir: Annotated[Optional[Path], typer.Option(help="Fresh run directory (default: bench-<the file's run_dir>).")] = None,
+    run_dir: Annotated[Optional[Path], typer.Option(help="Fresh run directory (default: bench-<the file's run_dir>; "
+                                                          "with --seed, one per seed: <run dir>-s<seed>).")] = None,
+    seed: Annotated[list[int], typer.Option(min=0, help="Seed (repeatable: --seed 3 --seed 4 --seed 5 runs the pipeline "
+                                                        "once per seed; a target is met when it holds on every seed). "
+                                                        "Default: the file's seed.")] = [],
     as_json: Annotated[bool, typer.Option("--json")] = False,
 ) -> None:
-    """Run the whole pipeline in a fresh run dir: wall time per stage and the strength targets."""
+    """Run the whole pipeline in a fresh run dir: wall time per stage and the strength targets (v1 and v2)."""
     with interrupts_held():
-        from agile_cli.bench.pipeline_bench import bench_pipeline
+        from agile_cli.bench.pipeline_bench import bench_pipeline, bench_pipeline_seeds
 
-    r = bench_pipeline(file, run_dir, log=(lambda m: None) if as_json else console.print)
+    log = (lambda m: None) if as_json else console.print
+    r = bench_pipeline_seeds(file, list(seed), run_dir, log=log) if seed else bench_pipeline(file, run_dir, log=log)
     if as_json:
         print(json.dumps(r))
         return
-    stages = Table(title=f"pipeline {r['run_dir']}: {r['total_seconds']:,.0f} s of {r['budget_seconds']:,.0f} s", header_style="bold cyan")
-    stages.add_column("stage")
-    stages.add_column("seconds", justify="right")
-    for stage, seconds in r["stage_seconds"].items():
-        stages.add_row(stage, f"{seconds:,.1f}")
-    console.print(stages)
-    targets = Table(title=f"targets met: {r['targets_met']} of {len(r['targets'])}", header_style="bold cyan")
-    for col in ("metric", "target", "measured", ""):
+    for run in r.get("runs", [r]):
+        stages = Table(title=f"pipeline {run['run_dir']} (seed {run['seed']}): {run['total_seconds']:,.0f} s of "
+                             f"{run['budget_seconds']:,.0f} s", header_style="bold cyan")
+        stages.add_column("stage")
+        stages.add_column("seconds", justify="right")
+        for stage, seconds in run["stage_seconds"].items():
+            stages.add_row(stage, f"{seconds:,.1f}")
+        console.print(stages)
+    several = "runs" in r
+    targets = Table(title=f"targets met{' on every seed' if several else ''}: {r['targets_met']} of {len(r['targets'])}",
+                    header_style="bold cyan")
+    for col in ("", "metric", "target", *(["per seed", "mean", "range"] if several else ["measured"]), ""):
         targets.add_column(col)
     for row in r["targets"]:
-        value = "-" if row["value"] is None else f"{row['value']:.3g}"
-        targets.add_row(row["target"], row["bound"], value, "[green]met[/]" if row["met"] else "[red]not met[/]")
+        if several:
+            cells = [" / ".join(number(v, "{:.3g}") for v in row["values"]), number(row["mean"], "{:.3g}"),
+                     f"{number(row['min'], '{:.3g}')}-{number(row['max'], '{:.3g}')}"]
+        else:
+            cells = [number(row["value"], "{:.3g}")]
+        targets.add_row(row["version"], row["target"], row["bound"], *cells,
+                        "[green]met[/]" if row["met"] else "[red]not met[/]")
     console.print(targets)
+
+
+@bench_app.command("targets")
+def bench_targets_cmd(
+    run: Annotated[str, typer.Argument(help="A run whose evaluate stage is complete (RUN/evaluate/metrics.json).")],
+    as_json: Annotated[bool, typer.Option("--json")] = False,
+) -> None:
+    """The strength targets (v1 and v2) of a run's evaluation, without running anything."""
+    path = resolve_run(run)
+    with interrupts_held():
+        from agile_cli.bench.pipeline_bench import read_targets
+
+    metrics = path / "evaluate" / "metrics.json"
+    if not metrics.is_file():
+        fail(f"{metrics}: no evaluation yet; run `agile evaluate {run}` first")
+    rows = read_targets(metrics)
+    if as_json:
+        print(json.dumps({"run": str(path), "targets": rows, "targets_met": sum(r["met"] for r in rows)}))
+        return
+    table = Table(title=f"{path}: targets met {sum(r['met'] for r in rows)} of {len(rows)}", header_style="bold cyan")
+    for col in ("", "metric", "target", "measured", ""):
+        table.add_column(col)
+    for row in rows:
+        table.add_row(row["version"], row["target"], row["bound"], number(row["value"], "{:.3g}"),
+                      "[green]met[/]" if row["met"] else "[red]not met[/]")
+    console.print(table)
 
 
 @bench_app.command("peer")
