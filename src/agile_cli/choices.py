@@ -14,6 +14,7 @@ TERRAINS: tuple[str, ...] = TRAINING_TERRAINS + EVALUATION_TERRAINS
 CONTROLLERS: tuple[str, ...] = ("policy", "composite")  # the trained network; with the mirror world (Fig. 5E)
 EXPORT_FORMATS: tuple[str, ...] = ("onnx", "pt2")
 SYMMETRY_MODES: tuple[str, ...] = ("none", "augment", "loss")
+MOTORS: tuple[str, ...] = ("ideal", "a1")  # robot/a1.py: DriveGains.motor
 RUN_STATUSES: tuple[str, ...] = ("running", "finished", "interrupted", "failed")
 # The evaluation suite's experiments, in its order (`evaluation.experiments.EXPERIMENTS` holds them)
 EXPERIMENTS: tuple[str, ...] = ("linear_speed", "angular_speed", "omnidirectional", "foot_trajectories", "disturbance",

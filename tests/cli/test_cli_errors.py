@@ -369,3 +369,12 @@ def test_a_read_only_disk_is_one_line_naming_the_path_and_nothing_is_written(bad
             errors = [line for line in result.output.splitlines() if line.startswith("error:")]
             assert len(errors) == 1 and str(path) in errors[0] and "Read-only file system" in errors[0], result.output
     assert sorted(str(p) for p in run.rglob("*")) == before and not (tmp_path / "sub").exists()
+
+
+def test_quick_evaluation_on_other_motors_names_them(bad):
+    result = CliRunner().invoke(app, ["evaluate", str(bad / "run"), "--quick", "--json", "--envs-per-command", "1",
+                                      "--motor", "a1", "--latency-ms", "20"])
+    assert result.exit_code == 0, result.output
+    assert json.loads(result.output)["actuator"] == "a1-20ms"
+    refused = CliRunner().invoke(app, ["evaluate", str(bad / "run"), "--quick", "--latency-ms", "25"])
+    assert refused.exit_code == 2 and "--latency-ms" in refused.output

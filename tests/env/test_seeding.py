@@ -25,8 +25,10 @@ def test_named_streams_draw_what_the_hand_numbered_ones_drew(seed):
 
 
 def test_every_stream_is_in_the_table_and_unknown_names_are_refused():
-    assert set(STREAMS) == {"sim", "stage_env", *HAND_NUMBERED}
-    assert STREAMS["stage_env"] not in HAND_NUMBERED.values()  # a new stream takes a new number
+    assert set(STREAMS) == {"sim", "stage_env", "latency", *HAND_NUMBERED}
+    for new in ("stage_env", "latency"):  # a new stream takes a new number
+        assert STREAMS[new] not in HAND_NUMBERED.values()
+    assert STREAMS["stage_env"] != STREAMS["latency"]
     with pytest.raises(KeyError, match="unknown random stream"):
         rng(0, "pushes")
     with pytest.raises(ValueError):

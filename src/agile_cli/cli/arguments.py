@@ -26,6 +26,7 @@ ExportFormat = _choice("ExportFormat", choices.EXPORT_FORMATS)
 Symmetry = _choice("Symmetry", choices.SYMMETRY_MODES)
 RunStatus = _choice("RunStatus", choices.RUN_STATUSES)
 Terrain = _choice("Terrain", choices.TERRAINS)
+Motor = _choice("Motor", choices.MOTORS)
 
 
 def value(choice: enum.Enum | None) -> str | None:

@@ -18,7 +18,7 @@ from typer._click import exceptions as click_exceptions
 from typer.exceptions import Abort
 from typer.core import TyperGroup
 
-from agile_cli.cli.arguments import RUNS_ROOT, Controller, Preset, Symmetry, Terrain, resolve_run, value
+from agile_cli.cli.arguments import RUNS_ROOT, Controller, Motor, Preset, Symmetry, Terrain, resolve_run, value
 from agile_cli.choices import EXPERIMENTS as EXPERIMENT_NAMES
 from agile_cli.cli.console import console, err_console, fail, number, print_error
 from agile_cli.errors import AgileError
@@ -263,6 +263,11 @@ def evaluate(
     quick: Annotated[bool, typer.Option(help="Only forward-speed tracking and falls on flat ground (0.5/1.0/1.5 m/s).")] = False,
     as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
     envs_per_command: Annotated[int, typer.Option(min=1, help="--quick: robots per command.")] = 32,
+    motor: Annotated[Optional[Motor], typer.Option(help="Evaluate on other motors than the run trained with: ideal, "
+                                                       "or a1 (the A1 motor's torque-speed envelope). Results go to "
+                                                       "RUN/evaluate/<motor>-<latency>ms/.", show_default=False)] = None,
+    latency_ms: Annotated[Optional[float], typer.Option(min=0.0, max=20.0, help="Evaluate with this control latency "
+                                                        "(ms, 0-20).", show_default=False)] = None,
     force: Annotated[bool, typer.Option(help="Redo the evaluate stage even if it is complete with the same inputs, "
                                              "or replace another controller's results.")] = False,
 ) -> None:
@@ -274,15 +279,17 @@ def evaluate(
 
     kind = value(controller) or ("composite" if marker_path(path, "mirror").exists() else "policy")
     log = (lambda m: None) if as_json or quick else console.print
+    actuator = {**({"motor": value(motor)} if motor else {}), **({"latency_s": latency_ms / 1000} if latency_ms is not None else {})}
     options = StageOptions(evaluate_controller=kind, evaluate_video=video, evaluate_quick=quick,
-                           evaluate_only=tuple(only), quick_envs_per_command=envs_per_command)
+                           evaluate_only=tuple(only), quick_envs_per_command=envs_per_command, evaluate_actuator=actuator)
     out = run_stage("evaluate", path, options, force=force, log=log).detail  # one route for every flag
     if quick:
         result, source = out["quick"], out["source"]
         if as_json:
-            print(json.dumps({**result, "controller": kind, "source": source}))
+            print(json.dumps({**result, "controller": kind, "source": source, "actuator": out["actuator"]}))
             return
-        table = Table(title=f"quick evaluation of the {kind} controller ({source})", header_style="bold cyan")
+        table = Table(title=f"quick evaluation of the {kind} controller ({source}), motors {out['actuator']}",
+                      header_style="bold cyan")
         for col in ("command vx (m/s)", "mean |vx err| (m/s)", "fall rate"):
             table.add_column(col, justify="right")
         for speed, r in result.items():

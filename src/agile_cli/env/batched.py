@@ -119,6 +119,7 @@ def randomized_models(base: mujoco.MjModel, cfg: EnvConfig, rng: np.random.Gener
     jdamp = draw("joint_damping", (NUM_JOINTS,))
     trunk = mujoco.mj_name2id(base, mujoco.mjtObj.mjOBJ_BODY, "trunk")
     ground_geoms = np.flatnonzero(base.geom_conaffinity == 1)
+    back_emf = a1.DriveGains(motor=cfg.control.motor).back_emf
     models = []
     for i in range(n):
         m = copy.copy(base)
@@ -128,13 +129,14 @@ def randomized_models(base: mujoco.MjModel, cfg: EnvConfig, rng: np.random.Gener
             m.body_mass[trunk] = base.body_mass[trunk] + mass[i]
         if com is not None:
             m.body_ipos[trunk, :2] = base.body_ipos[trunk, :2] + com[i]
-        if strength is not None:
+        if strength is not None:  # kp and kd scale; the motor's back-EMF (if any) does not
             m.actuator_gainprm[:, 0] = base.actuator_gainprm[:, 0] * strength[i]
-            m.actuator_biasprm[:, 1:3] = base.actuator_biasprm[:, 1:3] * strength[i]
+            m.actuator_biasprm[:, 1] = base.actuator_biasprm[:, 1] * strength[i]
+            m.actuator_biasprm[:, 2] = (base.actuator_biasprm[:, 2] - back_emf) * strength[i] + back_emf
         if jfric is not None:
             m.dof_frictionloss[6:] = jfric[i]
         if jdamp is not None:
-            m.dof_damping[6:] = jdamp[i]
+            m.dof_damping[6:] = jdamp[i] + back_emf
         models.append(m)
     return models
 
@@ -150,7 +152,8 @@ class A1Batch:
         self.num_envs = n = cfg.num_envs
         self.ground = make_ground(cfg.terrain, cfg.terrain_seed)
         self.model = a1.build_model(
-            self.ground, gains=a1.DriveGains(cfg.control.kp, cfg.control.kd), symmetric=cfg.symmetric_model,
+            self.ground, gains=a1.DriveGains(cfg.control.kp, cfg.control.kd, motor=cfg.control.motor),
+            symmetric=cfg.symmetric_model,
             leg_distance_sensors=leg_distances,
         )
         self.rng = seeded_rng(seed, "sim")
@@ -163,6 +166,7 @@ class A1Batch:
         self.pool = mujoco.rollout.Rollout(nthread=self.threads)
         self.default_joint_pos = a1.standing_joint_positions()
         self.substeps = cfg.control.substeps
+        self.latency_substeps = self._latency_substeps(seed)  # (n,) physics steps before new targets act
         self.max_steps = cfg.max_episode_steps
         self.push_every = int(round(cfg.randomization.push.interval_s / cfg.control_dt))
         interval = cfg.commands.resample_interval_s
@@ -174,6 +178,7 @@ class A1Batch:
         self.state = np.zeros((n, STATE_SIZE))
         self.command = np.zeros((n, 3))
         self.last_action = np.zeros((n, NUM_JOINTS))
+        self.joint_targets = np.tile(self.default_joint_pos, (n, 1))  # the targets acting at the end of the last step
         self.episode_step = np.zeros(n, dtype=np.int64)
         self.episode_limit = np.full(n, self.max_steps, dtype=np.int64)  # time-out step of each episode
         self.episode_return = np.zeros(n)
@@ -193,11 +198,21 @@ class A1Batch:
             self._control_spec |= mujoco.mjtState.mjSTATE_XFRC_APPLIED.value
             ncontrol += 6 * self.model.nbody
         self._ctrl = np.zeros((n, self.substeps, ncontrol))  # held over the substeps
+        self._substep_index = np.arange(self.substeps)[None, :]
         self._trunk_xfrc = slice(self.model.nu + 6 * 1, self.model.nu + 6 * 1 + 3)  # body 1 = trunk, force part
         self._out_state = np.zeros((n, self.substeps, STATE_SIZE))
         self._out_sensor = np.zeros((n, self.substeps, self.model.nsensordata))
         self._warmstart = np.zeros((n, self.model.nv))
         self.reset(np.ones(n, dtype=bool))
+
+    def _latency_substeps(self, seed: int) -> np.ndarray:
+        """Each env's control latency in physics steps: randomized (own stream) or the fixed one."""
+        cfg = self.cfg
+        latency = np.full(self.num_envs, cfg.control.latency_s)
+        if cfg.randomization.active("latency"):
+            lo, hi = cfg.randomization.latency.range
+            latency = seeded_rng(seed, "latency").uniform(lo, hi, size=self.num_envs)
+        return np.clip(np.rint(latency / a1.PHYSICS_DT).astype(np.int64), 0, self.substeps)
 
     # ------------------------------------------------------------------ reset
     def reset(self, mask: np.ndarray) -> np.ndarray:
@@ -220,6 +235,7 @@ class A1Batch:
             self.command[idx] = self._draw_commands(k)
             self.episode_side[idx] = core.command_side(self.command[idx], self.cfg.commands.side_deadband)
             self.last_action[idx] = 0.0
+            self.joint_targets[idx] = self.default_joint_pos
             self.episode_step[idx] = 0
             self.episode_limit[idx] = self.max_steps
             if k == self.num_envs and self.cfg.random_initial_episode_step:
@@ -271,7 +287,11 @@ class A1Batch:
         if cfg.randomization.enabled and cfg.randomization.action_noise > 0:
             applied = action + self.rng.normal(0.0, cfg.randomization.action_noise, size=action.shape)
         nu = self.model.nu
-        self._ctrl[:, :, :nu] = (self.default_joint_pos + cfg.control.action_scale * applied)[:, None, :]
+        targets = self.default_joint_pos + cfg.control.action_scale * applied
+        # control latency: the previous targets act for the first `latency_substeps` physics steps
+        late = self._substep_index < self.latency_substeps[:, None]
+        self._ctrl[:, :, :nu] = np.where(late[:, :, None], self.joint_targets[:, None, :], targets[:, None, :])
+        self.joint_targets = targets
         if self._control_spec & mujoco.mjtState.mjSTATE_XFRC_APPLIED.value:
             self._ctrl[:, :, self._trunk_xfrc] = self.trunk_force[:, None, :]
         self._apply_pushes()
@@ -431,7 +451,7 @@ class A1Batch:
 
     # Everything `state_dict` saves, named once: arrays (copied) and scalars.
     _STATE_ARRAYS = ("state", "command", "last_action", "episode_step", "episode_limit", "episode_return",
-                     "episode_terms", "episode_side", "xy_offset", "obs", "push_clock")
+                     "episode_terms", "episode_side", "xy_offset", "obs", "push_clock", "joint_targets")
     _STATE_SCALARS = ("diverged_total", "command_scale", "steps_since_scale_change")
 
     def state_dict(self) -> dict:
@@ -441,6 +461,8 @@ class A1Batch:
 
     def load_state_dict(self, d: dict) -> None:
         for key in self._STATE_ARRAYS:
+            if key == "joint_targets" and key not in d:  # a checkpoint from before latency: none acted late
+                continue
             getattr(self, key)[...] = np.asarray(d[key])
         for key in self._STATE_SCALARS:
             setattr(self, key, type(getattr(self, key))(d[key]))

@@ -12,7 +12,7 @@ from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, PositiveFloat, PositiveInt, field_validator, model_validator
 
-from agile_cli.choices import PRESETS
+from agile_cli.choices import MOTORS, PRESETS
 from agile_cli.env.terrain import parse_terrain
 from agile_cli.robot.a1 import PHYSICS_DT
 
@@ -61,6 +61,13 @@ class ControlConfig(Strict):
     action_scale: PositiveFloat = 0.25
     substeps: PositiveInt = 4  # physics steps (5 ms) per policy step: 50 Hz control
     action_clip: PositiveFloat = 100.0
+    # The motors (robot/a1.py, DriveGains.motor): "ideal" (the paper's simulation: full torque at
+    # any speed) or "a1" (the A1 motor's torque-speed envelope, 33.5 N*m at rest to 0 at 21 rad/s).
+    motor: Literal[MOTORS] = "ideal"
+    # Control latency: the new joint targets reach the motors this long after the step starts
+    # (the previous targets act until then), in physics steps of 5 ms, at most one control step.
+    # Randomized per environment by `randomization.latency` when that is on.
+    latency_s: Annotated[float, Field(ge=0.0)] = 0.0
     # What the "last action" observation (Table S1) and the smoothness penalty r_ar see.
     # "sampled": the action the policy sampled and the motors received (legged_gym's
     # convention, the Isaac Gym code base the paper trained with, ref. 43). "mean": the
@@ -135,6 +142,9 @@ class RandomizationConfig(Strict):
     motor_strength: RandomItem = _item(0.9, 1.1)  # scale of kp and kd
     joint_friction: RandomItem = _item(0.0, 0.05)  # N*m friction loss per joint
     joint_damping: RandomItem = _item(0.05, 0.2)  # N*m*s/rad passive damping per joint
+    # s of control latency per environment (replaces control.latency_s). Off by default: the
+    # default preset's protocol is unchanged until a training with it is measured (issue 21).
+    latency: RandomItem = _item(0.0, 0.02, enabled=False)
     action_noise: Annotated[float, Field(ge=0)] = 0.02  # std of Gaussian noise on the action output
     obs_noise: ObsNoise = ObsNoise()
     push: PushConfig = PushConfig()
@@ -178,6 +188,10 @@ class EnvConfig(Strict):
     def _episode_fits(self) -> "EnvConfig":
         if self.episode_length_s < PHYSICS_DT * self.control.substeps:
             raise ValueError(f"episode_length_s {self.episode_length_s} is shorter than one control step")
+        longest = max(self.control.latency_s, self.randomization.latency.range[1] if self.randomization.latency.enabled else 0.0)
+        if longest > self.control_dt + 1e-9:
+            raise ValueError(f"control.latency_s / randomization.latency: {longest:g} s is longer than one control step "
+                             f"({self.control_dt:g} s)")
         return self
 
     @property

@@ -37,6 +37,7 @@ STREAMS: dict[str, int | None] = {
     "disturbance_directions": 2,  # horizontal directions of the evaluation's pushes and forces
     "omni_commands": 3,  # the omnidirectional-tracking evaluation's commands
     "stage_env": 4,  # env seeds of training stages and terrains (`stage_seed`)
+    "latency": 5,  # an env's randomized control latency (drawn once, at construction)
 }
 
 # training stage -> number in the "stage_env" stream (a stage's terrains are numbered by index).

@@ -61,7 +61,8 @@ def run_experiments(controller: Controller, env_cfg: EnvConfig, names: Sequence[
 def run_suite(run_dir: Path, controller_kind: ControllerKind = "policy", only: Sequence[str] | None = None,
               video: bool = False, out_dir: Path | None = None, *, seed: int = DEFAULT_SEED,
               overrides: Mapping[str, Mapping[str, Any]] | None = None, force: bool = True,
-              replace_other_controller: bool = False, log: Callable[[str], None] = print) -> dict[str, Any]:
+              replace_other_controller: bool = False, actuator: Mapping[str, Any] | None = None,
+              log: Callable[[str], None] = print) -> dict[str, Any]:
     """Evaluate RUN's controller and write the report; returns the paths written and the metrics.
 
     force=False (the pipeline) skips a complete suite whose marker carries the same inputs
@@ -69,6 +70,9 @@ def run_suite(run_dir: Path, controller_kind: ControllerKind = "policy", only: S
     controller in the run's evaluate folder are never replaced silently: SuiteError,
     unless `replace_other_controller`. A part of the suite (`only`) written there leaves
     the stage incomplete (its marker goes: the folder no longer holds the whole suite).
+
+    `actuator` ({"motor": "a1", "latency_s": 0.02}) evaluates on other motors than the run
+    trained with; its results go to `RUN/evaluate/<motor>-<latency>ms/` (never the stage's).
 
     Raises SuiteError (unknown experiment) or controllers.ControllerError (no policy, no
     composite controller) before any simulation starts.
@@ -80,6 +84,9 @@ def run_suite(run_dir: Path, controller_kind: ControllerKind = "policy", only: S
     names = select_experiments(only)
     controller, env_cfg, source = make_controller(run_dir, controller_kind)
     default_out = stage_dir(run_dir, STAGE)
+    if actuator:
+        env_cfg = with_actuator(env_cfg, actuator)
+        out_dir = out_dir if out_dir is not None else default_out / actuator_label(env_cfg)
     out = Path(out_dir) if out_dir is not None else default_out
     into_stage_folder = out.resolve() == default_out.resolve()
     complete_suite = names == list(EXPERIMENTS) and into_stage_folder
@@ -103,6 +110,7 @@ def run_suite(run_dir: Path, controller_kind: ControllerKind = "policy", only: S
             log(f"evaluate: {len(videos.files)} clips with MUJOCO_GL={videos.backend}" if videos.backend
                 else f"evaluate: no video, {videos.error}")
         context = {"run": run_dir.name, "controller": controller_kind, "source": source, "seed": seed,
+                   "actuator": actuator_label(env_cfg),
                    "experiments": ", ".join(names), "simulation_s": round(sum(seconds.values()), 1),
                    "seconds_per_experiment": seconds}
         paths = write_report(results, folder, context=context, videos=videos)
@@ -119,6 +127,18 @@ def run_suite(run_dir: Path, controller_kind: ControllerKind = "policy", only: S
         clear_stage(run_dir, STAGE)  # a part of the suite there: the folder no longer holds the whole suite
     evaluate_into(out)
     return written
+
+
+def with_actuator(env_cfg: EnvConfig, actuator: Mapping[str, Any]) -> EnvConfig:
+    """The env config with other motors: `motor` and/or `latency_s` of its control settings."""
+    cfg = env_cfg.model_copy(deep=True)
+    control = cfg.control.model_copy(update=dict(actuator))
+    return EnvConfig.model_validate({**cfg.model_dump(), "control": control.model_dump()})
+
+
+def actuator_label(env_cfg: EnvConfig) -> str:
+    """e.g. 'ideal-0ms' or 'a1-20ms': the motors an evaluation ran on."""
+    return f"{env_cfg.control.motor}-{round(env_cfg.control.latency_s * 1000):d}ms"
 
 
 def _evaluated_controller(out: Path) -> str | None:

@@ -22,6 +22,7 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
+from agile_cli.choices import MOTORS
 from agile_cli.robot.layout import JOINT_NAMES, LEG_END, LEG_SIDE, LEGS
 
 # ---------------------------------------------------------------------------------------
@@ -56,8 +57,12 @@ FOOT_RADIUS = 0.02
 CALF_COLLISION_LENGTH = CALF_LENGTH - 0.05
 
 JOINT_RANGE = {"hip": (-0.802851, 0.802851), "thigh": (-1.0472, 4.18879), "calf": (-2.69653, -0.916298)}
-TORQUE_LIMIT = 33.5  # N*m, every joint
-JOINT_SPEED_LIMIT = 21.0  # rad/s; MuJoCo has no velocity limit: checked by the env (see env.core)
+TORQUE_LIMIT = 33.5  # N*m, every joint: the motor's peak (stall) torque
+JOINT_SPEED_LIMIT = 21.0  # rad/s, every joint: the motor's top (no-load) speed; used by the "a1" motor
+# The A1 motor model (`DriveGains.motor = "a1"`): a DC motor at its voltage limit, whose torque
+# falls linearly from the peak at rest to zero at the top speed (both figures from Unitree's URDF,
+# ../shared/reference/a1_facts.md). Its back-EMF acts as a damping of TORQUE_LIMIT / JOINT_SPEED_LIMIT.
+BACK_EMF_DAMPING = TORQUE_LIMIT / JOINT_SPEED_LIMIT  # N*m*s/rad (1.595)
 ARMATURE = 0.01
 JOINT_DAMPING = 0.1  # passive, on top of the drive's kd; randomized by domain randomization
 JOINT_FRICTIONLOSS = 0.0
@@ -82,6 +87,20 @@ class DriveGains:
 
     kp: float = 20.0
     kd: float = 0.5
+    # "ideal": the full torque limit at any joint speed. "a1": the torque-speed envelope of the
+    # A1 motor, tau in [-TORQUE_LIMIT - b*qdot, TORQUE_LIMIT - b*qdot] (b = BACK_EMF_DAMPING):
+    # evaluated inside MuJoCo at every physics step as the drive's own clamp of
+    # kp*(ctrl - q) - kd*qdot + b*qdot to +-TORQUE_LIMIT, plus a joint damping b (the back-EMF).
+    # Inside the envelope the torque is the ideal drive's. Not modelled: the driver's current
+    # limit, so braking against the motion can reach up to twice the peak near top speed.
+    motor: str = "ideal"
+
+    @property
+    def back_emf(self) -> float:
+        """The motor's back-EMF damping (0 for the ideal motor)."""
+        if self.motor not in MOTORS:
+            raise ValueError(f"motor: unknown motor {self.motor!r}; choose one of {', '.join(MOTORS)}")
+        return BACK_EMF_DAMPING if self.motor == "a1" else 0.0
 
 
 @dataclass(frozen=True)
@@ -214,7 +233,7 @@ def build_a1_xml(
     fullinertia = _vec((it["ixx"], it["iyy"], it["izz"], it["ixy"], it["ixz"], it["iyz"]))
     ground_geoms = _ground_xml(ground)
     legs = "".join(_leg_xml(leg, symmetric) for leg in LEGS)
-    kp, kd = gains.kp, gains.kd
+    kp, kd, back_emf = gains.kp, gains.kd, gains.back_emf
     actuators = "\n    ".join(
         f'<general name="{n}" joint="{n}" gainprm="{kp}" biastype="affine" biasprm="0 {-kp} {-kd}"/>'
         for n in JOINT_NAMES
@@ -229,7 +248,7 @@ def build_a1_xml(
   </option>
   <size memory="2M"/>
   <default>
-    <joint type="hinge" armature="{ARMATURE}" damping="{JOINT_DAMPING}" frictionloss="{JOINT_FRICTIONLOSS}"/>
+    <joint type="hinge" armature="{ARMATURE}" damping="{JOINT_DAMPING + back_emf}" frictionloss="{JOINT_FRICTIONLOSS}"/>
     <default class="abduction"><joint axis="1 0 0"/></default>
     <default class="pitch"><joint axis="0 1 0"/></default>
     <default class="collision"><geom contype="1" conaffinity="0" condim="{solver.condim}" group="3"/></default>
@@ -327,8 +346,12 @@ def build_model(
     leg_distance_sensors: bool = False,
 ) -> mujoco.MjModel:
     """Compile the A1 on `ground` into an MjModel."""
-    return mujoco.MjModel.from_xml_string(build_a1_xml(ground or Ground(), gains=gains, solver=solver,
-                                                       symmetric=symmetric, leg_distance_sensors=leg_distance_sensors))
+    model = mujoco.MjModel.from_xml_string(build_a1_xml(ground or Ground(), gains=gains, solver=solver,
+                                                        symmetric=symmetric, leg_distance_sensors=leg_distance_sensors))
+    # The motor's back-EMF compensation inside the clamp (see DriveGains.motor), set after
+    # compiling: MJCF reads a positive velocity bias as a damping ratio, not as a gain.
+    model.actuator_biasprm[:, 2] = -gains.kd + gains.back_emf
+    return model
 
 
 def standing_qpos(model: mujoco.MjModel) -> np.ndarray:
