@@ -51,6 +51,8 @@ class EpisodeLog:
     qpos: np.ndarray  # (T, 19) as simulated (horizontal position wrapped into the terrain tile)
     xy_offset: np.ndarray  # (T, 2) unwrapped minus wrapped horizontal position
     markers: dict[str, np.ndarray] = field(default_factory=dict)  # name -> (T, 3) world points (unwrapped)
+    action: np.ndarray | None = None  # (T, 12) the controller's output
+    torque_at_limit: np.ndarray | None = None  # (T,) bool: a motor at its torque limit in the control step
 
     @property
     def steps(self) -> int:
@@ -78,6 +80,8 @@ class Trace:
     joint_vel: np.ndarray  # (T, N, 12)
     joint_torque: np.ndarray  # (T, N, 12) mean over the control step
     torque_sum: np.ndarray  # (T, N) sum over joints of the mean |tau| of the control step
+    action: np.ndarray  # (T, N, 12) the controller's output
+    torque_at_limit: np.ndarray  # (T, N) bool: some motor at its torque limit in some physics step
     knee_contact: np.ndarray  # (T, N) bool: a thigh or calf touched the ground
     leg_gap: np.ndarray  # (T, N) m: smallest front-rear leg capsule distance of either side in the step
     alive: np.ndarray  # (T, N) bool: has not fallen up to and including this step
@@ -125,7 +129,11 @@ class Trace:
             lin_vel=self.lin_vel[:, env], ang_vel=self.ang_vel[:, env], foot_pos=self.foot_pos[last, env],
             foot_contact=self.foot_contact[last, env], qpos=self.qpos[:, env], xy_offset=self.xy_offset[:, env],
             markers={name: points[:, env] for name, points in (markers or {}).items()},
+            action=self.action[:, env], torque_at_limit=self.torque_at_limit[:, env],
         )
+
+
+TORQUE_AT_LIMIT = 0.999  # of the clamp: a motor this close to it is at its limit
 
 
 class Rollout:
@@ -150,12 +158,13 @@ class Rollout:
         self.sim.set_command(command, mask)
 
     def step(self) -> StepResult:
-        result = self.sim.step(self.controller.act(self.sim.obs))
+        action = self.controller.act(self.sim.obs)
+        result = self.sim.step(action)
         self.alive &= ~result.terminated
-        self._record(result)
+        self._record(result, action)
         return result
 
-    def _record(self, result: StepResult) -> None:
+    def _record(self, result: StepResult, action: np.ndarray) -> None:
         sim = self.sim
         qpos, qvel = sim.qpos, sim.qvel
         body = core.body_frame_quantities(qpos, qvel)
@@ -171,6 +180,9 @@ class Rollout:
             "gravity": body["gravity"], "position": position, "quat": qpos[:, 3:7], "qpos": qpos,
             "joint_pos": qpos[:, 7:19], "joint_vel": qvel[:, 6:18],
             "joint_torque": sensors[:, :, S["torque"]].mean(axis=1), "torque_sum": -result.terms["torque"],
+            "action": action,
+            # the drive's clamp acts (ideal motor: the torque limit; A1 motor: its envelope)
+            "torque_at_limit": (np.abs(sensors[:, :, S["torque"]]) >= TORQUE_AT_LIMIT * a1.TORQUE_LIMIT).any(axis=(1, 2)),
             "knee_contact": result.info["knee_contact"], "alive": self.alive, "xy_offset": sim.xy_offset,
             "foot_contact": per_physics_step("foot_contact", 1)[..., 0] > 0,
             "foot_pos": per_physics_step("foot_pos", 3),

@@ -45,6 +45,32 @@ def select_experiments(only: Sequence[str] | None) -> list[str]:
     return [name for name in EXPERIMENTS if name in only]
 
 
+SMOOTHNESS_CUTOFF_HZ = 5.0  # the paper's transfer argument: a smooth drive signal (issue 21)
+
+
+def transfer_signals(episodes) -> dict[str, float | None]:
+    """What the paper's sim-to-real argument rests on, from the experiment's recorded robots:
+    the share of the action signals' power above SMOOTHNESS_CUTOFF_HZ (each joint's signal
+    minus its mean; 50 Hz control, so up to 25 Hz) and the share of control steps with a
+    motor at its torque limit."""
+    import numpy as np
+
+    above = total = 0.0
+    limit_steps = steps = 0
+    for e in episodes:
+        if e.action is None or len(e.action) < 4:
+            continue
+        signal = e.action - e.action.mean(axis=0)
+        power = np.abs(np.fft.rfft(signal, axis=0)) ** 2
+        freq = np.fft.rfftfreq(len(signal), d=e.dt)
+        above += float(power[freq > SMOOTHNESS_CUTOFF_HZ].sum())
+        total += float(power[freq > 0].sum())
+        limit_steps += int(np.asarray(e.torque_at_limit).sum())
+        steps += len(e.torque_at_limit)
+    return {"action_power_above_5hz": above / total if total > 0 else None,
+            "torque_limit_step_share": limit_steps / steps if steps else None}
+
+
 def run_experiments(controller: Controller, env_cfg: EnvConfig, names: Sequence[str], *, seed: int = DEFAULT_SEED,
                     overrides: Mapping[str, Mapping[str, Any]] | None = None,
                     log: Callable[[str], None] = print) -> tuple[list[ExperimentResult], dict[str, float]]:
@@ -52,7 +78,9 @@ def run_experiments(controller: Controller, env_cfg: EnvConfig, names: Sequence[
     results, seconds = [], {}
     for name in names:
         start = time.perf_counter()
-        results.append(EXPERIMENTS[name].run(controller, env_cfg, seed, **dict((overrides or {}).get(name, {}))))
+        result = EXPERIMENTS[name].run(controller, env_cfg, seed, **dict((overrides or {}).get(name, {})))
+        result.summary.update(transfer_signals(result.episodes))
+        results.append(result)
         seconds[name] = round(time.perf_counter() - start, 2)
         log(f"evaluate: {name} done in {seconds[name]:.1f} s")
     return results, seconds
