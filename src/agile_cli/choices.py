@@ -17,5 +17,5 @@ SYMMETRY_MODES: tuple[str, ...] = ("none", "augment", "loss")
 MOTORS: tuple[str, ...] = ("ideal", "a1")  # robot/a1.py: DriveGains.motor
 RUN_STATUSES: tuple[str, ...] = ("running", "finished", "interrupted", "failed")
 # The evaluation suite's experiments, in its order (`evaluation.experiments.EXPERIMENTS` holds them)
-EXPERIMENTS: tuple[str, ...] = ("linear_speed", "angular_speed", "omnidirectional", "foot_trajectories", "disturbance",
-                                "drop", "terrains", "energy", "rope")
+EXPERIMENTS: tuple[str, ...] = ("linear_speed", "angular_speed", "omnidirectional", "command_grid", "foot_trajectories",
+                                "disturbance", "roll_recovery", "drop", "terrains", "breaking_points", "energy", "rope")

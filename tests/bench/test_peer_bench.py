@@ -1,11 +1,21 @@
 """The PPO peer: rsl_rl's OnPolicyRunner drives our A1Batch through the VecEnv adapter."""
 
 import numpy as np
+import pytest
 import torch
 
 from agile_cli.bench.peer_bench import (RslRlActor, RslRlEnv, bench_peer, bench_peer_seeds, default_agile_run_dir,
                                         learner_differences, rsl_rl_config)
 from agile_cli.rl.config import resolve_config
+
+
+@pytest.fixture(autouse=True)
+def small_grid(monkeypatch):
+    """The peer bench's command grid at test size (its own tests: tests/evaluation/test_speed_evaluation.py)."""
+    from agile_cli.bench import peer_bench
+
+    monkeypatch.setattr(peer_bench, "PEER_GRID", dict(points=2, envs_per_cell=1, walk_s=0.5, hold_s=1.0,
+                                                      accelerate_s=0.5, settle_s=0.5))
 
 
 def smoke_cfg():

@@ -16,6 +16,7 @@ def test_bounds_and_missing_values():
     assert Target("x", "k", low=0.9, high=1.1).met(1.0) and not Target("x", "k", low=0.9, high=1.1).met(1.2)
     assert not Target("x", "k", high=0.1).met(None)  # not measured: not met
     assert not Target("x", "k", low=0.5).met(True)  # a flag is not a number
+    assert Target("x", "k").met(True) and not Target("x", "k").met(False) and not Target("x", "k").met(1.0)
 
 
 def test_a_target_is_met_across_seeds_only_when_every_seed_meets_it(tmp_path):

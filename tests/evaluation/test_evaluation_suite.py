@@ -15,6 +15,7 @@ from mcap.reader import make_reader
 from agile_cli.env.config import EnvConfig
 from agile_cli.env.observation import ACTION_SIZE, OBS_LAYOUT, OBS_SIZE
 from agile_cli.errors import AgileError
+from agile_cli.choices import TERRAINS as TERRAIN_NAMES
 from agile_cli.evaluation import experiments as ex
 from agile_cli.evaluation.controllers import ControllerError, make_controller
 from agile_cli.evaluation.foxglove import SCHEMAS
@@ -37,9 +38,14 @@ TINY = {
     "angular_speed": dict(envs_per_rate=1, rates=(-1.0, 1.0), max_turn_s=1.0, **SETTLE),
     "omnidirectional": dict(envs=4, duration_s=1.0, accelerate_s=0.5, **SETTLE),
     "foot_trajectories": dict(envs_per_speed=1, speeds=(0.5, 2.0), duration_s=1.0, measure_s=0.5, **SETTLE),
-    "disturbance": dict(envs_per_case=2, push_speeds=(0.3,), force_s=0.5, observe_s=2.0, **SETTLE),
+    "command_grid": dict(points=2, envs_per_cell=1, walk_s=0.5, hold_s=1.0, accelerate_s=0.5, **SETTLE),
+    "disturbance": dict(envs_per_case=2, push_speeds=(0.3,), force_s=0.5, observe_s=2.0, accelerate_s=0.5,
+                        window_s=0.2, **SETTLE),
+    "roll_recovery": dict(envs_per_case=2, observe_s=1.5, accelerate_s=0.5, window_s=0.2, **SETTLE),
     "drop": dict(envs_per_case=2, lift_s=0.5, walk_s=0.5, observe_s=2.0, after_s=0.5, **SETTLE),
     "terrains": dict(envs_per_terrain=2, terrains=("flat", "slippery"), duration_s=1.0, accelerate_s=0.5, **SETTLE),
+    "breaking_points": dict(robots_per_speed=2, step_rises=(0.05, 0.15), slope_angles=(15.0,), speeds=(1.0,),
+                            terrain_seeds=(101,), duration_s=1.0, accelerate_s=0.5, **SETTLE),
     "energy": dict(envs_per_speed=1, speeds=(0.0, 1.0), ramp_s=1.0, hold_s=0.5, measure_s=0.5, window_s=0.5, **SETTLE),
     "rope": dict(envs_per_turn=1, straight_s=2.0, turn_s=1.0, rest_s=1.0, **SETTLE),
 }
@@ -318,7 +324,7 @@ def test_a_stiff_standing_robot_does_not_survive_the_strong_pushes():
     """Negative control of `push_survival` (target >= 0.9): the zero-action drive holds its
     pose but does not step, so the 2 m/s pushes of the experiment topple it."""
     r = ex.anti_disturbance(StandStill(), EnvConfig(threads=2), envs_per_case=4, push_speeds=(2.0,),
-                                 force_s=0.5, observe_s=2.0, settle_s=0.5)
+                                 force_s=0.5, observe_s=2.0, settle_s=0.5, gaits=("stand",), roll_rates=())
     assert r.summary["push_survival"] < 0.9
 
 
@@ -473,3 +479,26 @@ def test_every_figure_draws_its_results_series(results, tmp_path, monkeypatch):
     lines = {line.get_label(): line for line in figures["linear_speed"].axes[0].get_lines()}
     np.testing.assert_allclose(lines["measured (mean of standing robots)"].get_ydata(), s["measured_mean_mps"])
     np.testing.assert_allclose(lines["command"].get_ydata(), s["command_mps"])
+
+
+def test_every_strength_target_reads_a_key_its_experiment_reports(results):
+    """The bench's targets (v1 and v2) name summary keys the experiments really write, and a
+    standing robot meets none of the v2 ones."""
+    from agile_cli.bench.pipeline_bench import ALL_TARGETS, TARGETS_V2
+
+    tiny_terrains = TINY["terrains"]["terrains"]  # the tiny run walks these grounds only
+
+    def measured(target) -> bool:
+        per_terrain = target.experiment == "terrains" and target.key.split("_")[0] in TERRAIN_NAMES
+        return not per_terrain or target.key.split("_")[0] in tiny_terrains
+
+    targets = [t for t in ALL_TARGETS if measured(t)]
+    assert len(targets) >= 19  # of 28: the tiny run skips the per-terrain targets of six grounds
+    for target in targets:
+        assert target.key in results[target.experiment].summary, target.name
+    # every experiment's v2 targets, taken together, fail a standing robot (an upper bound such as
+    # "falls <= 5%" alone it meets; the tiny pushes of 0.3 m/s it survives: tests/evaluation/
+    # test_disturbance_evaluation.py fails it at the real sizes)
+    for experiment in {t.experiment for t in TARGETS_V2} - {"disturbance"}:
+        mine = [t for t in TARGETS_V2 if t.experiment == experiment and t in targets]
+        assert not all(t.met(results[experiment].summary[t.key]) for t in mine), experiment

@@ -8,8 +8,10 @@ config as `agile train`'s default preset, through `RslRlEnv`, a small VecEnv ada
 the same simulator, rewards, termination, randomization and command curriculum.
 
 Both learners then face the same evaluations on the nominal model: the quick forward
-check (|vx error| and falls at 0.5 / 1 / 1.5 m/s) and the omnidirectional experiment
-(commands over the full training ranges, 8 s each). They run one after the other in
+check (|vx error| and falls at 0.5 / 1 / 1.5 m/s), the omnidirectional experiment
+(commands over the full training ranges, 8 s each) and the command grid (the worst of its
+5 x 5 x 5 commands, from rest and from walking, at PEER_GRID's smaller size so that the
+evaluation of a learner stays within ~60 s). They run one after the other in
 this process, so the machine is the same and nothing else shares it. The output also
 lists the PPO settings in which the two learners differ (`learner_differences`), read from
 both configs, so a gap can be traced to a setting and ablated with `agile train --set`.
@@ -33,11 +35,16 @@ import torch
 from agile_cli.env.batched import A1Batch
 from agile_cli.errors import AgileError
 from agile_cli.evaluation.experiments import omnidirectional_tracking
+from agile_cli.evaluation.experiments.speed import command_grid
 from agile_cli.control.batched import PolicyController
 from agile_cli.evaluation.quick import quick_evaluate
 from agile_cli.rl.config import TrainConfig, resolve_config
 
 PEER = "rsl-rl-lib"
+# The command grid of the evaluation suite with half its robots per cell (4 x 125 cells x 2 starts
+# = 1,000 robots: 15 s with zero actions on 2 busy cores, the whole evaluation of a learner ~20 s;
+# the suite's 8 per cell took 39-51 s, which with a walking policy would crowd the ~60 s)
+PEER_GRID = {"envs_per_cell": 4}
 
 
 class PeerMissing(AgileError):
@@ -201,7 +208,8 @@ def train_agile(cfg: TrainConfig, budget_s: float, run_dir: Path) -> tuple[Any, 
 def evaluate_learner(actor, cfg: TrainConfig, seed: int = 0) -> dict[str, Any]:
     quick = quick_evaluate(PolicyController(actor), cfg.env)
     omni = omnidirectional_tracking(PolicyController(actor), cfg.env, seed)
-    return {"quick": quick, "omnidirectional": omni.summary}
+    grid = command_grid(PolicyController(actor), cfg.env, seed, **PEER_GRID)
+    return {"quick": quick, "omnidirectional": omni.summary, "command_grid": grid.summary}
 
 
 LEARNERS = ("rsl_rl", "agile")

@@ -42,17 +42,21 @@ class Target:
 
     @property
     def bound(self) -> str:
+        if self.low is None and self.high is None:
+            return "true"
         if self.low is not None and self.high is not None:
             return f"{self.low:g} to {self.high:g}"
         return f">= {self.low:g}" if self.low is not None else f"<= {self.high:g}"
 
     def met(self, value: float | None) -> bool:
+        if self.low is None and self.high is None:  # a flag the experiment computed
+            return value is True
         if value is None or isinstance(value, bool):
-            return bool(value) if self.low is None and self.high is None else False
+            return False
         return (self.low is None or value >= self.low) and (self.high is None or value <= self.high)
 
 
-TARGETS: tuple[Target, ...] = (
+TARGETS_V1: tuple[Target, ...] = (
     Target("linear_speed", "fastest_measured_speed_mps", low=4.7),
     Target("linear_speed", "highest_tracked_command_median_mps", low=4.0),
     Target("linear_speed", "knee_contact_step_share_up_to_2_mps", high=0.02),
@@ -65,8 +69,22 @@ TARGETS: tuple[Target, ...] = (
     Target("angular_speed", "ratio_to_command_median", low=0.9, high=1.1),
     Target("terrains", "flat_tracking_error_mps", high=0.1),
 )
-TARGETS_V2: tuple[Target, ...] = ()  # issue 20's targets: filled in below, once per experiment
-ALL_TARGETS = TARGETS + TARGETS_V2
+# Issue 20's targets. Terrain skills are flags computed by the experiment from Wilson lower
+# bounds (evaluation/experiments/terrain.py: TRAINING_SKILL, UNSEEN_SKILL); the others read
+# the measured value, as issue 20 states them.
+TERRAIN_SKILLS = ("flat", "slopes", "steps", "rough", "tiles", "soft", "slopes20", "slippery")
+TARGETS_V2: tuple[Target, ...] = (
+    *(Target("terrains", f"{terrain}_skill_met", version="v2") for terrain in TERRAIN_SKILLS),
+    Target("disturbance", "trot_push_survival_upto_2mps", low=0.9, version="v2"),
+    Target("roll_recovery", "roll_recovery", low=0.9, version="v2"),
+    Target("linear_speed", "top_speed_median_best_1s_mps", low=4.7, version="v2"),
+    Target("angular_speed", "yaw_completed_share_min", low=0.9, version="v2"),
+    Target("angular_speed", "yaw_ratio_group_median_min", low=0.8, version="v2"),
+    Target("angular_speed", "yaw_ratio_group_median_max", high=1.2, version="v2"),
+    Target("command_grid", "grid_worst_fall_rate", high=0.05, version="v2"),
+    Target("command_grid", "grid_worst_tracking_error_mps", high=0.5, version="v2"),
+)
+TARGETS = ALL_TARGETS = TARGETS_V1 + TARGETS_V2  # every target, v1 then v2
 
 
 def read_targets(metrics_file: Path, targets: tuple[Target, ...] | None = None) -> list[dict[str, Any]]:

@@ -470,7 +470,8 @@ def bench_peer_cmd(
         return
     overrides = f", --set {' '.join(set_)}" if set_ else ""
     table = Table(title=f"{budget_s:g} s of training each, preset {preset}{overrides}", header_style="bold cyan")
-    for col in ("seed", "learner", "iterations", "|vx err| 0.5 / 1.0 / 1.5", "falls 1.5", "omni |v_xy - c_xy|", "omni falls"):
+    for col in ("seed", "learner", "iterations", "|vx err| 0.5 / 1.0 / 1.5", "falls 1.5", "omni |v_xy - c_xy|", "omni falls",
+                "grid worst falls"):
         table.add_column(col, justify="right")
     for run in r["runs"]:
         for name in learners:
@@ -479,7 +480,8 @@ def bench_peer_cmd(
             errs = " / ".join("-" if quick[k]["abs_vx_err"] is None else f"{quick[k]['abs_vx_err']:.3f}" for k in ("0.5", "1.0", "1.5"))
             omni = row["omnidirectional"]
             table.add_row(str(run["seed"]), name, str(row["iterations"]), errs, f"{quick['1.5']['fall_rate']:.0%}",
-                          f"{omni['xy_error_mps']:.3f}", f"{omni['fall_rate']:.1%}")
+                          f"{omni['xy_error_mps']:.3f}", f"{omni['fall_rate']:.1%}",
+                          f"{row['command_grid']['grid_worst_fall_rate']:.0%}")
     console.print(table)
     differences = Table(title="where the two PPOs differ (same env, network, batch)", header_style="bold cyan")
     for col in ("setting", "rsl_rl", "agile"):

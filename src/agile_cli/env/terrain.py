@@ -11,6 +11,11 @@ Training terrains (paper Fig. 5C): flat, slopes (ramps with inclinations spread 
 0-15 deg), steps (every rise 5 cm).
 Evaluation-only terrains, never used in training: rough (gravel-like: 10 cm stones, tops
 +-2 cm), tiles (low friction), soft, slopes20, slippery.
+
+Training builds its maps from `EnvConfig.terrain_seed` (0 by default); the evaluation's
+terrain experiments build theirs from `EVALUATION_TERRAIN_SEEDS`, disjoint from it, so no
+evaluated map is one the policy trained on. slopes20 has its own draw (`SLOPES20_STREAM`),
+never the slopes map of the same seed with its angles scaled by 20/15.
 """
 
 from __future__ import annotations
@@ -32,6 +37,15 @@ BELOW = 0.05  # m, how far blocks and stones reach below their lowest surface: n
 # A training terrain may name its difficulty: "slopes:5" (inclinations up to 5 deg),
 # "steps:0.02" (rises of 2 cm); plain "slopes" and "steps" are the paper's 15 deg and 5 cm.
 GRADED_TERRAINS: tuple[str, ...] = ("slopes", "steps")
+
+# The evaluation's maps: three per seeded terrain, none of them a training map (training uses
+# EnvConfig.terrain_seed, 0 by default; a run trained on one of these seeds is not evaluated
+# out of sample, and the terrain experiment's report says so).
+EVALUATION_TERRAIN_SEEDS: tuple[int, ...] = (101, 102, 103)
+# slopes20 draws its ramps from SeedSequence([seed, SLOPES20_STREAM]), not from the seed itself:
+# with the slopes generator's own stream its map was the slopes map of that seed (the training
+# map at seed 0) with every angle scaled by 20/15.
+SLOPES20_STREAM = 20
 
 
 @dataclass(frozen=True)
@@ -206,8 +220,11 @@ def make_ground(name: str, seed: int, params: TerrainParams = TerrainParams()) -
     if name == "soft":
         # a compliant contact (long time constant, low impedance at small depth): feet sink a few cm
         return Ground(kind="plane", solref=(0.08, 1.0), solimp=(0.2, 0.9, 0.05))
-    if name in ("slopes", "slopes20"):
-        heights, boxes = _slopes(rng, params.max_slope_deg if name == "slopes" else 20.0)
+    if name == "slopes":
+        heights, boxes = _slopes(rng, params.max_slope_deg)
+        return Ground(kind="boxes", heights=heights, boxes=boxes, half_x=half, half_y=half)
+    if name == "slopes20":  # its own draw (see SLOPES20_STREAM)
+        heights, boxes = _slopes(np.random.default_rng(np.random.SeedSequence([seed, SLOPES20_STREAM])), 20.0)
         return Ground(kind="boxes", heights=heights, boxes=boxes, half_x=half, half_y=half)
     if name == "steps":
         heights, boxes = _periodic_blocks(rng, params.step_size, params.step_height, SAMPLE_RESOLUTION)

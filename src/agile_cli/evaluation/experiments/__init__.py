@@ -15,26 +15,31 @@ result.py what an experiment returns and the statistics helpers.
 from __future__ import annotations
 
 from agile_cli.choices import EXPERIMENTS as EXPERIMENT_NAMES
-from agile_cli.evaluation.experiments.disturbance import DISTURBANCE, DROP, anti_disturbance, drop_test, recovery_ok
+from agile_cli.evaluation.experiments.disturbance import (
+    DISTURBANCE, DROP, ROLL_RECOVERY, anti_disturbance, drop_test, recovery_ok, roll_recovery,
+)
 from agile_cli.evaluation.experiments.gait import ENERGY, FOOT_TRAJECTORIES, energy_and_impacts, foot_trajectories
 from agile_cli.evaluation.experiments.result import Experiment, ExperimentResult, json_safe
 from agile_cli.evaluation.experiments.rope import (
     ROPE, ROPE_DECAY, ROPE_GAIN, ROPE_MAX_FORCE, ROPE_SLACK, ROPE_STIFFNESS, rope_command, rope_force, rope_guidance,
 )
 from agile_cli.evaluation.experiments.speed import (
-    ANGULAR_SPEED, LINEAR_SPEED, OMNIDIRECTIONAL, analyse_turns, angular_speed_tracking, linear_speed_tracking,
-    omnidirectional_tracking,
+    ANGULAR_SPEED, COMMAND_GRID, LINEAR_SPEED, OMNIDIRECTIONAL, analyse_turns, angular_speed_tracking, command_grid,
+    linear_speed_tracking, omnidirectional_tracking,
 )
-from agile_cli.evaluation.experiments.terrain import TERRAINS, terrain_traversal
+from agile_cli.evaluation.experiments.terrain import BREAKING_POINTS, TERRAINS, breaking_points, terrain_traversal
 
 EXPERIMENTS: dict[str, Experiment] = {experiment.name: experiment for experiment in (
     LINEAR_SPEED,  # Fig. 1A
     ANGULAR_SPEED,  # Fig. 1B
     OMNIDIRECTIONAL,  # the training command ranges, all directions
+    COMMAND_GRID,  # the worst command of a grid over the training ranges, from rest and walking
     FOOT_TRAJECTORIES,  # Fig. 2
-    DISTURBANCE,  # Movie S4: pushes
+    DISTURBANCE,  # Movie S4: pushes, standing, trotting and running
+    ROLL_RECOVERY,  # Movie S4: from 45-50 degrees of roll on one foot
     DROP,  # Movie S4: lifted while walking, dropped
-    TERRAINS,  # Movie S5 and unseen terrains
+    TERRAINS,  # Movie S5 and unseen terrains, out of sample
+    BREAKING_POINTS,  # Fig. 5C asked further: steps and slopes beyond training, up to where survival breaks
     ENERGY,  # Movie S6
     ROPE,  # Movie S3
 )}
@@ -43,7 +48,8 @@ assert tuple(EXPERIMENTS) == EXPERIMENT_NAMES  # one list: the CLI's help reads 
 __all__ = [
     "EXPERIMENTS", "Experiment", "ExperimentResult", "json_safe",
     "linear_speed_tracking", "angular_speed_tracking", "omnidirectional_tracking", "foot_trajectories",
-    "anti_disturbance", "drop_test", "terrain_traversal", "energy_and_impacts", "rope_guidance",
+    "command_grid", "roll_recovery", "anti_disturbance", "drop_test", "terrain_traversal", "breaking_points",
+    "energy_and_impacts", "rope_guidance",
     "analyse_turns", "recovery_ok", "rope_command", "rope_force",
     "ROPE_DECAY", "ROPE_GAIN", "ROPE_MAX_FORCE", "ROPE_SLACK", "ROPE_STIFFNESS",
 ]
