@@ -1,8 +1,9 @@
 """A run directory, read: its config, manifest, stage markers, policy and composite controller.
 
-This is the floor the stages stand on: symmetry, evaluation and export read run
-directories only through `Run` (and its module-level shortcuts), and `pipeline/`, the
-roof, writes them. Layout of `runs/<run>/`:
+This is the floor the stages stand on: they get a run's config, policy and composite
+through `Run` (and a run's controller through `run.controller`, built on it); they write
+their own stage folders, and `pipeline/`, the roof, writes the training side. File names
+are `run.layout`'s. Layout of `runs/<run>/`:
 
   manifest.json      how the run was produced (config, hash, seed, git, versions, host, threads)
   config.toml        the fully resolved configuration
@@ -13,6 +14,7 @@ roof, writes them. Layout of `runs/<run>/`:
   curriculum/        the curriculum stage: its own checkpoints, metrics, MCAP and policy.pt
                      (policy-incomplete.pt and INCOMPLETE.json if it never reached the last terrain)
   impact-test/, mirror/, evaluate/, export/   the later stages (see `run.stages`)
+  .lock, .lock.json  the writer's lock and its holder (`run.lock`)
 """
 
 from __future__ import annotations
