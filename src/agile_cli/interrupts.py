@@ -4,7 +4,8 @@ A compiled extension interrupted while it initializes can fail in odd ways: nump
 half-imported (`module 'numpy' has no attribute 'matrix'` a moment later), onnxruntime's
 `ImportError: initialization failed`. `interrupts_held()` holds SIGINT for the length of
 a block and raises KeyboardInterrupt after it instead, so a heavy import either finishes
-or never starts. Outside the main thread (where signals cannot be handled) it does nothing.
+or never starts. Outside the main thread (where signals cannot be handled), or where SIGINT
+is ignored (a background job of a shell), it does nothing.
 """
 
 from __future__ import annotations
@@ -18,8 +19,8 @@ from types import ModuleType
 
 @contextmanager
 def interrupts_held() -> Iterator[None]:
-    if threading.current_thread() is not threading.main_thread():
-        yield
+    if threading.current_thread() is not threading.main_thread() or signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+        yield  # no signals here, or SIGINT ignored on purpose (a shell's background job): nothing to hold
         return
     received: list[int] = []
     previous = signal.signal(signal.SIGINT, lambda signum, frame: received.append(signum))

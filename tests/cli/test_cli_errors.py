@@ -251,9 +251,13 @@ def test_ctrl_c_during_an_extension_import_is_an_interrupt_not_an_import_error(t
     (tmp_path / "slow_extension.py").write_text(
         "import os, signal\nos.kill(os.getpid(), signal.SIGINT)\nraise ImportError('initialization failed')\n")
     monkeypatch.syspath_prepend(str(tmp_path))
-    with pytest.raises(KeyboardInterrupt):
-        import_extra("slow_extension")
-    sys.modules.pop("slow_extension", None)
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)  # as at a terminal, even in a background run
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            import_extra("slow_extension")
+    finally:
+        signal.signal(signal.SIGINT, previous)
+        sys.modules.pop("slow_extension", None)
 
 
 def test_the_cli_starts_without_torch_or_mujoco():
@@ -270,6 +274,12 @@ def test_the_cli_starts_without_torch_or_mujoco():
 
 # ----------------------------------------------------------------------------- processes
 AGILE = [sys.executable, "-c", "from agile_cli.cli.entry import main; main()"]  # what the console script runs
+
+
+def _terminal_sigint() -> None:
+    """A child as a terminal starts it: SIGINT at its default (a test run in a shell's
+    background would hand its children SIGINT ignored, and Ctrl-C could not be tested)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
 HOLD_LOCK = ("import sys, time\nfrom agile_cli.run.lock import run_lock\n"
              "with run_lock(sys.argv[1], 'agile train --resume'):\n    print('holding', flush=True)\n    time.sleep(60)\n")
 
@@ -302,7 +312,8 @@ def test_two_trainings_of_one_run_never_interleave(tmp_path):
     file; the first goes on, and its metrics stay one epoch per line, in order."""
     run = tmp_path / "run"
     first = subprocess.Popen([*AGILE, "train", "--preset", "smoke", "--set", "epochs=100000", "--set", "torch_threads=1",
-                              "--run-dir", str(run)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                              "--run-dir", str(run)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                             preexec_fn=_terminal_sigint)
     try:
         deadline = time.time() + 120
         while not (run / "metrics.jsonl").exists() and time.time() < deadline:  # training, lock held
@@ -321,7 +332,7 @@ def test_two_trainings_of_one_run_never_interleave(tmp_path):
 def test_ctrl_c_while_the_cli_loads_is_exit_130_and_one_line(tmp_path):
     """Interrupted during the imports of `agile train` (torch takes seconds): no traceback."""
     proc = subprocess.Popen([*AGILE, "train", "--preset", "smoke", "--run-dir", str(tmp_path / "r")],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=_terminal_sigint)
     time.sleep(0.4)
     proc.send_signal(signal.SIGINT)
     out, err = proc.communicate(timeout=60)
@@ -378,3 +389,16 @@ def test_quick_evaluation_on_other_motors_names_them(bad):
     assert json.loads(result.output)["actuator"] == "a1-20ms"
     refused = CliRunner().invoke(app, ["evaluate", str(bad / "run"), "--quick", "--latency-ms", "25"])
     assert refused.exit_code == 2 and "--latency-ms" in refused.output
+
+
+def test_a_background_job_keeps_ignoring_ctrl_c():
+    """Started with SIGINT ignored (a shell's `cmd &`), the held imports do not turn it back on."""
+    from agile_cli.interrupts import interrupts_held
+
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        with interrupts_held():
+            assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+            os.kill(os.getpid(), signal.SIGINT)  # ignored: nothing raised after the block either
+    finally:
+        signal.signal(signal.SIGINT, previous)

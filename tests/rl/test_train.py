@@ -102,6 +102,8 @@ def test_config_file_errors_name_the_file(tmp_path):
 
 
 def _agile(*args, **kw):
+    # SIGINT at its default, as a terminal starts a command (a background test run would hand it ignored)
+    kw.setdefault("preexec_fn", lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     return subprocess.Popen([sys.executable, "-m", "agile_cli.cli.main", *args], stdout=subprocess.PIPE,
                             stderr=subprocess.STDOUT, text=True, **kw)
 

@@ -1,12 +1,17 @@
 """The `agile` console script. Ctrl-C while the CLI is still loading (imports take a
-moment on a busy machine) ends with exit code 130 and one line, like Ctrl-C later on."""
+moment on a busy machine) ends with exit code 130 and one line, like Ctrl-C later on.
+The imports run with Ctrl-C held (`interrupts_held`): a library that swallows an
+interrupt during its own import (a bare `except:`) cannot make it vanish."""
 
 import sys
 
 
 def main() -> None:
     try:
-        from agile_cli.cli.main import app
+        from agile_cli.interrupts import interrupts_held
+
+        with interrupts_held():
+            from agile_cli.cli.main import app
     except KeyboardInterrupt:
         sys.stderr.write("interrupted\n")
         sys.exit(130)

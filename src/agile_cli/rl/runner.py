@@ -192,7 +192,11 @@ class Trainer:
     # ------------------------------------------------------------------ loop
     @contextmanager
     def _ctrl_c_stops(self) -> Iterator[None]:
-        """While inside: Ctrl-C (SIGINT) stops the loop after the current epoch's checkpoint."""
+        """While inside: Ctrl-C (SIGINT) stops the loop after the current epoch's checkpoint.
+        A process started with SIGINT ignored (a shell's background job) keeps ignoring it."""
+        if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+            yield
+            return
         previous_handler = signal.signal(signal.SIGINT, self._request_stop)
         try:
             yield
