@@ -32,15 +32,9 @@ def _settle(rollout: Rollout, settle_s: float) -> int:
 def _constant_command_trace(controller: Controller, env_cfg: EnvConfig, seed: int, command: np.ndarray, *,
                             duration_s: float, settle_s: float, terrain: str = "flat") -> tuple[Trace, int]:
     """Settle at zero command, then hold `command` (N, 3) for `duration_s`: the trace and
-    the number of settling steps."""
-    rollout = Rollout(controller, env_cfg, len(command), seed, duration_s=settle_s + duration_s, terrain=terrain)
-    settle = _settle(rollout, settle_s)
-    rollout.set_command(command)
-    for _ in range(rollout.steps_for(duration_s)):
-        rollout.step()
-    trace = rollout.trace()
-    rollout.close()
-    return trace, settle
+    the number of settling steps (a `_switch_command_trace` with nothing before the switch)."""
+    return _switch_command_trace(controller, env_cfg, seed, np.zeros_like(command), command, before_s=0.0,
+                                 duration_s=duration_s, settle_s=settle_s, terrain=terrain)
 
 
 def _commands(vx: np.ndarray | float, num_envs: int, wz: np.ndarray | float = 0.0) -> np.ndarray:
