@@ -195,3 +195,14 @@ def test_model_copies_that_cannot_fit_are_refused_before_allocation():
     with pytest.raises(EnvError, match=rf"env.num_envs: 100 randomized copies of the 'rough' model need "
                                        rf"{need / 1e9:.1f} GB, {short / 1e9:.1f} GB is available"):
         check_model_copies_fit(model, cfg, available=short)
+
+
+def test_an_absurd_robot_count_is_refused_before_allocation():
+    """Without randomization too: the batch's buffers alone would not fit."""
+    from agile_cli.env.batched import EnvError, check_batch_fits
+    from agile_cli.robot.a1 import build_model
+
+    model, cfg = build_model(), small_cfg(num_envs=1_000_000_000)
+    with pytest.raises(EnvError, match="env.num_envs: 1000000000 simulated robots need"):
+        check_batch_fits(model, cfg, available=24_000_000_000)
+    check_batch_fits(model, small_cfg(num_envs=4096), available=24_000_000_000)

@@ -209,6 +209,9 @@ def test_the_peer_table_shows_the_grid_worst_fall_rate(monkeypatch):
     canned = {"runs": [{"seed": 0, "agile": row}], "differences": [], "omnidirectional_error_mean_mps": {"agile": 0.2},
               "omnidirectional_error_ratio_of_means": None, "omnidirectional_error_ratio_per_seed": [None]}
     monkeypatch.setattr(peer_bench, "bench_peer_seeds", lambda *a, **k: canned)
+    from agile_cli.cli.console import console
+
+    monkeypatch.setattr(console, "width", 240)  # the table fits whatever terminal the suite runs in (COLUMNS=40)
     result = CliRunner().invoke(app, ["bench", "peer", "--learner", "agile"], env={"COLUMNS": "240"})
     assert result.exit_code == 0, result.output
     assert "grid worst falls" in result.output and "38%" in result.output

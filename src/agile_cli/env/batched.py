@@ -100,6 +100,17 @@ def check_model_copies_fit(base: mujoco.MjModel, cfg: EnvConfig, available: int 
             f"{available / 1e9:.1f} GB is available; use fewer environments or another terrain")
 
 
+def check_batch_fits(base: mujoco.MjModel, cfg: EnvConfig, available: int | None) -> None:
+    """The same for the batch's own buffers (state, sensors and controls of every physics
+    step), with or without randomization: an absurd robot count (an evaluation's
+    --envs-per-command 1e9) is one error line, not an OOM kill."""
+    per_env = 8 * (cfg.control.substeps * (base.nsensordata + STATE_SIZE + base.nu) + 4 * STATE_SIZE + 4 * OBS_SIZE)
+    need = cfg.num_envs * per_env
+    if available is not None and need > available:
+        raise EnvError(f"env.num_envs: {cfg.num_envs} simulated robots need {need / 1e9:.1f} GB of buffers, "
+                       f"{available / 1e9:.1f} GB is available; use fewer robots")
+
+
 def randomized_models(base: mujoco.MjModel, cfg: EnvConfig, rng: np.random.Generator) -> list[mujoco.MjModel]:
     """One model copy per environment with its domain-randomized parameters."""
     dr = cfg.randomization
@@ -156,10 +167,12 @@ class A1Batch:
             symmetric=cfg.symmetric_model,
             leg_distance_sensors=leg_distances,
         )
+        available = _available_memory_bytes()
+        check_batch_fits(self.model, cfg, available)  # before anything of size num_envs is allocated
         self.rng = seeded_rng(seed, "sim")
         self.models: list[mujoco.MjModel] = [self.model] * n  # rollout takes one model per env
         if cfg.randomization.enabled:
-            check_model_copies_fit(self.model, cfg, _available_memory_bytes())
+            check_model_copies_fit(self.model, cfg, available)
             self.models = randomized_models(self.model, cfg, seeded_rng(seed, "randomization"))
         self.threads = min(cfg.threads, n)
         self.datas = [mujoco.MjData(self.model) for _ in range(self.threads)]

@@ -24,9 +24,9 @@ def quick_evaluate(controller: Controller, env_cfg: EnvConfig, *, speeds=QUICK_S
     if envs_per_command < 1:
         raise ValueError(f"envs_per_command must be at least 1, got {envs_per_command}")
     n = len(speeds) * envs_per_command
-    controller.reset(np.ones(n, dtype=bool))
     cfg = env_cfg.nominal(n, duration_s=duration_s)
-    sim = A1Batch(cfg, seed)
+    sim = A1Batch(cfg, seed)  # first: it refuses a batch the memory cannot hold, before anything is allocated
+    controller.reset(np.ones(n, dtype=bool))
     command = np.zeros((n, 3))
     command[:, 0] = np.repeat(np.asarray(speeds, dtype=float), envs_per_command)
     obs = sim.set_command(command)
