@@ -5,7 +5,7 @@ from tensordict import TensorDict
 
 from agile_cli.rl.actor_critic import ActorMean
 from agile_cli.rl.config import resolve_config
-from agile_cli.rl.ppo import AUGMENT_KEYS, linear_lr_ceiling, mirror_minibatch, symmetry_loss
+from agile_cli.rl.ppo import MINIBATCH_KEYS, linear_lr_ceiling, mirror_minibatch, symmetry_loss
 from agile_cli.env.mirror import A1_SYMMETRY, ACTION_MIRROR, OBS_MIRROR
 
 
@@ -21,13 +21,13 @@ def minibatch(n=16):
 def test_mirrored_minibatch_reflects_states_and_actions_and_keeps_returns():
     mb = minibatch()
     m = mirror_minibatch(mb, A1_SYMMETRY)
-    assert set(m.keys()) == set(AUGMENT_KEYS)
+    assert set(m.keys()) == set(MINIBATCH_KEYS)
     assert torch.equal(m["observation"], OBS_MIRROR(mb["observation"]))
     assert torch.equal(m["action"], ACTION_MIRROR(mb["action"]))
     assert torch.equal(m["advantage"], mb["advantage"]) and torch.equal(m["value_target"], mb["value_target"])
     assert (m["scale"] > 0).all()
     twice = mirror_minibatch(m, A1_SYMMETRY)
-    for k in AUGMENT_KEYS:
+    for k in MINIBATCH_KEYS:
         assert torch.equal(twice[k], mb[k]), k
 
 

@@ -93,7 +93,9 @@ class PPO:
 
         with torch.no_grad():
             self.advantage(batch)
-        flat = batch.reshape(-1)
+        # only what the loss reads: indexing every key of the collected batch (episode
+        # statistics, next-step copies) for each minibatch cost ~0.14 s of a 1.5 s update
+        flat = batch.select(*MINIBATCH_KEYS).reshape(-1)
         n = flat.shape[0]
         mb_size = minibatch_size(n, p.minibatches)
         sums = {"loss_policy": 0.0, "loss_value": 0.0, "entropy": 0.0, "kl": 0.0, "clip_fraction": 0.0, "sym": 0.0}
@@ -103,7 +105,6 @@ class PPO:
             for k in range(p.minibatches):
                 mb = flat[order[k * mb_size : (k + 1) * mb_size]]
                 if cfg.symmetry == "augment":
-                    mb = mb.select(*AUGMENT_KEYS)
                     mb = torch.cat([mb, mirror_minibatch(mb, self.symmetry)], 0)
                 out, current = self._loss_with_policy_output(mb)
                 kl = self._kl(mb, out, current)
@@ -174,7 +175,8 @@ def gaussian_kl(loc_p: torch.Tensor, scale_p: torch.Tensor, loc_q: torch.Tensor,
     return (torch.log(scale_q / scale_p) + (var_p + (loc_p - loc_q) ** 2) / (2 * var_q) - 0.5).sum(-1)
 
 
-AUGMENT_KEYS = ("observation", "action", "loc", "scale", "action_log_prob", "advantage", "value_target", "state_value")
+# what a minibatch carries into the loss (ClipPPOLoss with precomputed GAE) and the analytic KL
+MINIBATCH_KEYS = ("observation", "action", "loc", "scale", "action_log_prob", "advantage", "value_target", "state_value")
 
 
 def minibatch_size(samples: int, minibatches: int) -> int:
@@ -186,7 +188,7 @@ def minibatch_size(samples: int, minibatches: int) -> int:
 
 
 def mirror_minibatch(mb: TensorDictBase, maps: SymmetryMaps) -> TensorDictBase:
-    """The mirror image of a minibatch (keys AUGMENT_KEYS): mirrored observations, actions and
+    """The mirror image of a minibatch (keys MINIBATCH_KEYS): mirrored observations, actions and
     action statistics; the same advantages and value targets (a reflected state is worth the
     same) and, as in rsl_rl's augmentation, the same behaviour log-probabilities."""
     return TensorDict(
