@@ -101,6 +101,8 @@ CASES = [
     ("evaluate {root}/run --quick --envs-per-command -3", "--envs-per-command"),
     ("evaluate {root}/run --quick --controller bogus", "--controller"),
     ("evaluate {root}/run --quick --controller composite", "mirror stage"),
+    ("evaluate {root}/run --quick --robot {root}/nowhere.xml", "nowhere.xml: robot description not found"),
+    ("evaluate {root}/run --robot {root}/bad.toml", "bad.toml: not a valid MJCF file"),
     ("evaluate {root}/run --controller composite", "mirror stage"),
     ("evaluate {root}/composite-evaluated --controller policy", "holds the composite controller's results"),
     ("export-controller {root}/interrupted", "has not finished its train stage"),
@@ -389,6 +391,16 @@ def test_quick_evaluation_on_other_motors_names_them(bad):
     assert json.loads(result.output)["actuator"] == "a1-20ms"
     refused = CliRunner().invoke(app, ["evaluate", str(bad / "run"), "--quick", "--latency-ms", "25"])
     assert refused.exit_code == 2 and "--latency-ms" in refused.output
+
+
+def test_quick_evaluation_on_another_robot_description_names_it(bad):
+    from agile_cli.robot.description import SECOND_DESCRIPTION
+
+    result = CliRunner().invoke(app, ["evaluate", str(bad / "run"), "--quick", "--json", "--envs-per-command", "1",
+                                      "--robot", str(SECOND_DESCRIPTION)])
+    assert result.exit_code == 0, result.output
+    out = json.loads(result.output)
+    assert out["robot"] == str(SECOND_DESCRIPTION.resolve()) and set(out) >= {"0.5", "1.0", "1.5", "actuator"}
 
 
 def test_a_background_job_keeps_ignoring_ctrl_c():

@@ -71,12 +71,12 @@ def test_uneven_terrains_are_boxes_that_hold_a_foot_up():
     import mujoco
 
     from agile_cli.env.terrain import ground_height
-    from agile_cli.robot.a1 import _ground_xml
+    from agile_cli.robot.a1 import ground_xml
 
     for name in ("steps", "slopes", "rough"):
         ground = make_ground(name, 0)
         assert ground.kind == "boxes" and len(ground.boxes) > 0
-        geoms = _ground_xml(ground)
+        geoms = ground_xml(ground)
         x, y = 0.31, -0.42
         top = float(ground_height(ground, np.array([x]), np.array([y]))[0])
         xml = (f'<mujoco><option timestep="0.005"/><default><default class="ground">'

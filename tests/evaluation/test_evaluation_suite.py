@@ -432,6 +432,23 @@ def test_run_suite_writes_the_evaluate_folder(tmp_path):
     assert json.loads((folder / "metrics.json").read_text())["context"]["controller"] == "policy"
 
 
+def test_run_suite_on_another_robot_description_reports_it_beside_the_stage(tmp_path):
+    from agile_cli.robot.description import SECOND_DESCRIPTION
+
+    run, _, _ = make_run(tmp_path)
+    tiny = {**TINY, "flat_check": dict(envs_per_command=1, duration_s=1.0, settle_s=0.5)}
+    out = run_suite(run, "policy", robot=SECOND_DESCRIPTION, overrides=tiny, log=lambda _: None)
+    folder = run / "evaluate" / "robot-a1_independent-ideal-0ms"
+    assert out["out_dir"] == folder and set(out["metrics"]) == {"linear_speed", "omnidirectional", "disturbance"}
+    report = (folder / "report.md").read_text()
+    assert "## The robot description" in report and "| friction cone | pyramidal | elliptic | yes |" in report
+    assert "Flat check (1 robots per command" in report
+    context = json.loads((folder / "metrics.json").read_text())["context"]
+    assert context["robot"]["file"] == str(SECOND_DESCRIPTION.resolve())
+    assert set(context["robot"]["flat_check"]) == {"0.5", "1.0", "1.5"}
+    assert not (run / "evaluate" / "COMPLETE.json").exists() and not (run / "evaluate" / "report.md").exists()
+
+
 def test_video_falls_back_without_an_opengl_backend(results, tmp_path):
     episode = results["linear_speed"].episodes[0]
     missing = render_clips([episode], tmp_path / "none", backends=("no-such-backend",))

@@ -268,6 +268,13 @@ def evaluate(
                                                        "RUN/evaluate/<motor>-<latency>ms/.", show_default=False)] = None,
     latency_ms: Annotated[Optional[float], typer.Option(min=0.0, max=20.0, help="Evaluate with this control latency "
                                                         "(ms, 0-20).", show_default=False)] = None,
+    robot: Annotated[Optional[Path], typer.Option(help="Evaluate on another description of the A1: an MJCF file whose "
+                                                       "joints are matched by name (FR_hip or FR_hip_joint, ...); its time "
+                                                       "step, contacts, damping, masses and shapes are kept, the drive is "
+                                                       "the controller's. Default experiments: the flat check, "
+                                                       "linear_speed, omnidirectional, disturbance. Results go to "
+                                                       "RUN/evaluate/robot-<file>-<motor>-<latency>ms/.",
+                                                  show_default=False)] = None,
     force: Annotated[bool, typer.Option(help="Redo the evaluate stage even if it is complete with the same inputs, "
                                              "or replace another controller's results.")] = False,
 ) -> None:
@@ -281,14 +288,17 @@ def evaluate(
     log = (lambda m: None) if as_json or quick else console.print
     actuator = {**({"motor": value(motor)} if motor else {}), **({"latency_s": latency_ms / 1000} if latency_ms is not None else {})}
     options = StageOptions(evaluate_controller=kind, evaluate_video=video, evaluate_quick=quick,
-                           evaluate_only=tuple(only), quick_envs_per_command=envs_per_command, evaluate_actuator=actuator)
+                           evaluate_only=tuple(only), quick_envs_per_command=envs_per_command, evaluate_actuator=actuator,
+                           evaluate_robot=robot)
     out = run_stage("evaluate", path, options, force=force, log=log).detail  # one route for every flag
     if quick:
         result, source = out["quick"], out["source"]
         if as_json:
-            print(json.dumps({**result, "controller": kind, "source": source, "actuator": out["actuator"]}))
+            print(json.dumps({**result, "controller": kind, "source": source, "actuator": out["actuator"],
+                              "robot": out["robot"]}))
             return
-        table = Table(title=f"quick evaluation of the {kind} controller ({source}), motors {out['actuator']}",
+        on = f", robot {out['robot']}" if out["robot"] else ""
+        table = Table(title=f"quick evaluation of the {kind} controller ({source}), motors {out['actuator']}{on}",
                       header_style="bold cyan")
         for col in ("command vx (m/s)", "mean |vx err| (m/s)", "fall rate"):
             table.add_column(col, justify="right")

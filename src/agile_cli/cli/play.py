@@ -12,7 +12,6 @@ from pathlib import Path
 
 import numpy as np
 
-from agile_cli.robot.a1 import PHYSICS_DT
 from agile_cli.interrupts import interrupts_held
 
 KEY_STEP = {"vx": 0.25, "vy": 0.25, "wz": 0.5}
@@ -78,4 +77,4 @@ def play(run_dir: Path, terrain: str = "flat") -> None:
             data.qvel[:] = sim.qvel[0]
             mujoco.mj_forward(sim.model, data)
             viewer.sync()
-            time.sleep(max(0.0, PHYSICS_DT * sim.substeps - (time.perf_counter() - start)))
+            time.sleep(max(0.0, sim.cfg.control_dt - (time.perf_counter() - start)))

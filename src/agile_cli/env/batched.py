@@ -20,6 +20,7 @@ observation before the environment starts its next episode.
 from __future__ import annotations
 
 import copy
+from pathlib import Path
 from dataclasses import dataclass, field
 
 import mujoco
@@ -34,6 +35,7 @@ from agile_cli.env.core import REWARD_TERMS, STATE_QPOS, STATE_QVEL, STATE_SIZE
 from agile_cli.env.observation import OBS_LAYOUT, OBS_SIZE
 from agile_cli.env.terrain import ground_height, make_ground, wrap_xy
 from agile_cli.robot import a1
+from agile_cli.robot.description import build_description_model
 from agile_cli.robot.layout import NUM_JOINTS
 
 S = a1.SENSOR_SLICES
@@ -111,6 +113,20 @@ def check_batch_fits(base: mujoco.MjModel, cfg: EnvConfig, available: int | None
                        f"{available / 1e9:.1f} GB is available; use fewer robots")
 
 
+def build_robot_model(cfg: EnvConfig, ground: a1.Ground, leg_distances: bool = False) -> mujoco.MjModel:
+    """The project's A1 model, or the description of `cfg.robot`, on `ground` with the config's drive."""
+    gains = a1.DriveGains(cfg.control.kp, cfg.control.kd, motor=cfg.control.motor)
+    if cfg.robot is None:
+        return a1.build_model(ground, gains=gains, symmetric=cfg.symmetric_model, leg_distance_sensors=leg_distances,
+                              timestep=cfg.control.physics_dt)
+    if cfg.symmetric_model:
+        raise EnvError(f"robot: {cfg.robot}: the symmetric model is a variant of the project's model only")
+    model = build_description_model(Path(cfg.robot), ground, gains=gains, leg_distance_sensors=leg_distances)
+    if abs(model.opt.timestep - cfg.control.physics_dt) > 1e-12:
+        raise EnvError(f"control.physics_dt: {cfg.control.physics_dt:g} s, but {cfg.robot} steps {model.opt.timestep:g} s")
+    return model
+
+
 def randomized_models(base: mujoco.MjModel, cfg: EnvConfig, rng: np.random.Generator) -> list[mujoco.MjModel]:
     """One model copy per environment with its domain-randomized parameters."""
     dr = cfg.randomization
@@ -129,7 +145,7 @@ def randomized_models(base: mujoco.MjModel, cfg: EnvConfig, rng: np.random.Gener
     jfric = draw("joint_friction", (NUM_JOINTS,))
     jdamp = draw("joint_damping", (NUM_JOINTS,))
     trunk = mujoco.mj_name2id(base, mujoco.mjtObj.mjOBJ_BODY, "trunk")
-    ground_geoms = np.flatnonzero(base.geom_conaffinity == 1)
+    ground_geoms = np.flatnonzero(base.geom_bodyid == 0)  # the ground's geoms belong to the world body
     back_emf = a1.DriveGains(motor=cfg.control.motor).back_emf
     models = []
     for i in range(n):
@@ -162,11 +178,7 @@ class A1Batch:
         self.cfg = cfg
         self.num_envs = n = cfg.num_envs
         self.ground = make_ground(cfg.terrain, cfg.terrain_seed)
-        self.model = a1.build_model(
-            self.ground, gains=a1.DriveGains(cfg.control.kp, cfg.control.kd, motor=cfg.control.motor),
-            symmetric=cfg.symmetric_model,
-            leg_distance_sensors=leg_distances,
-        )
+        self.model = build_robot_model(cfg, self.ground, leg_distances)
         available = _available_memory_bytes()
         check_batch_fits(self.model, cfg, available)  # before anything of size num_envs is allocated
         self.rng = seeded_rng(seed, "sim")
@@ -212,7 +224,8 @@ class A1Batch:
             ncontrol += 6 * self.model.nbody
         self._ctrl = np.zeros((n, self.substeps, ncontrol))  # held over the substeps
         self._substep_index = np.arange(self.substeps)[None, :]
-        self._trunk_xfrc = slice(self.model.nu + 6 * 1, self.model.nu + 6 * 1 + 3)  # body 1 = trunk, force part
+        trunk = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, "trunk")
+        self._trunk_xfrc = slice(self.model.nu + 6 * trunk, self.model.nu + 6 * trunk + 3)  # the trunk's force part
         self._out_state = np.zeros((n, self.substeps, STATE_SIZE))
         self._out_sensor = np.zeros((n, self.substeps, self.model.nsensordata))
         self._warmstart = np.zeros((n, self.model.nv))
@@ -225,7 +238,7 @@ class A1Batch:
         if cfg.randomization.active("latency"):
             lo, hi = cfg.randomization.latency.range
             latency = seeded_rng(seed, "latency").uniform(lo, hi, size=self.num_envs)
-        return np.clip(np.rint(latency / a1.PHYSICS_DT).astype(np.int64), 0, self.substeps)
+        return np.clip(np.rint(latency / cfg.control.physics_dt).astype(np.int64), 0, self.substeps)
 
     # ------------------------------------------------------------------ reset
     def reset(self, mask: np.ndarray) -> np.ndarray:
@@ -318,7 +331,7 @@ class A1Batch:
         final = self._out_state[:, -1]
         diverged = ~np.isfinite(final).all(axis=1) | (np.abs(final[:, STATE_QVEL]).max(axis=1) > cfg.divergence_velocity)
         # MuJoCo resets a simulation whose accelerations blow up (time jumps back): diverged too
-        diverged |= final[:, 0] < t_before + 0.5 * self.substeps * a1.PHYSICS_DT
+        diverged |= final[:, 0] < t_before + 0.5 * cfg.control_dt
         self.state[:] = final
         if diverged.any():
             self.diverged_total += int(diverged.sum())

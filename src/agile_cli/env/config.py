@@ -60,6 +60,10 @@ class ControlConfig(Strict):
     kd: Annotated[float, Field(ge=0.0)] = 1.0
     action_scale: PositiveFloat = 0.25
     substeps: PositiveInt = 4  # physics steps (5 ms) per policy step: 50 Hz control
+    # The physics time step. The project's model is built with it; another robot description
+    # (`EnvConfig.robot`) brings its own, and `evaluation.suite.with_robot` sets both fields so
+    # that the control rate stays the run's (e.g. 2 ms x 10 substeps = 50 Hz).
+    physics_dt: PositiveFloat = PHYSICS_DT
     action_clip: PositiveFloat = 100.0
     # The motors (robot/a1.py, DriveGains.motor): "ideal" (the paper's simulation: full torque at
     # any speed) or "a1" (the A1 motor's torque-speed envelope, 33.5 N*m at rest to 0 at 21 rad/s).
@@ -171,6 +175,9 @@ class EnvConfig(Strict):
     random_initial_episode_step: bool = True
     threads: PositiveInt = Field(default_factory=lambda: os.cpu_count() or 1)
     symmetric_model: bool = False  # the exactly mirror-symmetric mass distribution
+    # An MJCF file of another A1 description to simulate instead of the project's model
+    # (`agile evaluate RUN --robot FILE.xml`; robot/description.py says what is kept from it).
+    robot: str | None = None
     commands: CommandConfig = CommandConfig()
     control: ControlConfig = ControlConfig()
     reward: RewardConfig = RewardConfig()
@@ -186,7 +193,7 @@ class EnvConfig(Strict):
 
     @model_validator(mode="after")
     def _episode_fits(self) -> "EnvConfig":
-        if self.episode_length_s < PHYSICS_DT * self.control.substeps:
+        if self.episode_length_s < self.control_dt:
             raise ValueError(f"episode_length_s {self.episode_length_s} is shorter than one control step")
         longest = max(self.control.latency_s, self.randomization.latency.range[1] if self.randomization.latency.enabled else 0.0)
         if longest > self.control_dt + 1e-9:
@@ -196,7 +203,7 @@ class EnvConfig(Strict):
 
     @property
     def control_dt(self) -> float:
-        return PHYSICS_DT * self.control.substeps
+        return self.control.physics_dt * self.control.substeps
 
     @property
     def max_episode_steps(self) -> int:

@@ -37,7 +37,8 @@ def _fmt(value: Any) -> str:
     return str(value)
 
 
-def _table(rows: Sequence[dict[str, Any]]) -> list[str]:
+def markdown_table(rows: Sequence[dict[str, Any]]) -> list[str]:
+    """Markdown lines of a table, one column per key (in first-seen order)."""
     if not rows:
         return []
     columns = list(dict.fromkeys(key for row in rows for key in row))
@@ -51,17 +52,18 @@ def _section(result: ExperimentResult, figure: Path, clip: str | None) -> list[s
     lines = [f"## {result.title}", "", f"**Paper.** {result.paper}", "", f"**Here.** {result.definitions}", ""]
     if result.easier:
         lines += [f"**Easier here.** {result.easier}", ""]
-    lines += _table([{"quantity": key, "value": value} for key, value in result.summary.items()])
-    lines += ["", *_table(result.groups), "", f"![{result.name}]({figure.name})", ""]
+    lines += markdown_table([{"quantity": key, "value": value} for key, value in result.summary.items()])
+    lines += ["", *markdown_table(result.groups), "", f"![{result.name}]({figure.name})", ""]
     if clip:
         lines += [f"Clip: [{clip}]({CLIPS_DIR}/{clip})", ""]
     return lines
 
 
 def write_report(results: Sequence[ExperimentResult], out_dir: Path, *, context: dict[str, Any],
-                 videos: VideoResult | None = None) -> dict[str, Path]:
+                 videos: VideoResult | None = None, preamble: Sequence[str] = ()) -> dict[str, Path]:
     """Write all outputs into `out_dir`; `context` (run, controller, source, seed, timings, ...)
-    heads the report and metrics.json. Returns the paths written, by kind."""
+    heads the report and metrics.json, `preamble` (markdown lines) comes before the experiments.
+    Returns the paths written, by kind."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     figures = {r.name: EXPERIMENTS[r.name].plot(r, out_dir) for r in results}
@@ -82,7 +84,7 @@ def write_report(results: Sequence[ExperimentResult], out_dir: Path, *, context:
     lines += ["", "Robots are evaluated on the nominal model (no domain randomization, pushes or sensor noise) with "
               "deterministic actions, all robots of an experiment in one batch; fallen robots are not reset. In the group "
               "tables, times, speeds, tilts and frequencies are medians over the group's robots (tracking errors: "
-              "means), and fractions are between 0 and 1.", ""]
+              "means), and fractions are between 0 and 1.", "", *preamble]
     for r in results:
         representative = clip_name(r.episodes[0].label) if r.episodes else None
         lines += _section(r, figures[r.name], representative if representative in clips else None)

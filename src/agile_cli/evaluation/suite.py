@@ -35,10 +35,16 @@ class SuiteError(AgileError):
     """The suite cannot run as asked; the message says why."""
 
 
-def select_experiments(only: Sequence[str] | None) -> list[str]:
-    """The experiments to run, in suite order; SuiteError for unknown names."""
+ROBOT_EXPERIMENTS = ("linear_speed", "omnidirectional", "disturbance")
+"""What `--robot FILE.xml` runs unless `--only` says otherwise (with the flat check): top speed,
+omnidirectional tracking and pushes, the figures a transfer to another model is judged by."""
+
+
+def select_experiments(only: Sequence[str] | None, default: Sequence[str] | None = None) -> list[str]:
+    """The experiments to run, in suite order (all, or `default`, unless `only` names some);
+    SuiteError for unknown names."""
     if not only:
-        return list(EXPERIMENTS)
+        return list(default or EXPERIMENTS)
     unknown = [name for name in only if name not in EXPERIMENTS]
     if unknown:
         raise SuiteError(f"unknown experiment(s) {', '.join(unknown)}; choose from {', '.join(EXPERIMENTS)}")
@@ -90,7 +96,7 @@ def run_suite(run_dir: Path, controller_kind: ControllerKind = "policy", only: S
               video: bool = False, out_dir: Path | None = None, *, seed: int = DEFAULT_SEED,
               overrides: Mapping[str, Mapping[str, Any]] | None = None, force: bool = True,
               replace_other_controller: bool = False, actuator: Mapping[str, Any] | None = None,
-              log: Callable[[str], None] = print) -> dict[str, Any]:
+              robot: Path | None = None, log: Callable[[str], None] = print) -> dict[str, Any]:
     """Evaluate RUN's controller and write the report; returns the paths written and the metrics.
 
     force=False (the pipeline) skips a complete suite whose marker carries the same inputs
@@ -101,6 +107,9 @@ def run_suite(run_dir: Path, controller_kind: ControllerKind = "policy", only: S
 
     `actuator` ({"motor": "a1", "latency_s": 0.02}) evaluates on other motors than the run
     trained with; its results go to `RUN/evaluate/<motor>-<latency>ms/` (never the stage's).
+    `robot` (an MJCF file, `robot.description`) evaluates on that description of the A1 instead
+    of the training model: by default ROBOT_EXPERIMENTS and the flat check, and the report lists
+    what differs from the training model; results in `RUN/evaluate/robot-<file>-<motor>-<latency>ms/`.
 
     Raises SuiteError (unknown experiment) or controllers.ControllerError (no policy, no
     composite controller) before any simulation starts.
@@ -109,12 +118,13 @@ def run_suite(run_dir: Path, controller_kind: ControllerKind = "policy", only: S
     from agile_cli.tracking.manifest import code_version, config_hash
 
     run_dir = Path(run_dir)
-    names = select_experiments(only)
+    names = select_experiments(only, ROBOT_EXPERIMENTS if robot else None)
     controller, env_cfg, source = make_controller(run_dir, controller_kind)
+    training_env = env_cfg
     default_out = stage_dir(run_dir, STAGE)
-    if actuator:
-        env_cfg = with_actuator(env_cfg, actuator)
-        out_dir = out_dir if out_dir is not None else default_out / actuator_label(env_cfg)
+    if actuator or robot:
+        env_cfg = with_variant(env_cfg, actuator, robot)
+        out_dir = out_dir if out_dir is not None else default_out / variant_label(env_cfg)
     out = Path(out_dir) if out_dir is not None else default_out
     into_stage_folder = out.resolve() == default_out.resolve()
     complete_suite = names == list(EXPERIMENTS) and into_stage_folder
@@ -129,7 +139,11 @@ def run_suite(run_dir: Path, controller_kind: ControllerKind = "policy", only: S
     written: dict[str, Any] = {}
 
     def evaluate_into(folder: Path) -> list[Path]:
-        log(f"evaluate: {controller_kind} controller from {source}, experiments {', '.join(names)}")
+        log(f"evaluate: {controller_kind} controller from {source}, experiments {', '.join(names)}"
+            + (f", on {robot}" if robot else ""))
+        preamble, robot_context = (robot_section(controller, training_env, env_cfg, log,
+                                                 **dict((overrides or {}).get("flat_check", {})))
+                                   if robot else ([], None))
         results, seconds = run_experiments(controller, env_cfg, names, seed=seed, overrides=overrides, log=log)
         videos = None
         if video:
@@ -138,10 +152,10 @@ def run_suite(run_dir: Path, controller_kind: ControllerKind = "policy", only: S
             log(f"evaluate: {len(videos.files)} clips with MUJOCO_GL={videos.backend}" if videos.backend
                 else f"evaluate: no video, {videos.error}")
         context = {"run": run_dir.name, "controller": controller_kind, "source": source, "seed": seed,
-                   "actuator": actuator_label(env_cfg),
+                   "actuator": actuator_label(env_cfg), **({"robot": robot_context} if robot else {}),
                    "experiments": ", ".join(names), "simulation_s": round(sum(seconds.values()), 1),
                    "seconds_per_experiment": seconds}
-        paths = write_report(results, folder, context=context, videos=videos)
+        paths = write_report(results, folder, context=context, videos=videos, preamble=preamble)
         log(f"evaluate: report {paths['report']}")
         written.update({"skipped": False, "out_dir": folder, **paths, "videos": videos,
                         "metrics": {r.name: r.metrics() for r in results}, "seconds": seconds})
@@ -162,6 +176,63 @@ def with_actuator(env_cfg: EnvConfig, actuator: Mapping[str, Any]) -> EnvConfig:
     cfg = env_cfg.model_copy(deep=True)
     control = cfg.control.model_copy(update=dict(actuator))
     return EnvConfig.model_validate({**cfg.model_dump(), "control": control.model_dump()})
+
+
+def with_robot(env_cfg: EnvConfig, robot: Path) -> EnvConfig:
+    """The env config on another description of the A1 (an MJCF file): its time step, and as
+    many physics steps per control step as keep the run's control rate."""
+    from agile_cli.robot.description import file_timestep
+
+    robot = Path(robot)
+    dt = file_timestep(robot)  # RobotFileError for a missing or unreadable file
+    steps = env_cfg.control_dt / dt
+    if round(steps) < 1 or abs(steps - round(steps)) > 1e-6:
+        raise SuiteError(f"{robot}: its timestep {dt:g} s does not divide the controller's control step "
+                         f"{env_cfg.control_dt:g} s")
+    control = env_cfg.control.model_copy(update={"physics_dt": dt, "substeps": int(round(steps))})
+    return EnvConfig.model_validate({**env_cfg.model_dump(), "robot": str(robot.resolve()), "control": control.model_dump()})
+
+
+def with_variant(env_cfg: EnvConfig, actuator: Mapping[str, Any] | None = None, robot: Path | None = None) -> EnvConfig:
+    """The env config with other motors (`with_actuator`) and/or on another robot description (`with_robot`)."""
+    cfg = with_actuator(env_cfg, actuator) if actuator else env_cfg
+    return with_robot(cfg, robot) if robot else cfg
+
+
+def variant_label(env_cfg: EnvConfig) -> str:
+    """e.g. 'a1-20ms' or 'robot-a1_independent-ideal-0ms': the folder of an evaluation on other motors or robots."""
+    label = actuator_label(env_cfg)
+    return f"robot-{Path(env_cfg.robot).stem}-{label}" if env_cfg.robot else label
+
+
+def robot_section(controller: Controller, training_env: EnvConfig, env_cfg: EnvConfig,
+                  log: Callable[[str], None] = print, **flat_check: Any) -> tuple[list[str], dict[str, Any]]:
+    """The report's lines on another robot description: what differs from the training model,
+    and the flat check (`evaluation.quick`, its knobs `flat_check`) on it; and the same as data
+    for metrics.json."""
+    from agile_cli.env.batched import build_robot_model
+    from agile_cli.env.terrain import make_ground
+    from agile_cli.evaluation.quick import quick_evaluate
+    from agile_cli.evaluation.report import markdown_table
+    from agile_cli.robot.description import describe_differences
+
+    ground = make_ground("flat", 0)
+    differences = describe_differences(build_robot_model(env_cfg, ground), build_robot_model(training_env, ground))
+    log("evaluate: flat check on the robot description")
+    flat = quick_evaluate(controller, env_cfg, **flat_check)
+    robots = flat_check.get("envs_per_command", 32)
+    flat_rows = [{"command vx (m/s)": speed, "mean |vx err| (m/s)": r["abs_vx_err"], "fall rate": r["fall_rate"]}
+                 for speed, r in flat.items()]
+    lines = [f"## The robot description: {env_cfg.robot}", "",
+             "The controller runs on this description instead of the model it trained on: its joints matched by name, "
+             "its drive set to the controller's kp / kd / torque limit, its time step "
+             f"({env_cfg.control.physics_dt:g} s, {env_cfg.control.substeps} physics steps per control step), contact "
+             "settings, damping, friction loss, masses and collision shapes kept; the ground is the project's "
+             "(robot/description.py). What differs from the training model:", "",
+             *markdown_table(differences), "",
+             f"Flat check ({robots} robots per command, 2 s settling then 6 s measured, deterministic actions):", "",
+             *markdown_table(flat_rows), ""]
+    return lines, {"file": env_cfg.robot, "differences": differences, "flat_check": flat}
 
 
 def actuator_label(env_cfg: EnvConfig) -> str:

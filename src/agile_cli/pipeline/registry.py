@@ -46,6 +46,7 @@ class StageOptions:
     evaluate_quick: bool = False  # evaluate: only the flat-ground check; writes nothing into the run
     quick_envs_per_command: int = 32  # evaluate --quick: robots per command
     evaluate_actuator: dict[str, Any] = field(default_factory=dict)  # evaluate: other motors ({"motor", "latency_s"})
+    evaluate_robot: Path | None = None  # evaluate: another description of the A1 (an MJCF file)
     export_format: str = "onnx"  # export: onnx | pt2
     export_allow_incomplete: bool = False  # export: a run whose train stage has not finished (recorded)
 
@@ -106,19 +107,20 @@ def _evaluate(run_dir: Path, o: StageOptions, force: bool, log: Log) -> StageOut
         from agile_cli.evaluation.quick import quick_evaluate
         from agile_cli.run.controller import load_controller
 
-        from agile_cli.evaluation.suite import actuator_label, with_actuator
+        from agile_cli.evaluation.suite import actuator_label, with_variant
 
         controller = load_controller(run_dir, o.evaluate_controller)
-        env_cfg = with_actuator(controller.cfg.env, o.evaluate_actuator)
+        env_cfg = with_variant(controller.cfg.env, o.evaluate_actuator, o.evaluate_robot)
         result = quick_evaluate(controller, env_cfg, envs_per_command=o.quick_envs_per_command)
         return StageOutcome("evaluate", "incomplete", {"quick": result, "controller": controller.kind,
-                                                       "source": controller.source, "actuator": actuator_label(env_cfg)})
+                                                       "source": controller.source, "actuator": actuator_label(env_cfg),
+                                                       "robot": env_cfg.robot})
     from agile_cli.evaluation.suite import run_suite
 
+    partial = bool(o.evaluate_only or o.evaluate_actuator or o.evaluate_robot)  # not the stage: a part, other motors or robot
     result = run_suite(run_dir, o.evaluate_controller, only=o.evaluate_only or None, video=o.evaluate_video,  # type: ignore[arg-type]
-                       force=force or bool(o.evaluate_only or o.evaluate_actuator), replace_other_controller=force,
-                       actuator=o.evaluate_actuator or None, log=log)
-    partial = bool(o.evaluate_only or o.evaluate_actuator)  # not the stage: a part, or other motors
+                       force=force or partial, replace_other_controller=force,
+                       actuator=o.evaluate_actuator or None, robot=o.evaluate_robot, log=log)
     status = "skipped" if result.get("skipped") else ("incomplete" if partial else "complete")
     return StageOutcome("evaluate", status, {k: str(v) if isinstance(v, Path) else v for k, v in result.items()})
 

@@ -177,7 +177,7 @@ def _leg_xml(leg: str, symmetric: bool) -> str:
       </body>"""
 
 
-def _ground_xml(ground: Ground) -> str:
+def ground_xml(ground: Ground) -> str:
     """Worldbody xml of the ground. Ground geoms have priority 1 so their
     friction and softness, not the feet's, decide every contact (what randomization varies)."""
     common = (
@@ -217,6 +217,7 @@ def build_a1_xml(
     solver: SolverSettings = SolverSettings(),
     symmetric: bool = False,
     leg_distance_sensors: bool = False,
+    timestep: float = PHYSICS_DT,
 ) -> str:
     """MJCF text of the A1 on `ground`.
 
@@ -231,18 +232,18 @@ def build_a1_xml(
     if symmetric:
         it["ixy"] = it["iyz"] = 0.0
     fullinertia = _vec((it["ixx"], it["iyy"], it["izz"], it["ixy"], it["ixz"], it["iyz"]))
-    ground_geoms = _ground_xml(ground)
+    ground_geoms = ground_xml(ground)
     legs = "".join(_leg_xml(leg, symmetric) for leg in LEGS)
     kp, kd, back_emf = gains.kp, gains.kd, gains.back_emf
     actuators = "\n    ".join(
         f'<general name="{n}" joint="{n}" gainprm="{kp}" biastype="affine" biasprm="0 {-kp} {-kd}"/>'
         for n in JOINT_NAMES
     )
-    sensors = _sensors_xml(leg_distance_sensors)
+    sensors = sensors_xml(leg_distance_sensors)
     flags = '<flag warmstart="disable"/>' if solver.disable_warmstart else ""
     return f"""<mujoco model="agile_a1">
   <compiler angle="radian" autolimits="true"/>
-  <option timestep="{PHYSICS_DT}" integrator="{solver.integrator}" cone="{solver.cone}"
+  <option timestep="{timestep}" integrator="{solver.integrator}" cone="{solver.cone}"
           iterations="{solver.iterations}" ls_iterations="{solver.ls_iterations}" impratio="{solver.impratio}">
     {flags}
   </option>
@@ -311,7 +312,7 @@ def _leg_distance_rows() -> list[tuple[str, str, int]]:
              f'cutoff="{LEG_DISTANCE_CUTOFF}"/>', 1) for g1, g2 in LEG_DISTANCE_PAIRS]
 
 
-def _sensors_xml(leg_distance_sensors: bool = False) -> str:
+def sensors_xml(leg_distance_sensors: bool = False) -> str:
     rows = _sensor_rows() + (_leg_distance_rows() if leg_distance_sensors else [])
     return "\n".join(f"    {xml}" for _, xml, _ in rows)
 
@@ -344,10 +345,11 @@ def build_model(
     solver: SolverSettings = SolverSettings(),
     symmetric: bool = False,
     leg_distance_sensors: bool = False,
+    timestep: float = PHYSICS_DT,
 ) -> mujoco.MjModel:
     """Compile the A1 on `ground` into an MjModel."""
-    model = mujoco.MjModel.from_xml_string(build_a1_xml(ground or Ground(), gains=gains, solver=solver,
-                                                        symmetric=symmetric, leg_distance_sensors=leg_distance_sensors))
+    model = mujoco.MjModel.from_xml_string(build_a1_xml(ground or Ground(), gains=gains, solver=solver, symmetric=symmetric,
+                                                        leg_distance_sensors=leg_distance_sensors, timestep=timestep))
     # The motor's back-EMF compensation inside the clamp (see DriveGains.motor), set after
     # compiling: MJCF reads a positive velocity bias as a damping ratio, not as a gain.
     model.actuator_biasprm[:, 2] = -gains.kd + gains.back_emf
