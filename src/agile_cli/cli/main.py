@@ -369,18 +369,38 @@ def bench_physics_cmd(
 
 @bench_app.command("train")
 def bench_train_cmd(
-    budget_s: Annotated[float, typer.Option(help="Wall-clock training budget in seconds.")] = 900.0,
+    budget_s: Annotated[float, typer.Option(min=1.0, help="Wall-clock training budget in seconds (60 gives a usable "
+                                                         "accounting; ~900 a walking policy).")] = 900.0,
     preset: Annotated[Preset, typer.Option(help="Preset to train.")] = "small",
-    seed: Annotated[int, typer.Option()] = 0,
-    run_dir: Annotated[Optional[Path], typer.Option()] = None,
-    as_json: Annotated[bool, typer.Option("--json")] = False,
+    seed: Annotated[int, typer.Option(min=0)] = 0,
+    run_dir: Annotated[Optional[Path], typer.Option(help="Fresh run directory (replaced).")] = None,
+    set_: Annotated[list[str], typer.Option("--set", help="Override one field, e.g. --set ppo.epochs=3 (repeatable): "
+                                                          "a change measured against the preset at equal wall-clock.")] = [],
+    as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object on stdout (epoch lines go to stderr).")] = False,
 ) -> None:
-    """Train for a fixed wall-clock budget, then report epoch timing and 1 m/s tracking."""
+    """Train for a fixed wall-clock budget; where each epoch's time goes, against the raw MuJoCo limit of the same models."""
     with interrupts_held():
         from agile_cli.bench.train_bench import bench_train
 
-    r = bench_train(value(preset), seed, budget_s, run_dir or RUNS_ROOT / f"bench-train-{value(preset)}-s{seed}")
-    print(json.dumps(r, indent=None if as_json else 2))
+    r = bench_train(value(preset), seed, budget_s, run_dir or RUNS_ROOT / f"bench-train-{value(preset)}-s{seed}",
+                    overrides=list(set_))
+    if as_json:
+        print(json.dumps(r))
+        return
+    table = Table(title=f"{r['epochs']} epochs of {r['preset']} in {r['wall_s']:,.0f} s, {r['samples_per_epoch']:,} "
+                        f"samples per epoch ({r['machine']['cpus']} CPUs)", header_style="bold cyan")
+    for col in ("per epoch", "seconds", "share"):
+        table.add_column(col, justify="right" if col != "per epoch" else "left")
+    wall = r["per_epoch_s"]["wall"]
+    for part, seconds in r["per_epoch_s"].items():
+        table.add_row(part, f"{seconds:.3f}", "" if part == "wall" else f"{seconds / wall:.0%}")
+    table.add_row("raw MuJoCo rollout of an epoch", f"{r['raw_rollout_s']:.3f}", "")
+    console.print(table)
+    console.print(f"samples/s: raw {r['raw_samples_per_s']:,.0f}, collection {r['collect_samples_per_s']:,.0f} "
+                  f"([bold]{r['collect_to_raw_ratio']:.0%}[/] of raw), end to end {r['end_to_end_samples_per_s']:,.0f} "
+                  f"([bold]{r['end_to_end_to_raw_ratio']:.0%}[/] of raw)")
+    q = r["quick"]["1.0"]
+    console.print(f"quick check at 1 m/s: |vx err| {number(q['abs_vx_err'], '{:.3f}')} m/s, falls {q['fall_rate']:.0%}")
 
 
 @bench_app.command("pipeline")

@@ -244,10 +244,13 @@ class Trainer:
                     self._switch_terrain()
                     iterator = iter(self.collector)
                 logs.flush()
-                if time_budget_s is not None and time.perf_counter() - started >= time_budget_s:
+                t3 = time.perf_counter()
+                if time_budget_s is not None and t3 - started >= time_budget_s:
                     self._stop_requested = True
                 if (epoch + 1) % cfg.log.checkpoint_every == 0 or epoch + 1 == cfg.epochs or self._stop_requested:
                     self._checkpoint(epoch)
+                # the rest of the epoch, for the reporter (benchmarks): records and logs, checkpoint
+                record = {**record, "time_log": t3 - t2, "time_checkpoint": time.perf_counter() - t3}
                 self.reporter(record)
                 epoch += 1
         return record

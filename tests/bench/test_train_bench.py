@@ -1,0 +1,30 @@
+"""`agile bench train --json`: one JSON object on stdout, the epoch lines on stderr, and an
+accounting whose parts add up to the wall clock and whose ratios are to the raw rollout."""
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+AGILE = [sys.executable, "-c", "from agile_cli.cli.entry import main; main()"]
+
+
+def test_bench_train_json_is_one_object_and_its_accounting_adds_up(tmp_path):
+    proc = subprocess.run([*AGILE, "bench", "train", "--preset", "smoke", "--budget-s", "1", "--json",
+                           "--run-dir", str(tmp_path / "bench")], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    assert len(proc.stdout.strip().splitlines()) == 1  # nothing else on stdout
+    r = json.loads(proc.stdout)
+    assert [line.split()[1] for line in proc.stderr.splitlines() if line.startswith("epoch")] == \
+        [str(e) for e in range(r["epochs"])]  # one line per epoch, on stderr
+    parts = r["per_epoch_s"]
+    assert sum(v for k, v in parts.items() if k != "wall") == pytest.approx(parts["wall"], rel=1e-6) or \
+        parts["other"] == 0.0
+    assert all(parts[k] > 0 for k in ("collect", "update", "log", "checkpoint"))
+    samples = r["samples_per_epoch"]
+    assert r["raw_samples_per_s"] == pytest.approx(samples / r["raw_rollout_s"])
+    assert r["collect_to_raw_ratio"] == pytest.approx(r["raw_rollout_s"] / parts["collect"])
+    assert r["end_to_end_to_raw_ratio"] == pytest.approx(r["raw_rollout_s"] / parts["wall"])
+    assert r["end_to_end_to_raw_ratio"] < r["collect_to_raw_ratio"]  # the loop does more than collect
+    assert set(r["quick"]) == {"0.5", "1.0", "1.5"} and r["threads"]["torch"] >= 1
