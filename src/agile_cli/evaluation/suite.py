@@ -221,7 +221,7 @@ def robot_section(controller: Controller, training_env: EnvConfig, env_cfg: EnvC
     log("evaluate: flat check on the robot description")
     flat = quick_evaluate(controller, env_cfg, **flat_check)
     robots = flat_check.get("envs_per_command", 32)
-    flat_rows = [{"command vx (m/s)": speed, "mean |vx err| (m/s)": r["abs_vx_err"], "fall rate": r["fall_rate"]}
+    flat_rows = [{"command vx (m/s)": speed, "mean abs vx error (m/s)": r["abs_vx_err"], "fall rate": r["fall_rate"]}
                  for speed, r in flat.items()]
     lines = [f"## The robot description: {env_cfg.robot}", "",
              "The controller runs on this description instead of the model it trained on: its joints matched by name, "
