@@ -163,3 +163,18 @@ def test_a_file_that_cannot_stand_in_for_the_a1_is_refused_naming_what_is_missin
 def test_a_missing_file_is_named(tmp_path):
     with pytest.raises(RobotFileError, match="nowhere.xml: robot description not found"):
         with_robot(EnvConfig(), tmp_path / "nowhere.xml")
+
+
+def test_a_description_with_mesh_files_in_its_own_folder_loads_from_anywhere(tmp_path):
+    """Meshes are found relative to the file (its meshdir), not to the working directory."""
+    folder = tmp_path / "robot"
+    (folder / "assets").mkdir(parents=True)
+    (folder / "assets" / "shell.obj").write_text(
+        "v 0 0 0\nv 0.1 0 0\nv 0 0.1 0\nv 0 0 0.1\nf 1 3 2\nf 1 2 4\nf 1 4 3\nf 2 3 4\n")
+    text = SECOND_DESCRIPTION.read_text().replace(
+        '<compiler angle="radian" autolimits="true"/>',
+        '<compiler angle="radian" autolimits="true" meshdir="assets"/>\n  <asset><mesh name="shell" file="shell.obj"/></asset>')
+    text = text.replace('<freejoint/>', '<freejoint/>\n      <geom type="mesh" mesh="shell" contype="0" conaffinity="0" group="2"/>')
+    (folder / "a1_meshes.xml").write_text(text)
+    model = build_description_model(folder / "a1_meshes.xml", gains=GAINS)
+    assert model.nmesh == 1 and model.nq == 19

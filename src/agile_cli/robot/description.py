@@ -79,6 +79,8 @@ def build_description_model(path: Path, ground: a1.Ground | None = None, *, gain
 
 
 def description_xml(path: Path, ground: a1.Ground, gains: a1.DriveGains, leg_distance_sensors: bool = False) -> str:
+    """MJCF text of the file's A1 made drivable as the project's model: checks, then edits
+    through MjSpec, then the leg order and the project's parts on the XML tree."""
     spec = read_spec(path)
     trunk = _free_trunk(spec, path)
     joints = _match_joints(spec, trunk, path)
