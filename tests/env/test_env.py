@@ -149,6 +149,25 @@ def test_randomization_gives_each_env_its_own_model():
     assert len({float(m.body_mass[1]) for m in off.models}) == 1
 
 
+def test_log_uniform_damping_draws_as_many_below_the_geometric_mean_as_above():
+    from agile_cli.env.config import RandomItem
+
+    rng = np.random.default_rng(0)
+    uniform, log = RandomItem(range=(0.05, 2.5)), RandomItem(range=(0.05, 2.5), distribution="log_uniform")
+    u, g = uniform.sample(rng, 20_000), log.sample(rng, 20_000)
+    assert g.min() >= 0.05 and g.max() <= 2.5
+    assert np.median(g) == pytest.approx(np.sqrt(0.05 * 2.5), rel=0.05)  # 0.354
+    assert np.median(u) == pytest.approx(1.275, rel=0.05)  # the plain range: half the draws above 1.3
+    # the uniform path is the rng call it always was: default trainings draw the same models
+    assert np.array_equal(uniform.sample(np.random.default_rng(1), 5), np.random.default_rng(1).uniform(0.05, 2.5, 5))
+    sim = A1Batch(small_cfg(num_envs=8, randomization={"joint_damping": {"range": (0.05, 2.5),
+                                                                       "distribution": "log_uniform"}}), seed=0)
+    damping = np.array([m.dof_damping[6:] for m in sim.models])
+    assert damping.min() >= 0.05 and damping.max() <= 2.5
+    with pytest.raises(ValueError, match="log_uniform range must start above 0"):
+        RandomItem(range=(0.0, 0.3), distribution="log_uniform")
+
+
 @pytest.mark.parametrize(
     "bad, field",
     [({"num_envs": -1}, "num_envs"), ({"terrain": "moon"}, "terrain"), ({"unknown_key": 1}, "unknown_key"),

@@ -135,8 +135,7 @@ def randomized_models(base: mujoco.MjModel, cfg: EnvConfig, rng: np.random.Gener
     def draw(item: str, shape=()) -> np.ndarray | None:
         if not dr.active(item):
             return None
-        lo, hi = getattr(dr, item).range
-        return rng.uniform(lo, hi, size=(n, *shape))
+        return getattr(dr, item).sample(rng, (n, *shape))
 
     friction = draw("friction")
     mass = draw("added_mass")

@@ -10,6 +10,7 @@ from __future__ import annotations
 import os
 from typing import Annotated, Literal
 
+import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, PositiveFloat, PositiveInt, field_validator, model_validator
 
 from agile_cli.choices import MOTORS, PRESETS
@@ -105,8 +106,23 @@ class RewardConfig(Strict):
 class RandomItem(Strict):
     enabled: bool = True
     range: Range = (0.0, 0.0)
+    # "log_uniform": uniform in log(value), for a quantity whose plausible values span decades
+    # (joint damping 0.05-2.5: as many draws below 0.35 as above)
+    distribution: Literal["uniform", "log_uniform"] = "uniform"
 
     _range = field_validator("range")(_check_range)
+
+    @model_validator(mode="after")
+    def _log_needs_positive(self) -> "RandomItem":
+        if self.distribution == "log_uniform" and self.range[0] <= 0:
+            raise ValueError(f"range: a log_uniform range must start above 0, got {self.range[0]:g}")
+        return self
+
+    def sample(self, rng: np.random.Generator, size) -> np.ndarray:
+        lo, hi = self.range
+        if self.distribution == "log_uniform":
+            return np.exp(rng.uniform(np.log(lo), np.log(hi), size=size))
+        return rng.uniform(lo, hi, size=size)
 
 
 def _item(low: float, high: float, enabled: bool = True) -> RandomItem:
