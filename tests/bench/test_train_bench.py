@@ -28,3 +28,23 @@ def test_bench_train_json_is_one_object_and_its_accounting_adds_up(tmp_path):
     assert r["end_to_end_to_raw_ratio"] == pytest.approx(r["raw_rollout_s"] / parts["wall"])
     assert r["end_to_end_to_raw_ratio"] < r["collect_to_raw_ratio"]  # the loop does more than collect
     assert set(r["quick"]) == {"0.5", "1.0", "1.5"} and r["threads"]["torch"] >= 1
+
+
+def test_a_second_bench_on_the_same_folder_is_refused_and_deletes_nothing(tmp_path):
+    run = tmp_path / "bench"
+    run.mkdir()
+    (run / "keep.txt").write_text("the first bench's files\n")
+    holder = subprocess.Popen([sys.executable, "-c", "import sys, time\nfrom agile_cli.run.lock import run_lock\n"
+                               f"with run_lock({str(run)!r}, 'agile bench train'):\n"
+                               "    print('held', flush=True); time.sleep(60)"], stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        proc = subprocess.run([*AGILE, "bench", "train", "--preset", "smoke", "--budget-s", "1", "--json",
+                               "--run-dir", str(run)], capture_output=True, text=True, timeout=120)
+    finally:
+        holder.kill()
+        holder.wait()
+    assert proc.returncode == 2 and proc.stdout == "", proc.stderr
+    errors = [line for line in proc.stderr.splitlines() if line.startswith("error:")]
+    assert len(errors) == 1 and "is in use" in errors[0]
+    assert (run / "keep.txt").exists()

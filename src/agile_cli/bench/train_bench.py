@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import os
 import platform
-import shutil
 import sys
 import time
 from pathlib import Path
@@ -50,8 +49,6 @@ def bench_train(preset: str, seed: int, budget_s: float, run_dir: Path, epochs: 
     # the lr decays over the epochs that fit the budget: estimate them from the preset's figure
     cfg = cfg.model_copy(update={"epochs": min(epochs, cfg.epochs)})
     run_dir = Path(run_dir)
-    if run_dir.exists():
-        shutil.rmtree(run_dir)
     rest: list[dict] = []
 
     def report(record: dict) -> None:
@@ -59,8 +56,10 @@ def bench_train(preset: str, seed: int, budget_s: float, run_dir: Path, epochs: 
         log(epoch_line(record))
 
     t0 = time.perf_counter()
-    # a real run (manifest, stage marker if all epochs fit): later stages can use it
-    runs.start_training(cfg, run_dir, time_budget_s=budget_s, reporter=report)
+    # a real run (manifest, stage marker if all epochs fit): later stages can use it. force:
+    # whatever the folder held goes, but only once the run's lock is held (a second bench on
+    # the same folder is refused instead of deleting the first one's files under it)
+    runs.start_training(cfg, run_dir, force=True, time_budget_s=budget_s, reporter=report)
     wall = time.perf_counter() - t0
     recs = MetricsLog.read(run_dir / "metrics.jsonl")
     raw_s = raw_epoch_seconds(cfg)
