@@ -48,3 +48,21 @@ def test_a_second_bench_on_the_same_folder_is_refused_and_deletes_nothing(tmp_pa
     errors = [line for line in proc.stderr.splitlines() if line.startswith("error:")]
     assert len(errors) == 1 and "is in use" in errors[0]
     assert (run / "keep.txt").exists()
+
+
+def test_ctrl_c_ends_a_bench_with_130_and_no_figures(tmp_path):
+    """A budget the user cut short is not a measurement: no JSON, exit 130 (the time budget
+    running out, which stops the same trainer loop, is the normal end of the first test)."""
+    import signal
+    import time
+
+    proc = subprocess.Popen([*AGILE, "bench", "train", "--preset", "smoke", "--set", "epochs=100000", "--budget-s", "120",
+                             "--json", "--run-dir", str(tmp_path / "bench")], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    deadline = time.time() + 60
+    while not (tmp_path / "bench" / "metrics.jsonl").exists() and time.time() < deadline:
+        time.sleep(0.2)
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130 and out == "", err
+    assert err.strip().splitlines()[-1].startswith("interrupted: nothing measured")

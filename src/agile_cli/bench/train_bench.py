@@ -59,8 +59,10 @@ def bench_train(preset: str, seed: int, budget_s: float, run_dir: Path, epochs: 
     # a real run (manifest, stage marker if all epochs fit): later stages can use it. force:
     # whatever the folder held goes, but only once the run's lock is held (a second bench on
     # the same folder is refused instead of deleting the first one's files under it)
-    runs.start_training(cfg, run_dir, force=True, time_budget_s=budget_s, reporter=report)
+    result = runs.start_training(cfg, run_dir, force=True, time_budget_s=budget_s, reporter=report)
     wall = time.perf_counter() - t0
+    if result.get("interrupted_by_user"):  # Ctrl-C: a shortened run measures nothing
+        raise KeyboardInterrupt
     recs = MetricsLog.read(run_dir / "metrics.jsonl")
     raw_s = raw_epoch_seconds(cfg)
     actor, _, _ = runs.load_policy(run_dir)

@@ -382,8 +382,12 @@ def bench_train_cmd(
     with interrupts_held():
         from agile_cli.bench.train_bench import bench_train
 
-    r = bench_train(value(preset), seed, budget_s, run_dir or RUNS_ROOT / f"bench-train-{value(preset)}-s{seed}",
-                    overrides=list(set_))
+    folder = run_dir or RUNS_ROOT / f"bench-train-{value(preset)}-s{seed}"
+    try:
+        r = bench_train(value(preset), seed, budget_s, folder, overrides=list(set_))
+    except KeyboardInterrupt:
+        err_console.print(f"interrupted: nothing measured (the training so far is checkpointed in {folder})", highlight=False)
+        raise typer.Exit(EXIT_INTERRUPTED)
     if as_json:
         print(json.dumps(r))
         return

@@ -160,7 +160,8 @@ def _run_train_stage(cfg: TrainConfig, run_dir: Path, manifest: RunManifest, tra
             marker = mark_complete(run_dir, "train", train_inputs_hash(cfg), manifest.config_hash,
                                    [out / POLICY_FILE, run_dir / "metrics.jsonl"])
             manifest.stages["train"] = marker
-        return {"skipped": False, "run_dir": str(run_dir), "status": status, "last": record}
+        return {"skipped": False, "run_dir": str(run_dir), "status": status, "last": record,
+                "interrupted_by_user": trainer.interrupted}
     except KeyboardInterrupt:
         status = "interrupted"
         raise

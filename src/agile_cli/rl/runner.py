@@ -123,6 +123,7 @@ class Trainer:
             self.env.command_scale = initial_command_scale  # continue where the previous stage got to
         self.collector = self._make_collector()
         self._stop_requested = False
+        self.interrupted = False  # stopped by Ctrl-C (not by the epoch count or a time budget)
 
     # ------------------------------------------------------------------ construction
     def _make_env(self, index: int, sim_state: dict | None = None, seed: int | None = None) -> AgileEnv:
@@ -207,6 +208,7 @@ class Trainer:
         if self._stop_requested:  # second Ctrl-C: stop now (checkpoints are atomic)
             raise KeyboardInterrupt
         self._stop_requested = True
+        self.interrupted = True
 
     def train(self, time_budget_s: float | None = None) -> dict[str, Any]:
         """Run the remaining epochs (or until `time_budget_s` of wall-clock has passed, then
