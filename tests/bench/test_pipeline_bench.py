@@ -35,3 +35,43 @@ def test_every_target_names_an_experiment_of_the_suite():
 
     assert {t.experiment for t in ALL_TARGETS} <= set(EXPERIMENTS)
     assert {t.version for t in ALL_TARGETS} <= {"v1", "v2"}
+
+
+def test_targets_are_matched_by_name_and_a_missing_one_is_not_met(tmp_path):
+    a = Target("terrains", "steps_survived", low=0.95)
+    b = Target("omnidirectional", "xy_error_mps", high=0.25)
+    summaries = {"terrains": {"steps_survived": 1.0}, "omnidirectional": {"xy_error_mps": 0.1}}
+    new = {"targets": read_targets(_metrics(tmp_path, "new.json", summaries), (a, b))}
+    old = {"targets": read_targets(_metrics(tmp_path, "old.json", summaries), (b,))}  # an older target list
+    rows = {r["target"]: r for r in across_seeds([new, old])}
+    assert rows[b.name]["met"] and rows[b.name]["values"] == [0.1, 0.1]
+    assert rows[a.name]["values"] == [1.0, None] and not rows[a.name]["met"]
+
+
+def test_keep_finished_reads_a_finished_seed_back_and_runs_the_others(tmp_path, monkeypatch):
+    from agile_cli.bench import pipeline_bench
+
+    file = tmp_path / "pipeline-x.toml"
+    file.write_text(f'seed = 3\n[pipeline]\nrun_dir = "{tmp_path / "runs" / "pipe-s3"}"\nstages = ["train"]\n')
+    dirs = pipeline_bench.seed_run_dirs(file, [3, 4])
+    assert [d.name for d in dirs] == ["bench-pipe-s3", "bench-pipe-s4"]  # the file's own -s3 is not repeated
+    finished = {"file": str(file), "seed": 3, "run_dir": "elsewhere", "stage_seconds": {"train": 5.0},
+                "total_seconds": 5.0, "targets": [], "targets_met": 0}
+    dirs[0].mkdir(parents=True)
+    (dirs[0] / pipeline_bench.BENCH_FILE).write_text(json.dumps(finished))
+    (dirs[0] / "manifest.json").write_text(json.dumps({"code_version": "src-abc", "git": {"commit": "c0ffee", "dirty": False}}))
+    ran = []
+    monkeypatch.setattr(pipeline_bench, "bench_pipeline", lambda f, d, log, seed: ran.append((d, seed)) or
+                        {**finished, "seed": seed, "run_dir": str(d), "total_seconds": 7.0})
+    result = pipeline_bench.bench_pipeline_seeds(file, [3, 4], keep_finished=True, log=lambda m: None)
+    assert ran == [(dirs[1], 4)]  # seed 3 finished: read back, not rerun
+    kept = result["runs"][0]
+    assert kept["kept"] and kept["run_dir"] == str(dirs[0]) and kept["code"]["git_commit"] == "c0ffee"
+    assert result["total_seconds"] == 12.0
+    ran.clear()
+    pipeline_bench.bench_pipeline_seeds(file, [3, 4], log=lambda m: None)  # without it every seed runs
+    assert [seed for _, seed in ran] == [3, 4]
+    (dirs[0] / pipeline_bench.BENCH_FILE).write_text("{not json")  # a damaged result is rerun, not trusted
+    ran.clear()
+    pipeline_bench.bench_pipeline_seeds(file, [3], keep_finished=True, log=lambda m: None)
+    assert ran == [(dirs[0], 3)]

@@ -9,6 +9,9 @@ Two generations of targets stand side by side, so the gain is visible:
       bounds, pushes while trotting, roll recovery, the worst command of a grid, ...
 With several seeds (`--seed 3 --seed 4 --seed 5`) each seed is its own run, and a target
 is met when it holds on every seed (mean and range across seeds are reported too).
+`keep_finished` keeps a seed whose bench already finished (its `bench-pipeline.json`) instead
+of running it again, so the ~3 h of a three-seed bench can be spread over sessions; every
+result names the code it ran (package source hash and git commit, from the run's manifest).
 """
 
 from __future__ import annotations
@@ -16,6 +19,7 @@ from __future__ import annotations
 import json
 import os
 import platform
+import re
 import shutil
 import tomllib
 from dataclasses import dataclass
@@ -26,6 +30,7 @@ from agile_cli.pipeline.pipeline import load_pipeline, run_pipeline
 from agile_cli.tracking.manifest import write_json_atomic
 
 PIPELINE_BUDGET_S = 3600.0  # the pipeline on a 2-core laptop in one hour
+BENCH_FILE = "bench-pipeline.json"  # a finished bench's result, in its run dir
 
 
 @dataclass(frozen=True)
@@ -98,26 +103,71 @@ def read_targets(metrics_file: Path, targets: tuple[Target, ...] | None = None) 
 
 
 def across_seeds(results: list[dict[str, Any]]) -> list[dict[str, Any]]:
-    """Every target over the seeds' runs: the value per seed, mean and range, met on all."""
+    """Every target over the seeds' runs: the value per seed, mean and range, met on all.
+    Targets are matched by name; one a seed's result lacks (an older target list) counts
+    as not measured there, so it is not met."""
+    per_seed = [{row["target"]: row for row in r["targets"]} for r in results]
+    names = list(dict.fromkeys(name for rows in per_seed for name in rows))
     rows = []
-    for i, first in enumerate(results[0]["targets"]):
-        values = [r["targets"][i]["value"] for r in results]
+    for name in names:
+        first = next(seed[name] for seed in per_seed if name in seed)
+        values = [seed[name]["value"] if name in seed else None for seed in per_seed]
         numbers = [v for v in values if isinstance(v, (int, float)) and not isinstance(v, bool)]
         rows.append({**{k: first[k] for k in ("target", "version", "bound")}, "values": values,
                      "mean": sum(numbers) / len(numbers) if numbers else None,
                      "min": min(numbers) if numbers else None, "max": max(numbers) if numbers else None,
-                     "met": all(r["targets"][i]["met"] for r in results)})
+                     "met": all(name in seed and seed[name]["met"] for seed in per_seed)})
     return rows
 
 
-def bench_pipeline_seeds(file: Path, seeds: list[int], run_dir: Path | None = None, log=print) -> dict[str, Any]:
-    """`bench_pipeline` once per seed (run dirs `<run_dir>-s<seed>`), and the targets across seeds."""
+def seed_run_dirs(file: Path, seeds: list[int], run_dir: Path | None = None) -> list[Path]:
+    """One run dir per seed, `<base>-s<seed>`; the default base is `bench-` and the file's
+    run_dir without its own `-s<seed>` suffix (runs/pipeline-s3 -> runs/bench-pipeline-s4)."""
     pipe, _ = load_pipeline(file)
-    base = Path(run_dir) if run_dir is not None else pipe.run_dir.with_name(f"bench-{pipe.run_dir.name}")
-    results = [bench_pipeline(file, base.with_name(f"{base.name}-s{seed}"), log=log, seed=seed) for seed in seeds]
+    if run_dir is None:
+        run_dir = pipe.run_dir.with_name("bench-" + re.sub(r"-s\d+$", "", pipe.run_dir.name))
+    base = Path(run_dir)
+    return [base.with_name(f"{base.name}-s{seed}") for seed in seeds]
+
+
+def bench_pipeline_seeds(file: Path, seeds: list[int], run_dir: Path | None = None, log=print, *,
+                         keep_finished: bool = False) -> dict[str, Any]:
+    """`bench_pipeline` once per seed (run dirs from `seed_run_dirs`), and the targets across
+    seeds. With `keep_finished`, a seed whose run dir holds a finished bench of the same file
+    and seed is read back, not rerun (`"kept": true` in its result)."""
+    results = []
+    for seed, seed_dir in zip(seeds, seed_run_dirs(file, seeds, run_dir)):
+        kept = finished_bench(seed_dir, file, seed) if keep_finished else None
+        if kept is not None:
+            log(f"seed {seed}: kept the finished bench in {seed_dir} (code {kept['code']['git_commit'] or '?'})")
+            results.append(kept)
+        else:
+            results.append(bench_pipeline(file, seed_dir, log=log, seed=seed))
     targets = across_seeds(results) if all(r["targets"] for r in results) else []
     return {"seeds": seeds, "runs": results, "targets": targets, "targets_met": sum(r["met"] for r in targets),
             "total_seconds": round(sum(r["total_seconds"] for r in results), 1)}
+
+
+def finished_bench(run_dir: Path, file: Path, seed: int) -> dict[str, Any] | None:
+    """The result of a bench that finished in `run_dir` for this file and seed, else None
+    (none there, unreadable, or another file or seed: those are rerun)."""
+    try:
+        result = json.loads((Path(run_dir) / BENCH_FILE).read_text())
+    except (OSError, ValueError):
+        return None
+    if result.get("seed") != seed or Path(result.get("file", "")).name != Path(file).name:
+        return None
+    return {**result, "run_dir": str(run_dir), "kept": True, "code": result.get("code") or run_code(run_dir)}
+
+
+def run_code(run_dir: Path) -> dict[str, Any]:
+    """The code a run was trained with, from its manifest."""
+    try:
+        manifest = json.loads((Path(run_dir) / "manifest.json").read_text())
+    except (OSError, ValueError):
+        return {"code_version": None, "git_commit": None, "git_dirty": None}
+    git = manifest.get("git") or {}
+    return {"code_version": manifest.get("code_version"), "git_commit": git.get("commit"), "git_dirty": git.get("dirty")}
 
 
 def bench_pipeline(file: Path, run_dir: Path | None = None, log=print, seed: int | None = None) -> dict[str, Any]:
@@ -147,8 +197,8 @@ def bench_pipeline(file: Path, run_dir: Path | None = None, log=print, seed: int
         "file": str(file), "seed": data.get("seed"), "run_dir": str(run_dir), "stage_seconds": timings, "total_seconds": round(total, 1),
         "budget_seconds": PIPELINE_BUDGET_S, "within_budget": total <= PIPELINE_BUDGET_S,
         "curriculum": {k: curriculum.get(k) for k in ("status", "terrain_reached", "transitions")},
-        "targets": targets, "targets_met": sum(r["met"] for r in targets), "machine": {
+        "targets": targets, "targets_met": sum(r["met"] for r in targets), "code": run_code(run_dir), "machine": {
             "cpus": os.cpu_count(), "processor": platform.processor() or platform.machine()},
     }
-    write_json_atomic(run_dir / "bench-pipeline.json", result)
+    write_json_atomic(run_dir / BENCH_FILE, result)
     return result

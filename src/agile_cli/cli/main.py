@@ -415,20 +415,28 @@ def bench_pipeline_cmd(
     seed: Annotated[list[int], typer.Option(min=0, help="Seed (repeatable: --seed 3 --seed 4 --seed 5 runs the pipeline "
                                                         "once per seed; a target is met when it holds on every seed). "
                                                         "Default: the file's seed.")] = [],
+    keep_finished: Annotated[bool, typer.Option(help="With --seed: keep a seed whose bench already finished in its "
+                                                     "run dir (read its result back) instead of running it again, "
+                                                     "so a three-seed bench can be spread over sessions.")] = False,
     as_json: Annotated[bool, typer.Option("--json")] = False,
 ) -> None:
     """Run the whole pipeline in a fresh run dir: wall time per stage and the strength targets (v1 and v2)."""
     with interrupts_held():
         from agile_cli.bench.pipeline_bench import bench_pipeline, bench_pipeline_seeds
 
+    if keep_finished and not seed:
+        fail("--keep-finished: give the seeds (--seed 3 --seed 4 --seed 5); one bench without --seed always runs fresh")
     log = (lambda m: None) if as_json else console.print
-    r = bench_pipeline_seeds(file, list(seed), run_dir, log=log) if seed else bench_pipeline(file, run_dir, log=log)
+    r = (bench_pipeline_seeds(file, list(seed), run_dir, log=log, keep_finished=keep_finished) if seed
+         else bench_pipeline(file, run_dir, log=log))
     if as_json:
         print(json.dumps(r))
         return
     for run in r.get("runs", [r]):
-        stages = Table(title=f"pipeline {run['run_dir']} (seed {run['seed']}): {run['total_seconds']:,.0f} s of "
-                             f"{run['budget_seconds']:,.0f} s", header_style="bold cyan")
+        commit = (run.get("code") or {}).get("git_commit") or "?"
+        stages = Table(title=f"pipeline {run['run_dir']} (seed {run['seed']}, code {commit[:7]}"
+                             f"{', kept from an earlier bench' if run.get('kept') else ''}): "
+                             f"{run['total_seconds']:,.0f} s of {run['budget_seconds']:,.0f} s", header_style="bold cyan")
         stages.add_column("stage")
         stages.add_column("seconds", justify="right")
         for stage, seconds in run["stage_seconds"].items():
@@ -440,7 +448,11 @@ def bench_pipeline_cmd(
     for col in ("", "metric", "target", *(["per seed", "mean", "range"] if several else ["measured"]), ""):
         targets.add_column(col)
     for row in r["targets"]:
-        if several:
+        if several and row["mean"] is None:  # a flag (a terrain skill): how many seeds have it
+            flags = row["values"]
+            cells = [" / ".join({True: "yes", False: "no"}.get(v, "-") for v in flags),
+                     f"{sum(v is True for v in flags)} of {len(flags)} seeds", ""]
+        elif several:
             cells = [" / ".join(number(v, "{:.3g}") for v in row["values"]), number(row["mean"], "{:.3g}"),
                      f"{number(row['min'], '{:.3g}')}-{number(row['max'], '{:.3g}')}"]
         else:
