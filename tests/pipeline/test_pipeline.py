@@ -113,3 +113,16 @@ def test_every_stage_runs_through_the_registry_with_the_same_rules(tmp_path):
     assert again.skipped and again.status == "skipped"
     forced = run_stage("export", run_dir, StageOptions(export_format="pt2"), force=True, log=lambda m: None)
     assert forced.status == "complete" and not forced.skipped
+
+
+def test_every_pipeline_file_of_experiments_loads():
+    from pathlib import Path
+
+    from agile_cli.pipeline.pipeline import load_pipeline
+
+    files = sorted(p for p in (Path(__file__).parents[2] / "experiments").glob("*.toml") if "[pipeline]" in p.read_text())
+    assert {p.name for p in files} >= {"pipeline.toml", "pipeline-fast.toml"}
+    loaded = {p.name: load_pipeline(p) for p in files}
+    default, fast = loaded["pipeline.toml"], loaded["pipeline-fast.toml"]
+    assert (default[1].epochs, fast[1].epochs, fast[0].curriculum_epochs) == (350, 250, 300)
+    assert default[0].curriculum_epochs is None  # the default: per-terrain budget x terrains
