@@ -71,6 +71,16 @@ def test_keep_finished_reads_a_finished_seed_back_and_runs_the_others(tmp_path, 
     ran.clear()
     pipeline_bench.bench_pipeline_seeds(file, [3, 4], log=lambda m: None)  # without it every seed runs
     assert [seed for _, seed in ran] == [3, 4]
+    edited = {**finished, "file_sha256": "0" * 64}  # a bench of the file before an edit is rerun
+    (dirs[0] / pipeline_bench.BENCH_FILE).write_text(json.dumps(edited))
+    ran.clear()
+    pipeline_bench.bench_pipeline_seeds(file, [3], keep_finished=True, log=lambda m: None)
+    assert ran == [(dirs[0], 3)]
+    same = {**finished, "file_sha256": pipeline_bench.file_digest(file)}
+    (dirs[0] / pipeline_bench.BENCH_FILE).write_text(json.dumps(same))
+    ran.clear()
+    pipeline_bench.bench_pipeline_seeds(file, [3], keep_finished=True, log=lambda m: None)
+    assert ran == []
     (dirs[0] / pipeline_bench.BENCH_FILE).write_text("{not json")  # a damaged result is rerun, not trusted
     ran.clear()
     pipeline_bench.bench_pipeline_seeds(file, [3], keep_finished=True, log=lambda m: None)

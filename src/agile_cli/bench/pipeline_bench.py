@@ -16,6 +16,7 @@ result names the code it ran (package source hash and git commit, from the run's
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import platform
@@ -150,14 +151,21 @@ def bench_pipeline_seeds(file: Path, seeds: list[int], run_dir: Path | None = No
 
 def finished_bench(run_dir: Path, file: Path, seed: int) -> dict[str, Any] | None:
     """The result of a bench that finished in `run_dir` for this file and seed, else None
-    (none there, unreadable, or another file or seed: those are rerun)."""
+    (none there, unreadable, another file or seed, or the file edited since: those are rerun;
+    a result from before `file_sha256` was recorded is matched by the file's name)."""
     try:
         result = json.loads((Path(run_dir) / BENCH_FILE).read_text())
     except (OSError, ValueError):
         return None
     if result.get("seed") != seed or Path(result.get("file", "")).name != Path(file).name:
         return None
+    if result.get("file_sha256", file_digest(file)) != file_digest(file):  # the file was edited since
+        return None
     return {**result, "run_dir": str(run_dir), "kept": True, "code": result.get("code") or run_code(run_dir)}
+
+
+def file_digest(file: Path) -> str:
+    return hashlib.sha256(Path(file).read_bytes()).hexdigest()
 
 
 def run_code(run_dir: Path) -> dict[str, Any]:
@@ -194,7 +202,7 @@ def bench_pipeline(file: Path, run_dir: Path | None = None, log=print, seed: int
     targets = read_targets(metrics_file) if metrics_file.exists() else []
     total = sum(timings.values())
     result = {
-        "file": str(file), "seed": data.get("seed"), "run_dir": str(run_dir), "stage_seconds": timings, "total_seconds": round(total, 1),
+        "file": str(file), "file_sha256": file_digest(file), "seed": data.get("seed"), "run_dir": str(run_dir), "stage_seconds": timings, "total_seconds": round(total, 1),
         "budget_seconds": PIPELINE_BUDGET_S, "within_budget": total <= PIPELINE_BUDGET_S,
         "curriculum": {k: curriculum.get(k) for k in ("status", "terrain_reached", "transitions")},
         "targets": targets, "targets_met": sum(r["met"] for r in targets), "code": run_code(run_dir), "machine": {
