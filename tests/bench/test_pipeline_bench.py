@@ -85,3 +85,36 @@ def test_keep_finished_reads_a_finished_seed_back_and_runs_the_others(tmp_path, 
     ran.clear()
     pipeline_bench.bench_pipeline_seeds(file, [3], keep_finished=True, log=lambda m: None)
     assert ran == [(dirs[0], 3)]
+
+
+def test_a_bench_cut_short_leaves_no_result_and_a_held_folder_is_not_cleared(tmp_path, monkeypatch):
+    import pytest
+
+    from agile_cli.bench import pipeline_bench
+    from agile_cli.pipeline.registry import StageOutcome
+    from agile_cli.run.lock import RunLockedError
+
+    file = tmp_path / "pipe.toml"
+    file.write_text(f'seed = 0\n[pipeline]\nrun_dir = "{tmp_path / "run"}"\nstages = ["train"]\n')
+    run_dir = tmp_path / "bench-run"
+    monkeypatch.setattr(pipeline_bench, "run_pipeline",
+                        lambda f, log, timings: {"train": StageOutcome("train", "interrupted", {})})
+    with pytest.raises(KeyboardInterrupt):  # Ctrl-C during a stage: nothing measured
+        pipeline_bench.bench_pipeline(file, run_dir, log=lambda m: None)
+    assert not (run_dir / pipeline_bench.BENCH_FILE).exists()  # so --keep-finished cannot keep it
+
+    (run_dir / "from-the-first-bench").write_text("x")
+    import subprocess
+    import sys
+    holder = subprocess.Popen([sys.executable, "-c", (  # another process writing into the folder
+        "import sys, time; from agile_cli.run.lock import run_lock\n"
+        f"with run_lock({str(run_dir)!r}, 'another bench'):\n    print('held', flush=True); time.sleep(60)")],
+        stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        with pytest.raises(RunLockedError):
+            pipeline_bench.bench_pipeline(file, run_dir, log=lambda m: None)
+        assert (run_dir / "from-the-first-bench").exists()  # nothing of the holder's was deleted
+    finally:
+        holder.kill()
+        holder.wait()

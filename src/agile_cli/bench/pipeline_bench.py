@@ -21,13 +21,14 @@ import json
 import os
 import platform
 import re
-import shutil
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from agile_cli.pipeline.pipeline import load_pipeline, run_pipeline
+from agile_cli.pipeline.runs import clear_run_dir
+from agile_cli.run.lock import run_lock
 from agile_cli.tracking.manifest import write_json_atomic
 
 PIPELINE_BUDGET_S = 3600.0  # the pipeline on a 2-core laptop in one hour
@@ -159,7 +160,8 @@ def finished_bench(run_dir: Path, file: Path, seed: int) -> dict[str, Any] | Non
         return None
     if result.get("seed") != seed or Path(result.get("file", "")).name != Path(file).name:
         return None
-    if result.get("file_sha256", file_digest(file)) != file_digest(file):  # the file was edited since
+    digest = file_digest(file)
+    if result.get("file_sha256", digest) != digest:  # the file was edited since
         return None
     return {**result, "run_dir": str(run_dir), "kept": True, "code": result.get("code") or run_code(run_dir)}
 
@@ -184,8 +186,6 @@ def bench_pipeline(file: Path, run_dir: Path | None = None, log=print, seed: int
     table and the machine."""
     pipe, _ = load_pipeline(file)
     run_dir = Path(run_dir) if run_dir is not None else pipe.run_dir.with_name(f"bench-{pipe.run_dir.name}")
-    if run_dir.exists():
-        shutil.rmtree(run_dir)
     data = tomllib.loads(Path(file).read_text())
     data["pipeline"]["run_dir"] = str(run_dir)
     if seed is not None:
@@ -196,7 +196,13 @@ def bench_pipeline(file: Path, run_dir: Path | None = None, log=print, seed: int
     bench_file = run_dir.parent / f"{run_dir.name}.toml"
     bench_file.write_text(tomli_w.dumps(data))
     timings: dict[str, float] = {}
-    outcomes = run_pipeline(bench_file, log=log, timings=timings)
+    # fresh, but only once the run's lock is held: a second bench of the same folder is refused
+    # instead of deleting the first one's files under it
+    with run_lock(run_dir, f"agile bench pipeline {file}"):
+        clear_run_dir(run_dir)
+        outcomes = run_pipeline(bench_file, log=log, timings=timings)
+    if any(o.status == "interrupted" for o in outcomes.values()):  # Ctrl-C: a cut-short pipeline
+        raise KeyboardInterrupt  # measures nothing, and leaves no result that --keep-finished would keep
     curriculum = outcomes["curriculum"].detail if "curriculum" in outcomes else {}
     metrics_file = run_dir / "evaluate" / "metrics.json"
     targets = read_targets(metrics_file) if metrics_file.exists() else []

@@ -427,8 +427,13 @@ def bench_pipeline_cmd(
     if keep_finished and not seed:
         fail("--keep-finished: give the seeds (--seed 3 --seed 4 --seed 5); one bench without --seed always runs fresh")
     log = (lambda m: None) if as_json else console.print
-    r = (bench_pipeline_seeds(file, list(seed), run_dir, log=log, keep_finished=keep_finished) if seed
-         else bench_pipeline(file, run_dir, log=log))
+    try:
+        r = (bench_pipeline_seeds(file, list(seed), run_dir, log=log, keep_finished=keep_finished) if seed
+             else bench_pipeline(file, run_dir, log=log))
+    except KeyboardInterrupt:
+        err_console.print("interrupted: nothing measured (each stage so far is checkpointed in its run dir; "
+                          "a rerun of the bench starts that seed over)", highlight=False)
+        raise typer.Exit(EXIT_INTERRUPTED)
     if as_json:
         print(json.dumps(r))
         return
