@@ -329,8 +329,8 @@ def test_sweep_file_errors_name_the_field(tmp_path, body, message):
 def test_sweep_plan_and_actions(tmp_path):
     spec = load_sweep(write_sweep(tmp_path, SWEEP))
     planned = plan_sweep(spec, tmp_path / "runs")
-    assert [(r.group, r.seed, r.run_dir.name) for r in planned] == [("a", 0, "a-s0"), ("a", 1, "a-s1"),
-                                                                     ("b", 0, "b-s0"), ("b", 1, "b-s1")]
+    assert [(r.group, r.seed, r.run_dir.name) for r in planned] == [("a", 0, "a-s0"), ("b", 0, "b-s0"),
+                                                                     ("a", 1, "a-s1"), ("b", 1, "b-s1")]
     run = planned[0]
     assert run.log_path == run.run_dir.parent / "a-s0.log"
     start = train_command(run, "start")
@@ -347,8 +347,8 @@ def test_sweep_plan_and_actions(tmp_path):
     (run.run_dir / "manifest.json").write_text(
         (run.run_dir / "manifest.json").read_text().replace('"interrupted"', '"finished"'))
     assert next_action(run)[0] == "skip"
-    write_manifest(planned[1].run_dir, {**cfg, "epochs": 7}, seed=1)
-    action, detail = next_action(planned[1])
+    write_manifest(planned[2].run_dir, {**cfg, "epochs": 7}, seed=1)
+    action, detail = next_action(planned[2])
     assert action == "conflict" and "another config" in detail
     with pytest.raises(SweepError, match="group 'b', seed 0: .*ppo.nope"):
         plan_sweep(load_sweep(write_sweep(tmp_path, SWEEP.replace('"env.randomization.enabled=true"', '"ppo.nope=1"'))),

@@ -131,8 +131,10 @@ class PlannedRun:
 
 
 def plan_sweep(spec: SweepSpec, runs_root: Path, groups: Sequence[str] | None = None) -> list[PlannedRun]:
-    """Every (group, seed) with its resolved config, groups in file order, then seeds;
-    only the named `groups` if given (SweepError for a name the file lacks).
+    """Every (group, seed) with its resolved config, seed by seed and within a seed the groups
+    in file order (a sweep cut short then has the same seeds in every group, which the
+    report's group comparisons need); only the named `groups` if given (SweepError for a
+    name the file lacks).
 
     Resolving here checks every override before any training starts; a bad one is a
     SweepError naming the group.
@@ -145,11 +147,11 @@ def plan_sweep(spec: SweepSpec, runs_root: Path, groups: Sequence[str] | None = 
         raise SweepError(f"--groups: no group {', '.join(map(repr, unknown))} in sweep {spec.name!r}; groups: {', '.join(names)}")
     sweep_dir = (Path(runs_root) / spec.name).absolute()
     planned = []
-    for group in spec.groups:
-        if groups and group.name not in groups:
-            continue
-        overrides = [*spec.set, *group.set]
-        for seed in spec.seeds:
+    for seed in spec.seeds:
+        for group in spec.groups:
+            if groups and group.name not in groups:
+                continue
+            overrides = [*spec.set, *group.set]
             try:
                 cfg = resolve_config(spec.preset, spec.config, overrides, seed=seed)
             except ConfigError as e:
