@@ -1,4 +1,12 @@
-"""Ctrl-C during imports, made an ordinary interrupt.
+"""Stop signals: Ctrl-C (SIGINT) and SIGTERM (`kill`, `timeout`, a scheduler's pre-emption)
+mean the same thing to agile, "stop, keeping what is done".
+
+`sigterm_as_interrupt()` turns SIGTERM into the KeyboardInterrupt that Ctrl-C raises, so
+everything a Ctrl-C cleans up (run locks, manifests marked interrupted, logs closed) a
+`kill` cleans up too; `stop_requests()` lets a training loop finish its epoch's checkpoint
+first; `interrupted_exit_code()` is the shell's 128 + signal of whichever came (130 or 143).
+
+Ctrl-C during imports, made an ordinary interrupt.
 
 A compiled extension interrupted while it initializes can fail in odd ways: numpy left
 half-imported (`module 'numpy' has no attribute 'matrix'` a moment later), onnxruntime's
@@ -13,9 +21,77 @@ from __future__ import annotations
 import importlib
 import signal
 import threading
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from types import ModuleType
+
+STOP_SIGNALS: tuple[int, ...] = (signal.SIGINT, signal.SIGTERM)
+_stop_signal: int | None = None  # the signal behind the latest stop (None: none came, or Ctrl-C's own KeyboardInterrupt)
+
+
+def note_stop_signal(signum: int | None) -> None:
+    """Record which signal asked to stop (read by `interrupted_exit_code`; None: forget)."""
+    global _stop_signal
+    _stop_signal = signum
+
+
+def stop_signal() -> int | None:
+    """The signal behind the latest stop, if a handler of this module saw it."""
+    return _stop_signal
+
+
+def interrupted_exit_code() -> int:
+    """The shell's convention for a stop: 128 + the signal, 130 for Ctrl-C (the default), 143 for SIGTERM."""
+    return 128 + (_stop_signal or signal.SIGINT)
+
+
+def _handles_signals() -> bool:
+    return threading.current_thread() is threading.main_thread()
+
+
+@contextmanager
+def sigterm_as_interrupt() -> Iterator[None]:
+    """While inside, SIGTERM raises KeyboardInterrupt as Ctrl-C does (and is recorded as the
+    stop's signal). Left alone outside the main thread or where SIGTERM is ignored on purpose."""
+    note_stop_signal(None)
+    if not _handles_signals() or signal.getsignal(signal.SIGTERM) is signal.SIG_IGN:
+        yield
+        return
+
+    def interrupt(signum, frame):
+        note_stop_signal(signum)
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGTERM, interrupt)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+@contextmanager
+def stop_requests(on_stop: Callable[[int], None]) -> Iterator[None]:
+    """While inside, SIGINT and SIGTERM call `on_stop(signum)` instead of interrupting, so a
+    loop can stop at a safe point. A signal ignored when the block starts stays ignored (a
+    shell's background job ignores Ctrl-C; SIGTERM still stops it)."""
+    if not _handles_signals():
+        yield
+        return
+
+    def request(signum, frame):
+        note_stop_signal(signum)
+        on_stop(signum)
+
+    previous = {}
+    for signum in STOP_SIGNALS:
+        if signal.getsignal(signum) is not signal.SIG_IGN:
+            previous[signum] = signal.signal(signum, request)
+    try:
+        yield
+    finally:
+        for signum, handler in previous.items():
+            signal.signal(signum, handler)
+
 
 @contextmanager
 def interrupts_held() -> Iterator[None]:

@@ -415,3 +415,27 @@ def test_a_background_job_keeps_ignoring_ctrl_c():
             os.kill(os.getpid(), signal.SIGINT)  # ignored: nothing raised after the block either
     finally:
         signal.signal(signal.SIGINT, previous)
+
+
+def test_sigterm_is_an_interrupt_with_exit_code_143_and_stop_requests_keep_an_ignored_ctrl_c_ignored():
+    from agile_cli.interrupts import interrupted_exit_code, sigterm_as_interrupt, stop_requests
+
+    before = signal.getsignal(signal.SIGTERM)
+    with pytest.raises(KeyboardInterrupt):
+        with sigterm_as_interrupt():
+            assert interrupted_exit_code() == 130  # nothing came yet: Ctrl-C's code
+            os.kill(os.getpid(), signal.SIGTERM)
+            time.sleep(1)  # the handler raises at the next bytecode; never reached
+    assert interrupted_exit_code() == 143
+    seen = []
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        with stop_requests(seen.append):
+            assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN  # a background job's Ctrl-C stays ignored
+            os.kill(os.getpid(), signal.SIGINT)
+            os.kill(os.getpid(), signal.SIGTERM)
+            time.sleep(0.1)
+        assert seen == [signal.SIGTERM] and interrupted_exit_code() == 143
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    assert signal.getsignal(signal.SIGTERM) == before  # both blocks put the handlers back

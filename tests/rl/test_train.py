@@ -234,6 +234,30 @@ def test_ctrl_c_finishes_the_checkpoint_and_exits_130(tmp_path):
     assert last < 399
 
 
+def test_sigterm_stops_a_background_training_after_its_checkpoint_with_143(tmp_path):
+    """SIGTERM (`kill`, `timeout`, a scheduler) is a Ctrl-C that a background job cannot ignore:
+    started with SIGINT ignored, as `agile train ... &` is, the training still stops cleanly."""
+    run = tmp_path / "r"
+    proc = _agile("train", "--preset", "smoke", "--seed", "1", "--quiet", "--run-dir", str(run),
+                  "--set", "epochs=400", "--set", "env.threads=2", "--set", "torch_threads=1",
+                  preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
+    latest = run / "checkpoints" / "latest"
+    deadline = time.time() + 120
+    while not latest.exists() and time.time() < deadline:
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGINT)  # ignored, as in a shell's background job
+    time.sleep(0.5)
+    assert proc.poll() is None
+    proc.send_signal(signal.SIGTERM)
+    out = proc.communicate(timeout=120)[0]
+    assert proc.returncode == 143, out  # 128 + SIGTERM, the shell's convention
+    assert f"continue with: agile train --resume {run}" in out and "Traceback" not in out
+    manifest = RunManifest.load(run / "manifest.json")
+    assert manifest.status == "interrupted" and manifest.end_time is not None
+    last = MetricsLog.read(run / "metrics.jsonl")[-1]["epoch"]
+    assert latest.read_text().strip() == f"iter_{last:06d}.pt" and last < 399
+
+
 def test_curriculum_threshold_defaults_to_a_share_of_the_trained_reward(tmp_path):
     run = tmp_path / "r"
     runs.start_training(smoke(epochs=3), run)

@@ -5,6 +5,8 @@ followed by the report and its figure."""
 
 import json
 import math
+import signal
+import subprocess
 import sys
 import time
 from contextlib import contextmanager
@@ -438,3 +440,27 @@ def test_seeds_drifting_the_same_way_are_a_consistent_direction(tmp_path):
     group = build_report([str(tmp_path / "*")], group_by="name").groups[0]
     assert (group.drift_left, group.drift_right) == (6, 0)
     assert group.sign_consistency_p == pytest.approx(2 / 2**6)
+
+
+def test_sigterm_to_the_sweep_alone_stops_its_trainings_after_a_checkpoint(tmp_path):
+    """`kill SWEEP_PID` (SIGTERM to the sweep, not its process group) reaches the running
+    training, which checkpoints and stops; the next run never starts; exit code 143."""
+    body = SWEEP.replace('set = ["epochs=1"]', 'set = ["epochs=400", "env.threads=1", "torch_threads=1"]')
+    sweep_file = write_sweep(tmp_path, body)
+    proc = subprocess.Popen([sys.executable, "-m", "agile_cli.cli.main", "sweep", str(sweep_file), "--runs-root",
+                             str(tmp_path / "runs"), "--parallel", "1"],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    first = tmp_path / "runs" / "t" / "a-s0"
+    deadline = time.time() + 120
+    while not (first / "checkpoints" / "latest").exists() and time.time() < deadline:
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGTERM)
+    out = proc.communicate(timeout=120)[0]
+    assert proc.returncode == 143, out
+    assert f"continue from their last checkpoints with: agile sweep {sweep_file}" in out and "Traceback" not in out
+    manifest = RunManifest.load(first / "manifest.json")
+    assert manifest.status == "interrupted"  # the training itself stopped cleanly, not killed with the sweep
+    assert next_action(plan_sweep(load_sweep(sweep_file), tmp_path / "runs")[0])[0] == "resume"
+    assert not (tmp_path / "runs" / "t" / "b-s0").exists()  # no new run started after the stop
+    leftover = subprocess.run(["pgrep", "-f", str(first)], capture_output=True, text=True).stdout.strip()
+    assert leftover == "", "a training outlived its sweep"

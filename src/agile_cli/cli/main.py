@@ -22,11 +22,11 @@ from agile_cli.cli.arguments import RUNS_ROOT, Controller, Motor, Preset, Symmet
 from agile_cli.choices import EXPERIMENTS as EXPERIMENT_NAMES
 from agile_cli.cli.console import console, err_console, fail, number, print_error
 from agile_cli.errors import AgileError
-from agile_cli.interrupts import interrupts_held
+from agile_cli.interrupts import interrupted_exit_code, interrupts_held, sigterm_as_interrupt
 
-EXIT_DONE, EXIT_BUG, EXIT_USER_ERROR, EXIT_INTERRUPTED = 0, 1, 2, 130
-EXIT_CODES = ("Exit codes: 0 done, 2 user error (one `error:` line), 130 interrupted (Ctrl-C; a training "
-              "checkpoints first and says how to continue), 1 a bug (a traceback: please report it).")
+EXIT_DONE, EXIT_BUG, EXIT_USER_ERROR = 0, 1, 2  # interrupted: `interrupted_exit_code()`, 130 or 143
+EXIT_CODES = ("Exit codes: 0 done, 2 user error (one `error:` line), 130 interrupted by Ctrl-C and 143 by SIGTERM "
+              "(a training checkpoints first and says how to continue), 1 a bug (a traceback: please report it).")
 # The file-system errors a user causes and fixes (a read-only or full disk, no permission): one line
 USER_ERRNOS = {errno.EROFS, errno.EACCES, errno.EPERM, errno.ENOSPC, errno.EDQUOT}
 
@@ -35,8 +35,9 @@ class AgileGroup(TyperGroup):
     """The `agile` command group: the one place where errors become exit codes.
 
     A user-facing error (`AgileError`, a bad option value, a read-only or full disk) is one
-    `error: ...` line and exit code 2; Ctrl-C is one `interrupted` line and 130; anything
-    else is a bug and keeps its traceback (exit 1)."""
+    `error: ...` line and exit code 2; Ctrl-C is one `interrupted` line and 130, SIGTERM the
+    same with 143 (`interrupts.sigterm_as_interrupt`); anything else is a bug and keeps its
+    traceback (exit 1)."""
 
     def invoke(self, ctx):
         try:
@@ -46,7 +47,7 @@ class AgileGroup(TyperGroup):
             raise typer.Exit(EXIT_USER_ERROR) from None
         except KeyboardInterrupt:
             err_console.print("interrupted", highlight=False)
-            raise typer.Exit(EXIT_INTERRUPTED) from None
+            raise typer.Exit(interrupted_exit_code()) from None
         except OSError as e:
             if e.errno not in USER_ERRNOS or e.filename is None:
                 raise
@@ -56,7 +57,8 @@ class AgileGroup(TyperGroup):
     def main(self, args=None, prog_name=None, complete_var=None, standalone_mode=True, **extra):
         # Typer would draw a usage error as a boxed panel: here it is one `error:` line like every other
         try:
-            code = super().main(args, prog_name, complete_var, standalone_mode=False, **extra)
+            with sigterm_as_interrupt():
+                code = super().main(args, prog_name, complete_var, standalone_mode=False, **extra)
         except click_exceptions.NoArgsIsHelpError as e:  # the help is already printed, by the error itself
             code = e.exit_code
         except click_exceptions.UsageError as e:
@@ -68,7 +70,7 @@ class AgileGroup(TyperGroup):
             code = e.exit_code
         except Abort:  # Ctrl-C or end of input at a prompt
             err_console.print("interrupted", highlight=False)
-            code = EXIT_INTERRUPTED
+            code = interrupted_exit_code()
         code = code if isinstance(code, int) else EXIT_DONE
         if standalone_mode:
             sys.exit(code)
@@ -121,8 +123,8 @@ def train(
 ) -> None:
     """Train a PPO locomotion policy on flat ground (the train stage of a run).
 
-    Ctrl-C stops after the current epoch's checkpoint (exit code 130); `agile train --resume RUN`
-    continues bit-identically."""
+    Ctrl-C stops after the current epoch's checkpoint (exit code 130), and so does SIGTERM
+    (`kill`, a scheduler's pre-emption: 143); `agile train --resume RUN` continues bit-identically."""
     if resume and force:
         fail("--force starts a run over and --resume continues one: give one of them "
              "(--accept-changes resumes despite a changed config or code)")
@@ -171,11 +173,11 @@ def train(
 
 
 def _interrupted(path: Path, continue_with: str) -> None:
-    """The line of a training stopped by Ctrl-C, and exit code 130."""
+    """The line of a training stopped by Ctrl-C or SIGTERM, and exit code 130 or 143."""
     done = _last_epoch(path / "curriculum" if continue_with == "curriculum" else path) + 1
     err_console.print(f"interrupted after {done} epochs (checkpointed); continue with: agile {continue_with} {path}",
                       highlight=False)
-    raise typer.Exit(EXIT_INTERRUPTED)
+    raise typer.Exit(interrupted_exit_code())
 
 
 def _last_epoch(run_dir: Path) -> int:
@@ -248,7 +250,7 @@ def pipeline(
             console.print(f"{stage}: {'skipped (complete)' if outcome.skipped else outcome.status}")
     if any(o.status == "interrupted" for o in outcomes.values()):
         err_console.print(f"interrupted; continue with: agile pipeline {file}", highlight=False)
-        raise typer.Exit(EXIT_INTERRUPTED)
+        raise typer.Exit(interrupted_exit_code())
 
 
 # ------------------------------------------------------------------------------- evaluate
@@ -387,7 +389,7 @@ def bench_train_cmd(
         r = bench_train(value(preset), seed, budget_s, folder, overrides=list(set_))
     except KeyboardInterrupt:
         err_console.print(f"interrupted: nothing measured (the training so far is checkpointed in {folder})", highlight=False)
-        raise typer.Exit(EXIT_INTERRUPTED)
+        raise typer.Exit(interrupted_exit_code())
     if as_json:
         print(json.dumps(r))
         return
@@ -433,7 +435,7 @@ def bench_pipeline_cmd(
     except KeyboardInterrupt:
         err_console.print("interrupted: nothing measured (each stage so far is checkpointed in its run dir; "
                           "a rerun of the bench starts that seed over)", highlight=False)
-        raise typer.Exit(EXIT_INTERRUPTED)
+        raise typer.Exit(interrupted_exit_code())
     if as_json:
         print(json.dumps(r))
         return

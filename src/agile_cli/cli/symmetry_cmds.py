@@ -15,8 +15,8 @@ from typing import Annotated, Optional
 import typer
 from rich.table import Table
 
-from agile_cli.cli.console import console, fail, number
-from agile_cli.interrupts import interrupts_held
+from agile_cli.cli.console import console, err_console, fail, number
+from agile_cli.interrupts import interrupted_exit_code, interrupts_held
 
 
 
@@ -128,7 +128,12 @@ def sweep(
                       f"[{colour}]{outcome.status}[/]{took}" + ("" if outcome.ok else f" ({outcome.detail}; see {outcome.run.log_path})"),
                       highlight=False)
 
-    outcomes = run_sweep(planned, parallel=workers, ray_address=ray_address, on_done=report)
+    try:
+        outcomes = run_sweep(planned, parallel=workers, ray_address=ray_address, on_done=report)
+    except KeyboardInterrupt:
+        err_console.print(f"interrupted: finished runs stay; the others continue from their last checkpoints with: "
+                          f"agile sweep {sweep_file}", highlight=False)
+        raise typer.Exit(interrupted_exit_code()) from None
     failed = [o for o in outcomes if not o.ok]
     if failed:
         fail(f"{len(failed)} of {len(planned)} runs did not finish: " + ", ".join(o.run.run_dir.name for o in failed), code=1)

@@ -27,6 +27,8 @@ process per run isolates crashes and makes a killed sweep restartable. Rerunning
 does only what is left: a finished run is skipped, an interrupted (or killed) run is
 continued with `agile train --resume DIR` from its last checkpoint, and a directory
 that holds a run with another configuration is reported as a conflict, never touched.
+Stopping: Ctrl-C reaches every training through the terminal; a SIGTERM sent to the sweep
+alone is passed on to the trainings it runs; each stops after its epoch's checkpoint.
 
 Where: locally, `parallel` processes at a time (default: usable CPUs // threads per
 run, the larger of the config's `torch_threads` and `env.threads`); or, given a Ray
@@ -38,8 +40,10 @@ system every node sees).
 from __future__ import annotations
 
 import os
+import signal
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor, as_completed
@@ -51,6 +55,7 @@ from typing import Literal
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 from agile_cli.errors import AgileError
+from agile_cli.interrupts import stop_signal
 from agile_cli.rl.config import ConfigError, format_validation_error, read_toml, resolve_config
 from agile_cli.tracking.manifest import RunFileError, RunManifest, config_hash
 
@@ -217,6 +222,23 @@ class RunOutcome:
         return self.status == "finished"
 
 
+# The local trainings now running, so that a SIGTERM sent to the sweep alone (`kill`, a
+# scheduler) reaches them too: a terminal's Ctrl-C reaches the whole process group by itself.
+_running: set[subprocess.Popen] = set()
+_running_lock = threading.Lock()
+_stopping = threading.Event()
+
+
+def stop_running_trainings(signum: int | None) -> None:
+    """Start no further run and, if `signum`, send it to every training now running (each
+    stops after its epoch's checkpoint and is resumed by the next `agile sweep`)."""
+    with _running_lock:
+        _stopping.set()
+        for proc in _running:
+            if signum is not None and proc.poll() is None:
+                proc.send_signal(signum)
+
+
 def run_one(run: PlannedRun) -> RunOutcome:
     """Bring one run to completion (see `next_action`); output appended to `run.log_path`."""
     started = time.perf_counter()
@@ -225,6 +247,8 @@ def run_one(run: PlannedRun) -> RunOutcome:
         return RunOutcome(run, action, detail, "finished", None, 0.0)
     if action == "conflict":
         return RunOutcome(run, action, detail, "conflict", None, 0.0)
+    if _stopping.is_set():
+        return RunOutcome(run, action, "not started: the sweep was stopped", "interrupted", None, 0.0)
     command = train_command(run, action)
     run.run_dir.parent.mkdir(parents=True, exist_ok=True)
     with open(run.log_path, "a") as log:
@@ -232,7 +256,16 @@ def run_one(run: PlannedRun) -> RunOutcome:
         log.write(f"# {stamp} {action}: {' '.join(command)}\n")
         log.flush()
         env = {**os.environ, "PYTHONUNBUFFERED": "1"}  # the log fills epoch by epoch
-        returncode = subprocess.run(command, stdout=log, stderr=subprocess.STDOUT, env=env, check=False).returncode
+        proc = subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT, env=env)
+        with _running_lock:
+            _running.add(proc)
+            if _stopping.is_set():  # stopped while this one was starting
+                proc.send_signal(signal.SIGTERM)
+        try:
+            returncode = proc.wait()
+        finally:
+            with _running_lock:
+                _running.discard(proc)
     try:
         status = RunManifest.load(run.run_dir / "manifest.json").status
     except RunFileError:
@@ -264,16 +297,20 @@ def run_sweep(
     if ray_address is not None:
         return _run_on_ray(runs, ray_address, on_done)
     outcomes = []
+    _stopping.clear()
     pool = ThreadPoolExecutor(max_workers=parallel)
     try:
         for future in as_completed([pool.submit(run_one, run) for run in runs]):
             outcome = future.result()
             on_done(outcome)
             outcomes.append(outcome)
+    except KeyboardInterrupt:
+        # Ctrl-C: the terminal has sent SIGINT to the trainings too. SIGTERM came to the
+        # sweep alone: pass it on. Either way they stop after a checkpoint; no new run starts.
+        stop_running_trainings(signal.SIGTERM if stop_signal() == signal.SIGTERM else None)
+        raise
     finally:
-        # On Ctrl-C the terminal has sent SIGINT to the training processes too: they
-        # stop after a checkpoint. Start no further runs, and wait for those to end.
-        pool.shutdown(wait=True, cancel_futures=True)
+        pool.shutdown(wait=True, cancel_futures=True)  # wait for the running ones to end
     return outcomes
 
 

@@ -10,17 +10,17 @@ One epoch, top to bottom:
      curriculum), TensorBoard scalars, flushed to disk
   5. checkpoint (atomic) with weights, optimizer, schedules, normalizer, env state and
      every RNG state, so `--resume` continues bit-identically
-The loop stops after `cfg.epochs` epochs, or cleanly after the current checkpoint on Ctrl-C.
+The loop stops after `cfg.epochs` epochs, or cleanly after the current checkpoint on Ctrl-C
+or SIGTERM (`interrupts.stop_requests`).
 """
 
 from __future__ import annotations
 
 import logging
 import random
-import signal
 import time
-from collections.abc import Callable, Iterator
-from contextlib import contextmanager
+from collections.abc import Callable
+from contextlib import AbstractContextManager
 from pathlib import Path
 from typing import Any
 
@@ -32,6 +32,7 @@ from agile_cli.env.mirror import A1_SYMMETRY
 from agile_cli.env.seeding import stage_seed
 from agile_cli.env.observation import ACTION_SIZE, OBS_SIZE
 from agile_cli.env.torchrl_env import AgileEnv
+from agile_cli.interrupts import stop_requests
 from agile_cli.rl.actor_critic import build_actor_critic
 from agile_cli.rl.checkpoint import (
     CheckpointError, checkpoint_path, find_resume_checkpoint, load_checkpoint, prune_checkpoints, restore_rng_state,
@@ -191,21 +192,14 @@ class Trainer:
         return path
 
     # ------------------------------------------------------------------ loop
-    @contextmanager
-    def _ctrl_c_stops(self) -> Iterator[None]:
-        """While inside: Ctrl-C (SIGINT) stops the loop after the current epoch's checkpoint.
-        A process started with SIGINT ignored (a shell's background job) keeps ignoring it."""
-        if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
-            yield
-            return
-        previous_handler = signal.signal(signal.SIGINT, self._request_stop)
-        try:
-            yield
-        finally:
-            signal.signal(signal.SIGINT, previous_handler)
+    def _stop_signals_stop(self) -> AbstractContextManager[None]:
+        """While inside: Ctrl-C (SIGINT) or SIGTERM stops the loop after the current epoch's
+        checkpoint. A process started with SIGINT ignored (a shell's background job) keeps
+        ignoring it; SIGTERM still stops it."""
+        return stop_requests(self._request_stop)
 
-    def _request_stop(self, signum, frame) -> None:
-        if self._stop_requested:  # second Ctrl-C: stop now (checkpoints are atomic)
+    def _request_stop(self, signum: int) -> None:
+        if self._stop_requested:  # a second stop signal: stop now (checkpoints are atomic)
             raise KeyboardInterrupt
         self._stop_requested = True
         self.interrupted = True
@@ -216,7 +210,7 @@ class Trainer:
         cfg = self.cfg
         started = time.perf_counter()
         record: dict[str, Any] = {}
-        with TrainingLog(self.out_dir, cfg, self.start_epoch) as logs, self._ctrl_c_stops():
+        with TrainingLog(self.out_dir, cfg, self.start_epoch) as logs, self._stop_signals_stop():
             if self.start_epoch > 0:
                 logs.event({"kind": "resume"}, self.start_epoch)
             for event in self.events:
