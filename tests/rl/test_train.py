@@ -12,7 +12,7 @@ import pytest
 import torch
 
 from agile_cli.pipeline import runs
-from agile_cli.rl.checkpoint import load_checkpoint
+from agile_cli.rl.checkpoint import load_checkpoint, save_checkpoint
 from agile_cli.rl.config import ConfigError, resolve_config
 from agile_cli.run.stages import StageError, require_complete
 from agile_cli.tracking.manifest import MetricsLog, RunManifest
@@ -256,6 +256,26 @@ def test_sigterm_stops_a_background_training_after_its_checkpoint_with_143(tmp_p
     assert manifest.status == "interrupted" and manifest.end_time is not None
     last = MetricsLog.read(run / "metrics.jsonl")[-1]["epoch"]
     assert latest.read_text().strip() == f"iter_{last:06d}.pt" and last < 399
+
+
+def test_the_curriculum_continues_the_train_stages_optimizer(tmp_path):
+    """A fresh Adam on a trained policy takes full-size sign steps and the KL rule cuts the rate to
+    its floor; the curriculum instead continues the train stage's Adam. Smoke preset: 2 passes x
+    2 minibatches = 4 optimizer steps per epoch, so after 3 train epochs and 1 curriculum epoch
+    Adam has taken 16 steps, not 4."""
+    run = tmp_path / "r"
+    runs.start_training(smoke(epochs=3, extra=["curriculum.epochs_per_terrain=1"]), run)
+    saved = load_checkpoint(run / "train" / "policy.pt")["ppo"]
+    assert {int(s["step"]) for s in saved["optimizer"]["state"].values()} == {12}
+    runs.run_curriculum(run, epochs=1)
+    ckpt = load_checkpoint(run / "curriculum" / "checkpoints" / "iter_000000.pt")
+    assert {int(s["step"]) for s in ckpt["ppo"]["optimizer"]["state"].values()} == {16}
+    old = load_checkpoint(run / "train" / "policy.pt")
+    del old["ppo"]  # a policy.pt of an older version: the curriculum still runs, from a fresh Adam
+    save_checkpoint(run / "train" / "policy.pt", old, update_latest=False)
+    runs.run_curriculum(run, force=True, epochs=1)
+    ckpt = load_checkpoint(run / "curriculum" / "checkpoints" / "iter_000000.pt")
+    assert {int(s["step"]) for s in ckpt["ppo"]["optimizer"]["state"].values()} == {4}
 
 
 def test_curriculum_threshold_defaults_to_a_share_of_the_trained_reward(tmp_path):

@@ -5,6 +5,7 @@ its names are imported here so `pipeline.runs` stays one place for the training 
 
 from __future__ import annotations
 
+import logging
 import shutil
 import sys
 from datetime import datetime, timezone
@@ -28,6 +29,7 @@ from agile_cli.run.run import (  # noqa: F401  (re-exported: the read side of a 
 from agile_cli.run.stages import clear_stage, inputs_hash, mark_complete, require_complete, stage_dir, stage_status
 from agile_cli.tracking.manifest import MetricsLog, RunManifest, code_version, config_hash, write_json_atomic
 
+log = logging.getLogger(__name__)  # unconfigured, warnings reach stderr as bare lines
 
 
 def default_run_name(cfg: TrainConfig) -> str:
@@ -172,8 +174,10 @@ def _run_train_stage(cfg: TrainConfig, run_dir: Path, manifest: RunManifest, tra
 
 
 def save_policy(path: Path, trainer: Trainer, cfg: TrainConfig) -> None:
-    save_checkpoint(path, {**trainer.policy_weights(), "config": resolved_dict(cfg), "terrain": trainer.curriculum.terrain},
-                    update_latest=False)
+    """A stage's output: the networks, and the optimizer and learning-rate state ("ppo") that a
+    later training stage continues from (see `_run_curriculum`)."""
+    save_checkpoint(path, {**trainer.policy_weights(), "ppo": trainer.ppo.state_dict(), "config": resolved_dict(cfg),
+                           "terrain": trainer.curriculum.terrain}, update_latest=False)
 
 
 def run_curriculum(run_dir: Path, *, force: bool = False, reporter: Reporter | None = None, epochs: int | None = None) -> dict:
@@ -206,9 +210,16 @@ def _run_curriculum(run_dir: Path, *, force: bool, reporter: Reporter | None, ep
         clear_stage(run_dir, "curriculum")
         shutil.rmtree(out)
     weights = load_checkpoint(policy_file)
+    if "ppo" not in weights and not resume:
+        log.warning(f"warning: {policy_file} carries no optimizer state (written by an older version): the curriculum "
+                    "starts Adam afresh, whose first steps cut the learning rate to its floor for ~15 epochs")
     last = MetricsLog.read(run_dir / "metrics.jsonl")[-1]
     threshold = curriculum_threshold(run_dir, cfg)
-    trainer = Trainer(stage_cfg, out, terrains=terrains, init_weights=weights, resume=resume, stage="curriculum",
+    # The stage continues the train stage's optimizer (Adam's moments, the learning rate): a fresh
+    # Adam on a trained policy takes full-size sign steps, the KL-adaptive rule answers by cutting
+    # the rate to its floor, and the first ~15 epochs on slopes learned at 1e-6 (measured, seed 4).
+    trainer = Trainer(stage_cfg, out, terrains=terrains, init_weights=weights, init_optimizer=weights.get("ppo"),
+                      resume=resume, stage="curriculum",
                       reporter=reporter,
                       curriculum_threshold=threshold, initial_command_scale=last.get("command_scale"))
     try:

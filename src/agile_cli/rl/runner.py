@@ -81,7 +81,9 @@ class Trainer:
 
     `stage` names the training stage ("train", "curriculum"; `env.seeding.STAGES`): the env
     of terrain i is seeded from (cfg.seed, stage, i), so no stage or terrain replays another's
-    resets, commands and randomization draws; ("train", 0) is cfg.seed itself."""
+    resets, commands and randomization draws; ("train", 0) is cfg.seed itself.
+    `init_weights` / `init_optimizer` start it from an earlier stage's networks and PPO
+    state (a stage's policy.pt holds both); `resume` continues this stage's own checkpoint."""
 
     def __init__(
         self,
@@ -90,6 +92,7 @@ class Trainer:
         *,
         terrains: tuple[str, ...] | None = None,
         init_weights: dict | None = None,
+        init_optimizer: dict | None = None,
         resume: bool = False,
         stage: str = "train",
         reporter: Reporter | None = None,
@@ -111,6 +114,8 @@ class Trainer:
             self.actor_net.load_state_dict(init_weights["actor"])
             self.critic_net.load_state_dict(init_weights["critic"])
         self.ppo = PPO(cfg, self.actor, self.critic, self.actor_net, symmetry=A1_SYMMETRY)
+        if init_optimizer is not None and not resume:  # continue an earlier stage's optimizer
+            self.ppo.load_state_dict(init_optimizer)
         self.start_epoch = 0
         self.events: list[dict[str, Any]] = []  # what happened on the way in (checkpoint fallbacks), for the logs
         self.diverged_total = 0  # simulations reset after a blow-up, over the whole run
