@@ -10,10 +10,10 @@ Ctrl-C during imports, made an ordinary interrupt.
 
 A compiled extension interrupted while it initializes can fail in odd ways: numpy left
 half-imported (`module 'numpy' has no attribute 'matrix'` a moment later), onnxruntime's
-`ImportError: initialization failed`. `interrupts_held()` holds SIGINT for the length of
-a block and raises KeyboardInterrupt after it instead, so a heavy import either finishes
-or never starts. Outside the main thread (where signals cannot be handled), or where SIGINT
-is ignored (a background job of a shell), it does nothing.
+`ImportError: initialization failed`. `interrupts_held()` holds SIGINT (and SIGTERM) for the
+length of a block and raises KeyboardInterrupt after it instead, so a heavy import either finishes
+or never starts. Outside the main thread (where signals cannot be handled) it does nothing,
+and a signal ignored on purpose (SIGINT in a shell's background job) stays ignored.
 """
 
 from __future__ import annotations
@@ -95,20 +95,28 @@ def stop_requests(on_stop: Callable[[int], None]) -> Iterator[None]:
 
 @contextmanager
 def interrupts_held() -> Iterator[None]:
-    if threading.current_thread() is not threading.main_thread() or signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
-        yield  # no signals here, or SIGINT ignored on purpose (a shell's background job): nothing to hold
+    """Hold Ctrl-C and SIGTERM for the length of the block; if one came, KeyboardInterrupt
+    after it (recorded as the stop's signal). A signal ignored on purpose stays ignored."""
+    if threading.current_thread() is not threading.main_thread():
+        yield  # no signals here
         return
     received: list[int] = []
-    previous = signal.signal(signal.SIGINT, lambda signum, frame: received.append(signum))
+    previous = {}
+    for signum in STOP_SIGNALS:  # not one ignored on purpose (a shell's background job ignores SIGINT)
+        if signal.getsignal(signum) is not signal.SIG_IGN:
+            previous[signum] = signal.signal(signum, lambda signum, frame: received.append(signum))
     try:
         yield
     except ImportError:
         if received:  # the import failed because it was interrupted: say so
+            note_stop_signal(received[0])
             raise KeyboardInterrupt from None
         raise
     finally:
-        signal.signal(signal.SIGINT, previous)
+        for signum, handler in previous.items():
+            signal.signal(signum, handler)
     if received:
+        note_stop_signal(received[0])
         raise KeyboardInterrupt
 
 

@@ -418,7 +418,7 @@ def test_a_background_job_keeps_ignoring_ctrl_c():
 
 
 def test_sigterm_is_an_interrupt_with_exit_code_143_and_stop_requests_keep_an_ignored_ctrl_c_ignored():
-    from agile_cli.interrupts import interrupted_exit_code, sigterm_as_interrupt, stop_requests
+    from agile_cli.interrupts import interrupted_exit_code, note_stop_signal, sigterm_as_interrupt, stop_requests
 
     before = signal.getsignal(signal.SIGTERM)
     with pytest.raises(KeyboardInterrupt):
@@ -438,4 +438,36 @@ def test_sigterm_is_an_interrupt_with_exit_code_143_and_stop_requests_keep_an_ig
         assert seen == [signal.SIGTERM] and interrupted_exit_code() == 143
     finally:
         signal.signal(signal.SIGINT, previous)
+        note_stop_signal(None)  # no stop left recorded for later tests
     assert signal.getsignal(signal.SIGTERM) == before  # both blocks put the handlers back
+
+
+def test_one_stop_delivered_twice_counts_once_and_a_later_one_stops_at_once():
+    """`timeout` and Slurm signal a process and then its group; a sweep passes its SIGTERM on:
+    the same stop arrives twice within milliseconds and must not skip the epoch's checkpoint."""
+    from types import SimpleNamespace
+
+    from agile_cli.rl.runner import REPEAT_STOP_S, Trainer
+
+    trainer = SimpleNamespace(_stop_requested=False, _stop_requested_at=0.0, interrupted=False)
+    Trainer._request_stop(trainer, signal.SIGTERM)
+    Trainer._request_stop(trainer, signal.SIGTERM)  # the group's copy: nothing more
+    assert trainer._stop_requested and trainer.interrupted
+    trainer._stop_requested_at -= REPEAT_STOP_S  # a second stop, a second later: now
+    with pytest.raises(KeyboardInterrupt):
+        Trainer._request_stop(trainer, signal.SIGINT)
+
+
+def test_a_sigterm_while_the_cli_loads_is_exit_143():
+    """SIGTERM during the heavy imports is held until they finish, then stops like Ctrl-C."""
+    from agile_cli.interrupts import interrupted_exit_code, interrupts_held, note_stop_signal
+
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            with interrupts_held():
+                os.kill(os.getpid(), signal.SIGTERM)
+                time.sleep(0.05)  # held: the block runs to its end
+                finished = True
+        assert finished and interrupted_exit_code() == 143
+    finally:
+        note_stop_signal(None)

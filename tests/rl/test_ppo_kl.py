@@ -68,3 +68,17 @@ def test_the_kl_read_from_the_loss_forward_equals_a_separate_forward():
         from_loss = ppo._kl(mb, out, current)
         separate = ppo._kl(mb, out)
         assert float(from_loss) > 0 and torch.equal(from_loss, separate)
+
+
+def test_loading_a_ppo_state_keeps_this_configs_kl_rule():
+    """An earlier stage's (or an edited config's) optimizer state brings Adam and the rate, not
+    the KL rule's settings."""
+    saved_cfg = resolve_config("smoke", overrides=["ppo.desired_kl=0.008", "ppo.min_learning_rate=1e-6"])
+    actor, critic, actor_net, _ = build_actor_critic(OBS_SIZE, ACTION_SIZE, (16,), init_std=0.5)
+    saved = PPO(saved_cfg, actor, critic, actor_net)
+    saved.optimizer.param_groups[0]["lr"] = 2e-5
+    cfg = resolve_config("smoke", overrides=["ppo.desired_kl=0.02", "ppo.min_learning_rate=3e-5", "ppo.kl_factor=2.0"])
+    ppo = PPO(cfg, actor, critic, actor_net)
+    ppo.load_state_dict(saved.state_dict())
+    assert ppo.optimizer.param_groups[0]["lr"] == 2e-5  # the rate carries over
+    assert (ppo.scheduler.target_kl, ppo.scheduler.min_lr, ppo.scheduler.factor) == (0.02, 3e-5, 2.0)

@@ -464,3 +464,16 @@ def test_sigterm_to_the_sweep_alone_stops_its_trainings_after_a_checkpoint(tmp_p
     assert not (tmp_path / "runs" / "t" / "b-s0").exists()  # no new run started after the stop
     leftover = subprocess.run(["pgrep", "-f", str(first)], capture_output=True, text=True).stdout.strip()
     assert leftover == "", "a training outlived its sweep"
+
+
+def test_a_stopped_sweep_starts_no_further_training(tmp_path):
+    from agile_cli.pipeline import sweep as sweep_module
+
+    planned = plan_sweep(load_sweep(write_sweep(tmp_path, SWEEP)), tmp_path / "runs")
+    sweep_module.stop_running_trainings(None)
+    try:
+        outcome = sweep_module.run_one(planned[0])
+    finally:
+        sweep_module._stopping.clear()
+    assert outcome.status == "interrupted" and outcome.returncode is None and "not started" in outcome.detail
+    assert not planned[0].run_dir.exists() and not planned[0].log_path.exists()

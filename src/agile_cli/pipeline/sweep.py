@@ -27,8 +27,9 @@ process per run isolates crashes and makes a killed sweep restartable. Rerunning
 does only what is left: a finished run is skipped, an interrupted (or killed) run is
 continued with `agile train --resume DIR` from its last checkpoint, and a directory
 that holds a run with another configuration is reported as a conflict, never touched.
-Stopping: Ctrl-C reaches every training through the terminal; a SIGTERM sent to the sweep
-alone is passed on to the trainings it runs; each stops after its epoch's checkpoint.
+Stopping (local sweeps): Ctrl-C reaches every training through the terminal; a SIGTERM sent
+to the sweep alone is passed on to the trainings it runs; each stops after its epoch's
+checkpoint. On Ray, stop the cluster's tasks with Ray's own tools (`ray job stop`).
 
 Where: locally, `parallel` processes at a time (default: usable CPUs // threads per
 run, the larger of the config's `torch_threads` and `env.threads`); or, given a Ray
@@ -55,7 +56,7 @@ from typing import Literal
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 from agile_cli.errors import AgileError
-from agile_cli.interrupts import stop_signal
+from agile_cli.interrupts import STOP_SIGNALS, stop_signal
 from agile_cli.rl.config import ConfigError, format_validation_error, read_toml, resolve_config
 from agile_cli.tracking.manifest import RunFileError, RunManifest, config_hash
 
@@ -231,12 +232,18 @@ _stopping = threading.Event()
 
 def stop_running_trainings(signum: int | None) -> None:
     """Start no further run and, if `signum`, send it to every training now running (each
-    stops after its epoch's checkpoint and is resumed by the next `agile sweep`)."""
-    with _running_lock:
-        _stopping.set()
-        for proc in _running:
-            if signum is not None and proc.poll() is None:
-                proc.send_signal(signum)
+    stops after its epoch's checkpoint and is resumed by the next `agile sweep`). Stop
+    signals wait while it does, so a second one cannot cut the loop short."""
+    held = signal.pthread_sigmask(signal.SIG_BLOCK, STOP_SIGNALS) if threading.current_thread() is threading.main_thread() else None
+    try:
+        with _running_lock:
+            _stopping.set()
+            for proc in _running:
+                if signum is not None and proc.poll() is None:
+                    proc.send_signal(signum)
+    finally:
+        if held is not None:
+            signal.pthread_sigmask(signal.SIG_SETMASK, held)
 
 
 def run_one(run: PlannedRun) -> RunOutcome:

@@ -165,8 +165,13 @@ class PPO:
         return {"optimizer": self.optimizer.state_dict(), "scheduler": self.scheduler.state_dict()}
 
     def load_state_dict(self, d: dict) -> None:
+        """Adam's moments and the current learning rate from `d`; the KL rule's settings stay
+        this config's (an earlier stage's, or an edited config resumed with --accept-changes,
+        must not bring its own)."""
         self.optimizer.load_state_dict(d["optimizer"])
         self.scheduler.load_state_dict(d["scheduler"])
+        p = self.cfg.ppo
+        self.scheduler.target_kl, self.scheduler.factor, self.scheduler.min_lr = p.desired_kl, p.kl_factor, p.min_learning_rate
 
 
 def gaussian_kl(loc_p: torch.Tensor, scale_p: torch.Tensor, loc_q: torch.Tensor, scale_q: torch.Tensor) -> torch.Tensor:

@@ -46,6 +46,7 @@ from agile_cli.tracking.manifest import MetricsLog
 
 Reporter = Callable[[dict[str, Any]], None]
 log = logging.getLogger(__name__)  # unconfigured, warnings reach stderr as bare lines
+REPEAT_STOP_S = 1.0  # a stop signal this soon after the first is the same request delivered twice
 
 
 def to_checkpointable(obj: Any) -> Any:
@@ -129,7 +130,8 @@ class Trainer:
             self.env.command_scale = initial_command_scale  # continue where the previous stage got to
         self.collector = self._make_collector()
         self._stop_requested = False
-        self.interrupted = False  # stopped by Ctrl-C (not by the epoch count or a time budget)
+        self._stop_requested_at = 0.0
+        self.interrupted = False  # stopped by Ctrl-C or SIGTERM (not by the epoch count or a time budget)
 
     # ------------------------------------------------------------------ construction
     def _make_env(self, index: int, sim_state: dict | None = None, seed: int | None = None) -> AgileEnv:
@@ -204,9 +206,15 @@ class Trainer:
         return stop_requests(self._request_stop)
 
     def _request_stop(self, signum: int) -> None:
-        if self._stop_requested:  # a second stop signal: stop now (checkpoints are atomic)
-            raise KeyboardInterrupt
-        self._stop_requested = True
+        now = time.monotonic()
+        if self._stop_requested:
+            # `timeout`, Slurm and a sweep passing its SIGTERM on can deliver one stop twice
+            # within milliseconds: that is still the first request. A later one: stop now
+            # (checkpoints are atomic, the last one stands).
+            if now - self._stop_requested_at >= REPEAT_STOP_S:
+                raise KeyboardInterrupt
+            return
+        self._stop_requested, self._stop_requested_at = True, now
         self.interrupted = True
 
     def train(self, time_budget_s: float | None = None) -> dict[str, Any]:
