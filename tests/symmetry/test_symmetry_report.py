@@ -477,3 +477,35 @@ def test_a_stopped_sweep_starts_no_further_training(tmp_path):
         sweep_module._stopping.clear()
     assert outcome.status == "interrupted" and outcome.returncode is None and "not started" in outcome.detail
     assert not planned[0].run_dir.exists() and not planned[0].log_path.exists()
+
+
+def test_forwarding_a_stop_is_not_cut_short_by_a_second_signal(monkeypatch):
+    """While the sweep passes SIGTERM on, another SIGTERM must not interrupt the loop (it would
+    leave trainings not yet signalled running on)."""
+    import os
+
+    from agile_cli.interrupts import sigterm_as_interrupt
+    from agile_cli.pipeline import sweep as sweep_module
+
+    sent = []
+
+    class Proc:
+        def __init__(self, name):
+            self.name = name
+
+        def poll(self):
+            return None
+
+        def send_signal(self, signum):
+            if not sent:
+                os.kill(os.getpid(), signal.SIGTERM)  # a second stop arrives mid-loop
+                time.sleep(0.05)
+            sent.append((self.name, signum))
+
+    monkeypatch.setattr(sweep_module, "_running", {Proc("a"), Proc("b"), Proc("c")})
+    try:
+        with sigterm_as_interrupt():
+            sweep_module.stop_running_trainings(signal.SIGTERM)
+    finally:
+        sweep_module._stopping.clear()
+    assert sorted(sent) == [("a", signal.SIGTERM), ("b", signal.SIGTERM), ("c", signal.SIGTERM)]

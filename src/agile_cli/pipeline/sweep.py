@@ -232,9 +232,15 @@ _stopping = threading.Event()
 
 def stop_running_trainings(signum: int | None) -> None:
     """Start no further run and, if `signum`, send it to every training now running (each
-    stops after its epoch's checkpoint and is resumed by the next `agile sweep`). Stop
-    signals wait while it does, so a second one cannot cut the loop short."""
-    held = signal.pthread_sigmask(signal.SIG_BLOCK, STOP_SIGNALS) if threading.current_thread() is threading.main_thread() else None
+    stops after its epoch's checkpoint and is resumed by the next `agile sweep`). A second
+    stop signal meanwhile does nothing (the stop is under way), so it cannot cut the loop
+    short. (Masking the signal would not do: Python runs its handlers in the main thread
+    whichever thread the kernel picked.)"""
+    previous = {}
+    if threading.current_thread() is threading.main_thread():
+        for s in STOP_SIGNALS:
+            if signal.getsignal(s) is not signal.SIG_IGN:
+                previous[s] = signal.signal(s, lambda signum, frame: None)
     try:
         with _running_lock:
             _stopping.set()
@@ -242,8 +248,8 @@ def stop_running_trainings(signum: int | None) -> None:
                 if signum is not None and proc.poll() is None:
                     proc.send_signal(signum)
     finally:
-        if held is not None:
-            signal.pthread_sigmask(signal.SIG_SETMASK, held)
+        for s, handler in previous.items():
+            signal.signal(s, handler)
 
 
 def run_one(run: PlannedRun) -> RunOutcome:
