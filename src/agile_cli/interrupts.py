@@ -22,7 +22,7 @@ import importlib
 import signal
 import threading
 from collections.abc import Callable, Iterator
-from contextlib import contextmanager
+from contextlib import AbstractContextManager, contextmanager
 from types import ModuleType
 
 STOP_SIGNALS: tuple[int, ...] = (signal.SIGINT, signal.SIGTERM)
@@ -45,76 +45,61 @@ def interrupted_exit_code() -> int:
     return 128 + (_stop_signal or signal.SIGINT)
 
 
-def _handles_signals() -> bool:
-    return threading.current_thread() is threading.main_thread()
+@contextmanager
+def signals_handled(handler: Callable, signals: tuple[int, ...] = STOP_SIGNALS) -> Iterator[None]:
+    """While inside, `handler(signum, frame)` handles each of `signals`, and the previous
+    handlers come back after. In the main thread only (the only one Python runs handlers in);
+    a signal ignored on purpose (SIGINT in a shell's background job) stays ignored."""
+    previous = {}
+    if threading.current_thread() is threading.main_thread():
+        for signum in signals:
+            if signal.getsignal(signum) is not signal.SIG_IGN:
+                previous[signum] = signal.signal(signum, handler)
+    try:
+        yield
+    finally:
+        for signum, old in previous.items():
+            signal.signal(signum, old)
 
 
 @contextmanager
 def sigterm_as_interrupt() -> Iterator[None]:
     """While inside, SIGTERM raises KeyboardInterrupt as Ctrl-C does (and is recorded as the
-    stop's signal). Left alone outside the main thread or where SIGTERM is ignored on purpose."""
+    stop's signal)."""
     note_stop_signal(None)
-    if not _handles_signals() or signal.getsignal(signal.SIGTERM) is signal.SIG_IGN:
-        yield
-        return
 
     def interrupt(signum, frame):
         note_stop_signal(signum)
         raise KeyboardInterrupt
 
-    previous = signal.signal(signal.SIGTERM, interrupt)
-    try:
+    with signals_handled(interrupt, (signal.SIGTERM,)):
         yield
-    finally:
-        signal.signal(signal.SIGTERM, previous)
 
 
-@contextmanager
-def stop_requests(on_stop: Callable[[int], None]) -> Iterator[None]:
+def stop_requests(on_stop: Callable[[int], None]) -> AbstractContextManager[None]:
     """While inside, SIGINT and SIGTERM call `on_stop(signum)` instead of interrupting, so a
-    loop can stop at a safe point. A signal ignored when the block starts stays ignored (a
-    shell's background job ignores Ctrl-C; SIGTERM still stops it)."""
-    if not _handles_signals():
-        yield
-        return
-
+    loop can stop at a safe point (a background job's ignored Ctrl-C stays ignored; SIGTERM
+    still stops it)."""
     def request(signum, frame):
         note_stop_signal(signum)
         on_stop(signum)
 
-    previous = {}
-    for signum in STOP_SIGNALS:
-        if signal.getsignal(signum) is not signal.SIG_IGN:
-            previous[signum] = signal.signal(signum, request)
-    try:
-        yield
-    finally:
-        for signum, handler in previous.items():
-            signal.signal(signum, handler)
+    return signals_handled(request)
 
 
 @contextmanager
 def interrupts_held() -> Iterator[None]:
     """Hold Ctrl-C and SIGTERM for the length of the block; if one came, KeyboardInterrupt
-    after it (recorded as the stop's signal). A signal ignored on purpose stays ignored."""
-    if threading.current_thread() is not threading.main_thread():
-        yield  # no signals here
-        return
+    after it (recorded as the stop's signal)."""
     received: list[int] = []
-    previous = {}
-    for signum in STOP_SIGNALS:  # not one ignored on purpose (a shell's background job ignores SIGINT)
-        if signal.getsignal(signum) is not signal.SIG_IGN:
-            previous[signum] = signal.signal(signum, lambda signum, frame: received.append(signum))
     try:
-        yield
+        with signals_handled(lambda signum, frame: received.append(signum)):
+            yield
     except ImportError:
         if received:  # the import failed because it was interrupted: say so
             note_stop_signal(received[0])
             raise KeyboardInterrupt from None
         raise
-    finally:
-        for signum, handler in previous.items():
-            signal.signal(signum, handler)
     if received:
         note_stop_signal(received[0])
         raise KeyboardInterrupt

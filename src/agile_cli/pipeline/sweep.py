@@ -56,7 +56,7 @@ from typing import Literal
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 from agile_cli.errors import AgileError
-from agile_cli.interrupts import STOP_SIGNALS, stop_signal
+from agile_cli.interrupts import signals_handled, stop_signal
 from agile_cli.rl.config import ConfigError, format_validation_error, read_toml, resolve_config
 from agile_cli.tracking.manifest import RunFileError, RunManifest, config_hash
 
@@ -236,20 +236,11 @@ def stop_running_trainings(signum: int | None) -> None:
     stop signal meanwhile does nothing (the stop is under way), so it cannot cut the loop
     short. (Masking the signal would not do: Python runs its handlers in the main thread
     whichever thread the kernel picked.)"""
-    previous = {}
-    if threading.current_thread() is threading.main_thread():
-        for s in STOP_SIGNALS:
-            if signal.getsignal(s) is not signal.SIG_IGN:
-                previous[s] = signal.signal(s, lambda signum, frame: None)
-    try:
-        with _running_lock:
-            _stopping.set()
-            for proc in _running:
-                if signum is not None and proc.poll() is None:
-                    proc.send_signal(signum)
-    finally:
-        for s, handler in previous.items():
-            signal.signal(s, handler)
+    with signals_handled(lambda signum, frame: None), _running_lock:
+        _stopping.set()
+        for proc in _running:
+            if signum is not None and proc.poll() is None:
+                proc.send_signal(signum)
 
 
 def run_one(run: PlannedRun) -> RunOutcome:
