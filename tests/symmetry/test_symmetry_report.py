@@ -373,8 +373,9 @@ def test_ci_sweep_then_report_end_to_end(tmp_path):
     assert result.exit_code == 0, result.output
     assert "all 4 runs finished" in result.output
     sweep_dir = tmp_path / "fig6-ci"
-    assert sorted(p.name for p in sweep_dir.iterdir()) == sorted(
+    assert sorted(p.name for p in sweep_dir.iterdir() if not p.name.startswith(".lock")) == sorted(
         f"{g}-s{s}{ext}" for g in ("no-dr", "dr") for s in (0, 1) for ext in ("", ".log"))
+    assert not (sweep_dir / ".lock.json").exists()  # the sweep's lock is released when it ends
     print(f"CI sweep: {took:.1f} s")
 
     # status lines are read by scripts: never wrapped, whatever the terminal width
@@ -509,3 +510,22 @@ def test_forwarding_a_stop_is_not_cut_short_by_a_second_signal(monkeypatch):
     finally:
         sweep_module._stopping.clear()
     assert sorted(sent) == [("a", signal.SIGTERM), ("b", signal.SIGTERM), ("c", signal.SIGTERM)]
+
+
+def test_a_second_sweep_of_the_same_folder_is_refused(tmp_path):
+    """Two `agile sweep` of one sweep at once: the second is one `error:` line (exit 2), before
+    it touches a run, instead of resuming the first one's runs while they train."""
+    sweep_dir = tmp_path / "runs" / "t"
+    holder = subprocess.Popen([sys.executable, "-c", "import sys, time; from agile_cli.run.lock import run_lock\n"
+                               f"with run_lock({str(sweep_dir)!r}, 'agile sweep (the first)'):\n"
+                               "    print('held', flush=True); time.sleep(60)"], stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        result = subprocess.run([sys.executable, "-m", "agile_cli.cli.main", "sweep", str(write_sweep(tmp_path, SWEEP)),
+                                 "--runs-root", str(tmp_path / "runs")], capture_output=True, text=True)
+    finally:
+        holder.kill()
+        holder.wait()
+    assert result.returncode == 2, result.stderr
+    assert "error:" in result.stderr and "agile sweep (the first)" in result.stderr and "Traceback" not in result.stderr
+    assert sorted(p.name for p in sweep_dir.iterdir() if not p.name.startswith(".")) == []  # no run started

@@ -101,6 +101,7 @@ def sweep(
     """Train every group x seed of a sweep file; finished runs are skipped, interrupted ones resumed."""
     with interrupts_held():
         from agile_cli.pipeline.sweep import default_parallel, load_sweep, next_action, plan_sweep, run_sweep, train_command
+        from agile_cli.run.lock import run_lock
 
     if parallel is not None and parallel < 1:
         fail("--parallel must be at least 1")
@@ -129,7 +130,10 @@ def sweep(
                       highlight=False)
 
     try:
-        outcomes = run_sweep(planned, parallel=workers, ray_address=ray_address, on_done=report)
+        # one sweep at a time per sweep folder: a second would resume the first one's runs
+        # while it trains them (each refused by its run's lock, and reported failed)
+        with run_lock(Path(runs_root) / spec.name, f"agile sweep {sweep_file}"):
+            outcomes = run_sweep(planned, parallel=workers, ray_address=ray_address, on_done=report)
     except KeyboardInterrupt:
         err_console.print(f"interrupted: finished runs stay; the others continue from their last checkpoints with: "
                           f"agile sweep {sweep_file}", highlight=False)
