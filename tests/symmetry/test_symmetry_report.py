@@ -29,7 +29,10 @@ from agile_cli.run.compare import expand_run_paths
 from agile_cli.run.summary import load_run
 from agile_cli.symmetry.fig6 import plot_fig6
 from agile_cli.symmetry.report import ReportError, build_report, differing_fields, group_runs
-from agile_cli.symmetry.stats import binomial_sign_test, first_persistent_epoch, mean_ci, run_ratio_interval, t_quantile
+from agile_cli.symmetry import stats
+from agile_cli.symmetry.stats import (
+    binomial_sign_test, first_persistent_epoch, mean_ci, permutation_p_value, run_ratio_interval, t_quantile,
+)
 from agile_cli.tracking.manifest import MetricsLog, RunManifest, config_hash
 from agile_cli.tracking.mcap_log import McapLogWriter
 
@@ -95,6 +98,31 @@ def test_binomial_sign_test_by_hand(k, n, expected):
 def test_binomial_sign_test_handles_many_falls():
     assert binomial_sign_test(50_000, 100_000) == 1.0
     assert 0 < binomial_sign_test(49_000, 100_000) < 1e-9
+
+
+def test_permutation_p_value_by_hand():
+    # [1] against [2, 3, 4]: the 4 splits put 1, 2, 3 or 4 alone; |mean differences|
+    # 2, 2/3, 2/3, 2; the observed one is 2, so p = 2 / 4
+    assert permutation_p_value([1.0], [2.0, 3.0, 4.0]) == pytest.approx(0.5)
+    assert permutation_p_value([1.0], [2.0]) == 1.0  # two splits, the same |difference|
+    assert permutation_p_value([], [1.0]) is None
+    # ten seeds against ten, completely separated: exact, 2 of C(20, 10) splits
+    assert permutation_p_value([float(i) for i in range(10)], [float(i) for i in range(10, 20)]) == \
+        pytest.approx(2 / 184_756, rel=1e-12)
+    # interleaved values: mean difference (2s - 15) / 3 for a split whose first group sums
+    # to s; |.| >= 1 (the observed, s = 6, counted with its ties) unless s is 7 or 8, which
+    # 6 of the 20 splits sum to (025 034 124, 035 125 134): p = 14 / 20
+    assert permutation_p_value([0.0, 2.0, 4.0], [1.0, 3.0, 5.0]) == pytest.approx(14 / 20)
+
+
+def test_permutation_p_value_beyond_the_exact_limit_is_a_seeded_monte_carlo(monkeypatch):
+    a, b = [0.1, 0.4, 0.35, 0.8, 0.5, 0.62], [0.3, 0.9, 1.1, 0.7, 1.3, 0.95]
+    exact = permutation_p_value(a, b)
+    monkeypatch.setattr(stats, "EXACT_PERMUTATION_LIMIT", 0)
+    sampled = permutation_p_value(a, b)
+    assert 0.005 < exact < 0.2 and sampled == pytest.approx(exact, abs=0.01)  # 20,000 resamples: sd ~0.002
+    assert permutation_p_value(a, b) == sampled  # seeded: the same report twice
+    assert permutation_p_value([0.0] * 11, [1.0] * 11) == 1 / 20_001  # never 0
 
 
 def test_run_interval_is_the_conservative_binomial_bound():
@@ -433,6 +461,41 @@ def test_drift_size_direction_and_group_comparison_by_hand(tmp_path):
     data = report.to_dict()
     assert {g["value"]: g["vs_calm_p" if g["value"] == "drift" else "vs_drift_p"] for g in data["groups"]} == \
         pytest.approx({"drift": 2 / 70, "calm": 2 / 70})
+
+
+def test_a_group_of_one_seed_is_reported(tmp_path):
+    """A sweep cut short after its first seed of one group (sweeps run seed by seed):
+    the report is computed, not a traceback."""
+    make_run(tmp_path / "calm-s0", 0, [1.0, 1.0, 1.05, 1.0])
+    for seed in range(2):
+        make_run(tmp_path / f"drift-s{seed}", seed, [1.0, 1.0, 2.0, 2.0])
+    result = CliRunner().invoke(cli(), ["symmetry-report", str(tmp_path / "*"), "--group-by", "name", "--json"])
+    assert result.exit_code == 0, result.output
+    groups = {g["value"]: g for g in json.loads(result.output)["groups"]}
+    # 3 splits of the three seeds into 1 + 2; only the observed one (calm alone) is as extreme: p = 1/3
+    assert groups["calm"]["vs_drift_p"] == pytest.approx(1 / 3)
+    assert groups["calm"]["abs_log_ratio"]["n"] == 1 and groups["calm"]["abs_log_ratio"]["low"] is None
+
+
+@pytest.mark.parametrize("width", [40, 120])
+def test_the_table_has_a_column_per_group_and_a_row_per_statistic(tmp_path, width):
+    for seed in range(3):
+        make_run(tmp_path / f"calm-s{seed}", seed, [1.0, 1.0, 1.05, 1.0])
+        make_run(tmp_path / f"drifting-s{seed}", seed, [1.0, 1.0, 2.0, 2.0])
+    with console_width(width):
+        result = CliRunner().invoke(cli(), ["symmetry-report", str(tmp_path / "*"), "--group-by", "name",
+                                            "--out", str(tmp_path / "figures")])
+    assert result.exit_code == 0, result.output
+    header = next(line for line in result.output.splitlines() if "calm" in line)
+    assert "drifting" in header  # both names whole, side by side, at any width
+    text = " ".join(result.output.split())
+    # 3 seeds against 3, completely separated: 2 of the C(6, 3) = 20 splits -> p = 0.1
+    assert "0.1" in text and "3/0 (0.25)" in text  # each group's seeds lean left: sign test 2 / 2**3
+    if width == 120:
+        rows = {line.split("│")[1].strip(): [c.strip() for c in line.split("│")[2:4]]
+                for line in result.output.splitlines() if line.startswith("│")}
+        assert rows["runs (sig.)"][0] == "3 (0)" and rows["|ln L/R| vs calm (p)"] == ["-", "0.1"]
+        assert rows["seeds drifting L/R (p)"] == ["3/0 (0.25)", "3/0 (0.25)"]
 
 
 def test_seeds_drifting_the_same_way_are_a_consistent_direction(tmp_path):

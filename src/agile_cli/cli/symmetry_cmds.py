@@ -28,6 +28,49 @@ def _p_value(p: float) -> str:
     return f"{p:.2g}" if p >= 1e-4 else "<1e-4"
 
 
+def _mean_ci_text(ci: dict | None, spec: str = "{:.3f}") -> str:
+    """"mean [low, high]" of a report's mean-over-seeds dict ("-" parts where undefined)."""
+    if ci is None:
+        return "-"
+    return f"{spec.format(ci['mean'])} [{number(ci['low'], spec)}, {number(ci['high'], spec)}]"
+
+
+def symmetry_table(report, group_by: str) -> Table:
+    """The report as a table with a column per group and a row per statistic: Fig. 6
+    compares two or three groups, and a dozen statistics do not fit side by side in a
+    terminal."""
+    table = Table(title=f"left/right data samples by {group_by}", header_style="bold cyan")
+    table.add_column("", min_width=10)  # the statistic's name wraps in a narrow terminal ...
+    for g in report.groups:  # ... the group's name is never cut, numbers wrap but are never cut
+        name = _group_text(g.value)
+        table.add_column(name, justify="right", overflow="fold", min_width=len(name))
+
+    def row(name: str, cell) -> None:
+        table.add_row(name, *(cell(g) for g in report.groups))
+
+    def epochs(g) -> str:
+        counts = sorted({r.epochs for r in g.runs})
+        return str(counts[0]) if len(counts) == 1 else f"{counts[0]}-{counts[-1]}"
+
+    def final_ratio(g) -> str:
+        ci = g.final_ratio
+        return "-" if ci is None else _mean_ci_text({"mean": ci.mean, "low": ci.low, "high": ci.high}, "{:.2f}")
+
+    row("runs (sig.)", lambda g: f"{len(g.runs)} ({g.significant_runs})")
+    row("epochs", epochs)
+    row("final L/R", final_ratio)
+    row("|ln L/R|", lambda g: _mean_ci_text(g.abs_log_ratio))
+    row("seeds drifting L/R (p)", lambda g: f"{g.drift_left}/{g.drift_right} ({_p_value(g.sign_consistency_p)})")
+    for other in report.groups:
+        label = other.label
+        row(f"|ln L/R| vs {_group_text(other.value)} (p)",
+            lambda g: "-" if g is other or g.comparisons.get(label) is None else _p_value(g.comparisons[label]))
+    row("1st sig. epoch", lambda g: number(g.first_significant_epoch, "{}"))
+    row("falls L / R (p)", lambda g: f"{g.falls_left} / {g.falls_right} ({_p_value(g.falls_p_value)})")
+    row("final reward", lambda g: _mean_ci_text(g.final_reward))
+    return table
+
+
 # ------------------------------------------------------------------------------- symmetry-report
 def symmetry_report(
     runs: Annotated[list[str], typer.Argument(help="Run directories or glob patterns, e.g. runs/fig6/*.", show_default=False)] = [],
@@ -54,38 +97,16 @@ def symmetry_report(
     if as_json:
         print(json.dumps({**report.to_dict(), "figure": str(figure), "csv": str(csv_path) if csv_path else None}))
         return
-    table = Table(title=f"left/right data samples by {group_by}", header_style="bold cyan")
-    for col in ("group", "runs (sig.)", "epochs", "final L/R", "95% CI", "|ln L/R| [95% CI]", "drift L/R (p)",
-                "vs other groups p", "1st sig.", "falls L/R", "p", "final reward"):
-        if col == "group":  # the group's name is never cut: it says what the row is
-            table.add_column(col, justify="right", no_wrap=True,
-                             min_width=max((len(_group_text(g.value)) for g in report.groups), default=5))
-        else:
-            table.add_column(col, justify="right", overflow="fold")  # narrow terminal: wrap numbers, never cut them
-    for g in report.groups:
-        counts = sorted({r.epochs for r in g.runs})
-        epochs = str(counts[0]) if len(counts) == 1 else f"{counts[0]}-{counts[-1]}"
-        final, interval = "-", "-"
-        if g.final_ratio is not None:
-            final = f"{g.final_ratio.mean:.3f}"
-            interval = f"[{number(g.final_ratio.low, '{:.2f}')}, {number(g.final_ratio.high, '{:.2f}')}]"
-        value = _group_text(g.value)
-        size = g.abs_log_ratio
-        drift = "-" if size is None else f"{size['mean']:.3f} [{number(size['low'])}, {number(size['high'])}]"
-        versus = ", ".join(f"{label}: {'-' if p is None else _p_value(p)}" for label, p in g.comparisons.items()) or "-"
-        table.add_row(value, f"{len(g.runs)} ({g.significant_runs})", epochs, final, interval, drift,
-                      f"{g.drift_left}/{g.drift_right} ({_p_value(g.sign_consistency_p)})", versus,
-                      number(g.first_significant_epoch, "{}"), f"{g.falls_left} / {g.falls_right}", _p_value(g.falls_p_value),
-                      "-" if g.final_reward is None else f"{g.final_reward['mean']:.3f}")
-    console.print(table)
-    console.print(f"final L/R: mean over seeds at the last epoch all runs reached. 1st sig.: first epoch from which "
-                  f"the 95% CI excludes 1.0 on one side for {PERSIST_EPOCHS} epochs in a row (t over seeds); (sig.): "
-                  f"runs with such an epoch of their own. |ln L/R|: per seed the mean over its second half, mean over seeds "
-                  f"(the drift's size, whatever its side). drift L/R: seeds leaning left/right over that half, with the "
-                  f"binomial test that they agree more than chance. vs other groups: permutation test of the seeds' |ln L/R|. "
-                  f"p: two-sided sign test of left vs right falls (a fall counts on the side of the command in force). "
-                  f"final reward: reward per step over each run's last {FINAL_REWARD_EPOCHS} epochs, mean over seeds. "
-                  f"Definitions and per-run values: --json.", highlight=False)
+    console.print(symmetry_table(report, group_by))
+    console.print(f"Rows: (sig.) = runs whose own 95% interval excludes 1.0 on one side for {PERSIST_EPOCHS} epochs in "
+                  f"a row. final L/R: mean over seeds at the last epoch every run reached. |ln L/R|: per seed the mean "
+                  f"over its second half, mean over seeds (the drift's size, whatever its side). seeds drifting L/R: "
+                  f"the sign of each seed's mean ln L/R over that half, with the binomial test that they agree more "
+                  f"than chance. vs <group>: permutation test of the seeds' |ln L/R|. 1st sig. epoch: from it the "
+                  f"group's 95% CI (t over seeds) excludes 1.0 on one side for {PERSIST_EPOCHS} epochs. falls: sign "
+                  f"test of left vs right (a fall counts on the side of the command in force). final reward: per "
+                  f"step over each run's last {FINAL_REWARD_EPOCHS} epochs, mean over seeds. Intervals are 95%; "
+                  f"definitions and per-run values: --json.", highlight=False)
     console.print(f"figure: [bold]{figure}[/]" + (f", series: {csv_path}" if csv_path else ""))
 
 

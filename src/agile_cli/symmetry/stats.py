@@ -1,5 +1,5 @@
 """The statistics of the symmetry report as small pure functions: Student t intervals,
-the exact sign test, a permutation test, a conservative interval for a left/right
+the exact sign test, a permutation test (exact up to 10 seeds per group), a conservative interval for a left/right
 ratio, and the first run of consecutive significant epochs.
 
 They know nothing of runs or epoch logs (`agile_cli.symmetry.report` applies them);
@@ -8,6 +8,7 @@ distributions come from scipy.stats.
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -69,17 +70,40 @@ def binomial_sign_test(k: int, n: int) -> float:
     return float(stats.binomtest(k, n, 0.5, alternative="two-sided").pvalue)
 
 
+# Up to this many splits of the pooled values the permutation test enumerates every one
+# (10 seeds against 10: C(20, 10) = 184,756); beyond it, MONTE_CARLO_RESAMPLES random ones.
+EXACT_PERMUTATION_LIMIT = 200_000
+MONTE_CARLO_RESAMPLES = 20_000
+
+
 def permutation_p_value(a: Sequence[float], b: Sequence[float]) -> float | None:
-    """Two-sided permutation test of a difference in means between two independent samples
-    (exact for small samples: every split of the pooled values); None if either is empty."""
+    """Two-sided permutation test of a difference in means between two independent samples;
+    None if either is empty.
+
+    p = the share of the splits of the pooled values into groups of len(a) and len(b)
+    whose |mean difference| is at least the observed one. Exact (every split) up to
+    `EXACT_PERMUTATION_LIMIT` splits, which also covers a group of one seed; beyond it
+    (k + 1) / (R + 1) over R random splits (seeded, so a report is reproducible).
+    """
     if len(a) == 0 or len(b) == 0:
         return None
-    if len(a) + len(b) < 3:
-        return 1.0
-    result = stats.permutation_test((list(a), list(b)), lambda x, y: np.mean(x) - np.mean(y),
-                                    permutation_type="independent", alternative="two-sided",
-                                    n_resamples=20_000, random_state=0)
-    return float(min(1.0, result.pvalue))
+    pooled = np.asarray([*a, *b], dtype=float)
+    n, k = len(pooled), len(a)
+    total = pooled.sum()
+
+    def abs_differences(sums_of_a: np.ndarray) -> np.ndarray:
+        return np.abs(sums_of_a / k - (total - sums_of_a) / (n - k))
+
+    observed = abs_differences(np.array([pooled[:k].sum()]))[0]
+    # a split with the same difference up to rounding counts as "at least as large"
+    threshold = observed - 1e-12 * max(1.0, float(np.abs(pooled).max()))
+    if math.comb(n, k) <= EXACT_PERMUTATION_LIMIT:
+        members = np.array(list(itertools.combinations(range(n), k)), dtype=np.intp)
+        return float(np.mean(abs_differences(pooled[members].sum(axis=1)) >= threshold))
+    rng = np.random.default_rng(0)
+    shuffled = rng.permuted(np.tile(pooled, (MONTE_CARLO_RESAMPLES, 1)), axis=1)
+    hits = int(np.sum(abs_differences(shuffled[:, :k].sum(axis=1)) >= threshold))
+    return (hits + 1) / (MONTE_CARLO_RESAMPLES + 1)
 
 
 def run_ratio_interval(left: int, right: int, none: int, num_envs: int) -> tuple[float, float] | None:
