@@ -47,6 +47,18 @@ def bad(tmp_path_factory):
     shutil.copytree(run, evaluated)
     (evaluated / "evaluate").mkdir()
     (evaluated / "evaluate" / "metrics.json").write_text(json.dumps({"context": {"controller": "composite"}}))
+    # from a tour of the CLI (2026-12-15): each of these was a traceback or went ahead
+    (root / "latin.toml").write_bytes(b"\xff\xfe[sweep]\n")
+    damaged_manifest = root / "bad-manifest"
+    shutil.copytree(run, damaged_manifest)
+    (damaged_manifest / "manifest.json").write_text("{not json")
+    no_epoch = root / "no-epoch"
+    shutil.copytree(run, no_epoch)
+    with open(no_epoch / "metrics.jsonl", "a") as f:
+        f.write('{"mean_reward": 0.1}\n')
+    export_file = root / "export-file"
+    shutil.copytree(run, export_file)
+    (export_file / "export").write_text("a file where the stage's folder goes\n")
     # a pipeline file edited after its run started (seed 0 -> 5): the run is not silently continued
     (root / "edited.toml").write_text(f'preset = "smoke"\nseed = 5\nepochs = 2\ntorch_threads = 1\n[env]\nthreads = 2\n'
                                       f'[pipeline]\nrun_dir = "{run}"\nstages = ["train"]\n')
@@ -110,6 +122,30 @@ CASES = [
     ("runs list {root} --status bogus", "--status"),
     ("runs list {root} --preset huge", "--preset"),
     ("play {root}/run --terrain moon", "--terrain"),
+    # from a tour of the CLI: paths where a folder or a file is expected, unreadable files,
+    # seeds and numbers that are not settings, a run whose manifest is damaged
+    ("runs plot {root}/run --out {root}/a-file/curves.png", "a-file: exists, and is not a folder"),
+    ("runs plot {root}/run --out {root}/curves.xyz", "the suffix chooses the image format"),
+    ("runs plot {root}/no-epoch", "without a whole epoch number"),
+    ("runs list {root}/missing", "folder not found"),
+    ("runs compare {root}/run", "two or more runs"),
+    ("runs compare {root}/run {root}/bad-manifest", "bad-manifest/manifest.json: run manifest is not readable JSON"),
+    ("symmetry-report {root}/run --out {root}/a-file", "a-file: exists, and is not a folder"),
+    ("symmetry-report {root}/run --csv {root}/damaged --out {root}/figures", "damaged: a folder, where a file is expected"),
+    ("symmetry-report {root}/no-epoch", "without a whole epoch number"),
+    ("sweep {root}/damaged", "a folder, not a"),
+    ("sweep {root}/a-file/sweep.toml", "a part of the path is a file"),
+    ("sweep {root}/latin.toml", "not UTF-8"),
+    ("train --preset smoke --set ppo.learning_rate=inf --run-dir {root}/inf-lr", "ppo.learning_rate"),
+    ("impact-test {root}/run --seed -1", "seed"),
+    ("impact-test {root}/run --interval-s inf", "interval_s"),
+    ("impact-test {root}/bad-manifest", "bad-manifest/manifest.json"),
+    ("curriculum {root}/bad-manifest", "bad-manifest/manifest.json"),
+    ("mirror {root}/run --band nan", "--band"),
+    ("evaluate-symmetry {root}/run --v-max nan", "--v-max"),
+    ("evaluate-symmetry {root}/run --seed -1", "--seed"),
+    ("export-controller {root}/bad-manifest", "bad-manifest/manifest.json"),
+    ("export-controller {root}/export-file", "export-file/export"),
 ]
 
 

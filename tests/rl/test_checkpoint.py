@@ -156,7 +156,8 @@ def test_latest_without_any_loadable_checkpoint(tmp_path):
     assert latest_checkpoint(tmp_path) is None
     save_iterations(tmp_path, [1])
     cut_in_half(tmp_path / "iter_000001.pt")
-    assert latest_checkpoint(tmp_path) is None
+    with pytest.raises(CheckpointError, match="no intact checkpoint"):  # damaged is not "never had one"
+        latest_checkpoint(tmp_path)
 
 
 def test_prune_keeps_newest_and_latest(tmp_path):

@@ -371,8 +371,16 @@ def test_sweep_plan_and_actions(tmp_path):
     write_manifest(run.run_dir, cfg, seed=0, status="interrupted")
     assert next_action(run)[0] == "restart"  # no checkpoint to resume from
     assert "--force" in train_command(run, "restart")
-    save_checkpoint(checkpoint_path(run.run_dir / "checkpoints", 0), {"epoch": 0})
+    ckpt = checkpoint_path(run.run_dir / "checkpoints", 0)
+    save_checkpoint(ckpt, {"epoch": 0})
     assert next_action(run)[0] == "resume"
+    # every checkpoint damaged: not "before its first checkpoint" (a restart would delete the
+    # logged epochs), a conflict the sweep leaves alone
+    intact = ckpt.read_bytes()
+    ckpt.write_bytes(intact[: len(intact) // 2])
+    action, detail = next_action(run)
+    assert action == "conflict" and "no intact checkpoint" in detail and "move the run away" in detail
+    ckpt.write_bytes(intact)
     assert train_command(run, "resume")[-3:] == ["--resume", str(run.run_dir), "--quiet"]
     (run.run_dir / "manifest.json").write_text(
         (run.run_dir / "manifest.json").read_text().replace('"interrupted"', '"finished"'))

@@ -114,3 +114,23 @@ def test_tensorboard_scalars_are_namespaced_and_indexed_by_env_steps(tmp_path):
             "symmetry/left_right_ratio", "symmetry/falls_left"} <= tags
     assert all(tag.split("/")[0] in ("train", "losses", "env", "symmetry") for tag in tags)
     assert [e.step for e in events.Scalars("train/mean_reward")] == [32 * 8, 2 * 32 * 8, 3 * 32 * 8]
+
+
+def test_a_damaged_run_is_listed_as_unreadable_and_a_stage_missing_its_outputs_as_incomplete(two_runs, tmp_path):
+    """One run's damaged metrics log does not hide the others; a stage marker whose listed
+    output is gone is not shown complete."""
+    import shutil
+
+    for name in ("base", "changed"):
+        shutil.copytree(two_runs / name, tmp_path / name)
+    with open(tmp_path / "changed" / "metrics.jsonl", "a") as f:
+        f.write("not json\n")
+    (tmp_path / "base" / "train" / "policy.pt").unlink()
+    listed = CliRunner().invoke(app, ["runs", "list", str(tmp_path), "--json"])
+    assert listed.exit_code == 0, listed.output
+    by_name = {r["name"]: r for r in json.loads(listed.stdout)}
+    assert by_name["base"]["stages"]["train"] == "incomplete" and by_name["base"]["epochs"] == 3
+    assert "corrupt metrics record" in by_name["changed"]["error"]
+    table = CliRunner().invoke(app, ["runs", "list", str(tmp_path)])
+    assert table.exit_code == 0 and "unreadable changed:" in " ".join(table.output.split())
+    assert load_run(two_runs / "base", listing=True).stage_statuses()["train"] == "complete"  # the original

@@ -27,8 +27,11 @@ from agile_cli.interrupts import interrupted_exit_code, interrupts_held, sigterm
 EXIT_DONE, EXIT_BUG, EXIT_USER_ERROR = 0, 1, 2  # interrupted: `interrupted_exit_code()`, 130 or 143
 EXIT_CODES = ("Exit codes: 0 done, 2 user error (one `error:` line), 130 interrupted by Ctrl-C and 143 by SIGTERM "
               "(a training checkpoints first and says how to continue), 1 a bug (a traceback: please report it).")
-# The file-system errors a user causes and fixes (a read-only or full disk, no permission): one line
-USER_ERRNOS = {errno.EROFS, errno.EACCES, errno.EPERM, errno.ENOSPC, errno.EDQUOT}
+# The file-system errors a user causes and fixes (a read-only or full disk, no permission, a
+# file named where a folder belongs or the other way round): one line, with what it means
+USER_ERRNOS = {errno.EROFS: None, errno.EACCES: None, errno.EPERM: None, errno.ENOSPC: None, errno.EDQUOT: None,
+               errno.EEXIST: "exists, and is not a folder", errno.ENOTDIR: "a part of this path is a file, not a folder",
+               errno.EISDIR: "a folder, where a file is expected"}
 
 
 class AgileGroup(TyperGroup):
@@ -51,7 +54,7 @@ class AgileGroup(TyperGroup):
         except OSError as e:
             if e.errno not in USER_ERRNOS or e.filename is None:
                 raise
-            print_error(f"{e.filename}: {e.strerror}")
+            print_error(f"{e.filename}: {USER_ERRNOS[e.errno] or e.strerror}")
             raise typer.Exit(EXIT_USER_ERROR) from None
 
     def main(self, args=None, prog_name=None, complete_var=None, standalone_mode=True, **extra):

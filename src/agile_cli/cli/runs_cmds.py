@@ -43,7 +43,8 @@ def _runs(paths: list[str]) -> list:
 # ------------------------------------------------------------------------------- list
 @runs_app.command("list")
 def runs_list(
-    root: Annotated[Path, typer.Argument(help="Folder holding runs (searched at any depth).")] = Path("runs"),
+    root: Annotated[Optional[Path], typer.Argument(help="Folder holding runs (searched at any depth) [default: runs].",
+                                                   show_default=False)] = None,
     status: Annotated[Optional[RunStatus], typer.Option(help="Only runs with this status.", show_default=False)] = None,
     preset: Annotated[Optional[Preset], typer.Option(help="Only runs of this preset.", show_default=False)] = None,
     glob: Annotated[Optional[str], typer.Option(help="Only runs whose name or path matches this pattern, e.g. 'fig6*'.")] = None,
@@ -51,6 +52,9 @@ def runs_list(
 ) -> None:
     """One line per run: status, preset, seed, epochs, samples, wall time, last metrics, stages."""
 
+    if root is not None and not root.exists():  # the default folder may not exist yet: no runs
+        fail(f"{root}: folder not found")
+    root = root or Path("runs")
     if root.exists() and not root.is_dir():
         fail(f"{root}: not a folder of runs")
     status, preset = value(status), value(preset)
@@ -64,8 +68,8 @@ def runs_list(
         table.add_column(col, justify="left" if col in ("run", "status", "preset", "stages") else "right", no_wrap=True,
                          min_width=max((len(r.name) for r in runs), default=3) if col == "run" else None)
     for run in runs:
-        if run.manifest is None:
-            table.add_row(run.name, f"[red]unreadable[/] {run.error}", *[""] * 9)
+        if run.error:  # why, below the table: a long message would squash every column
+            table.add_row(run.name, "[red]unreadable[/]", *[""] * 9)
             continue
         last = run.last
         table.add_row(run.name, run.status, str(run.preset), str(run.manifest.seed),
@@ -73,6 +77,9 @@ def runs_list(
                       number(last.get("mean_reward")), number(last.get("err_vx")), number(last.get("fall_rate"), "{:.0%}"),
                       "".join(STAGE_MARK[s] for s in run.stage_statuses().values()))
     console.print(table)
+    for run in runs:
+        if run.error:
+            console.print(f"[red]unreadable[/] {run.name}: {run.error.splitlines()[0]}", highlight=False, soft_wrap=True)
     if not runs:
         console.print(f"no runs under {root}" + (" match the filters" if status or preset or glob else ""))
 
@@ -118,7 +125,12 @@ def runs_compare(
     as_json: Annotated[bool, typer.Option("--json", help="JSON on stdout instead of the tables.")] = False,
 ) -> None:
     """The config keys that differ between runs (only those), their final metrics and stages."""
+    if len(runs) < 2:
+        fail("runs compare: name two or more runs")
     summaries = _runs(runs)
+    for run in summaries:
+        if run.error:  # a config that cannot be read cannot be compared
+            fail(f"{run.error.splitlines()[0]}")
     result = compare_runs(summaries)
     if as_json:
         print(json.dumps(result, indent=1, default=str))
@@ -148,6 +160,9 @@ def runs_compare(
 
 
 # ------------------------------------------------------------------------------- plot
+IMAGE_SUFFIXES = (".png", ".svg", ".pdf")
+
+
 @runs_app.command("plot")
 def runs_plot(
     runs: Annotated[list[str], typer.Argument(help="Run directories or names (a run in progress plots what it has).", show_default=False)],
@@ -159,6 +174,8 @@ def runs_plot(
     with interrupts_held():
         from agile_cli.tracking.curves import load_curves, plot_runs, resolve_metric
 
+    if out.suffix.lower() not in IMAGE_SUFFIXES:
+        fail(f"--out {out}: the suffix chooses the image format, one of {', '.join(IMAGE_SUFFIXES)}")
     curves = [load_curves(resolve_run(r)) for r in runs]
     empty = [c.name for c in curves if not c.records]
     if len(empty) == len(curves):

@@ -12,6 +12,7 @@ commands parse options, report errors as one line and draw the tables.
 from __future__ import annotations
 
 import json
+import math
 from typing import Annotated, Any
 
 import typer
@@ -96,8 +97,8 @@ def mirror(
         from agile_cli.pipeline.registry import StageOptions, run_stage
 
     path = resolve_run(run)
-    if band < 0:
-        fail(f"--band must be >= 0 rad, got {band}")
+    if not (math.isfinite(band) and band >= 0):
+        fail(f"--band must be a finite number >= 0 rad, got {band}")
     out = run_stage("mirror", path, StageOptions(mirror_band=band), force=force, log=console.print).detail
     style = _SIDE_STYLE[out["advantage"]]
     console.print(f"composite controller: original network on the [{style}]{out['advantage']}[/] side, "
@@ -118,8 +119,10 @@ def evaluate_symmetry(
     path = resolve_run(run)
     if tests_per_side <= 0:
         fail(f"--tests-per-side must be positive, got {tests_per_side}")
-    if v_max is not None and v_max <= 0:
-        fail(f"--v-max must be positive, got {v_max}")
+    if v_max is not None and not (math.isfinite(v_max) and v_max > 0):
+        fail(f"--v-max must be a finite positive speed, got {v_max}")
+    if seed < 0:
+        fail(f"--seed must be >= 0, got {seed}")
     with interrupts_held():
         from agile_cli.run.lock import run_lock
 

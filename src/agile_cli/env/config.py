@@ -21,7 +21,8 @@ Range = tuple[float, float]
 
 
 class Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", validate_assignment=True, frozen=False)
+    # an unknown key is a typo, and inf / nan are never a setting (ppo.learning_rate=inf)
+    model_config = ConfigDict(extra="forbid", validate_assignment=True, frozen=False, allow_inf_nan=False)
 
 
 def _check_range(value: Range) -> Range:

@@ -25,6 +25,7 @@ from agile_cli.run.lock import run_lock
 from agile_cli.run.run import RunError
 from agile_cli.run.stages import STAGES as STAGE_ORDER
 from agile_cli.run.stages import StageOutcome, require_complete
+from agile_cli.tracking.manifest import RunManifest
 
 Log = Callable[[str], None]
 
@@ -157,4 +158,8 @@ def run_stage(name: str, run_dir: Path, options: StageOptions | None = None, *, 
     with run_lock(run_dir, f"agile {name}") if stage.writes(options) else nullcontext():  # one writer per run
         for required in stage.requires:
             require_complete(run_dir, required)  # StageError naming the command to run first
+        if name != "train" and (run_dir / MANIFEST_FILE).exists():
+            # later stages read or record into the manifest: a damaged one is refused before
+            # minutes of work, not after (RunFileError names the file)
+            RunManifest.load(run_dir / MANIFEST_FILE)
         return stage.work(run_dir, options, force, log)

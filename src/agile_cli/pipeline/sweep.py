@@ -178,8 +178,9 @@ def next_action(run: PlannedRun) -> tuple[Action, str]:
     """What running `run` now means, and why, judged from its directory:
     start (nothing there), skip (finished), resume (stopped after a checkpoint), restart
     (stopped before its first checkpoint: nothing to resume from) or conflict (the
-    directory holds a run with another config, or an unreadable manifest)."""
-    from agile_cli.rl.checkpoint import latest_checkpoint
+    directory holds a run with another config, an unreadable manifest, or checkpoints
+    that are all damaged)."""
+    from agile_cli.rl.checkpoint import CheckpointError, latest_checkpoint
 
     manifest_path = run.run_dir / "manifest.json"
     if not manifest_path.exists():
@@ -193,7 +194,11 @@ def next_action(run: PlannedRun) -> tuple[Action, str]:
                             f"the sweep's is {run.config_hash}); remove it or rename the sweep")
     if manifest.status == "finished":
         return "skip", "already finished"
-    if latest_checkpoint(run.run_dir / "checkpoints") is None:
+    try:
+        latest = latest_checkpoint(run.run_dir / "checkpoints")
+    except CheckpointError as e:  # starting over would delete its logged epochs
+        return "conflict", f"{e}; its logs stay: move the run away to train it again"
+    if latest is None:
         return "restart", f"{manifest.status} before its first checkpoint; starting over"
     return "resume", f"{manifest.status}; continuing from its last checkpoint"
 

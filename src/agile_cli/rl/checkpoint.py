@@ -173,11 +173,10 @@ def find_resume_checkpoint(ckpt_dir: Path) -> ResumePoint | None:
 
 def latest_checkpoint(ckpt_dir: Path) -> Path | None:
     """The path of the newest intact checkpoint (see ``find_resume_checkpoint``), or None
-    if ``ckpt_dir`` has none that loads."""
-    try:
-        point = find_resume_checkpoint(ckpt_dir)
-    except CheckpointError:
-        return None
+    if ``ckpt_dir`` has no checkpoint at all. A folder whose every checkpoint is damaged
+    raises ``CheckpointError``: a run that had checkpoints is not one that never got to
+    its first (which a sweep restarts from scratch)."""
+    point = find_resume_checkpoint(ckpt_dir)
     return None if point is None else point.path
 
 

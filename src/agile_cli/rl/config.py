@@ -154,14 +154,20 @@ class ConfigError(AgileError, ValueError):
 
 
 def read_toml(path: Path, what: str = "config file", error: type[Exception] | None = None) -> dict:
-    """Parse a TOML file; a missing or malformed file raises `error` (default ConfigError)
-    with a message naming the file."""
+    """Parse a TOML file; a missing, unreadable or malformed file raises `error` (default
+    ConfigError) with a message naming the file."""
     error = error or ConfigError
     path = Path(path)
     try:
-        return tomllib.loads(path.read_text())
+        return tomllib.loads(path.read_text(encoding="utf-8"))
     except FileNotFoundError:
         raise error(f"{path}: {what} not found") from None
+    except IsADirectoryError:
+        raise error(f"{path}: a folder, not a {what}") from None
+    except NotADirectoryError:
+        raise error(f"{path}: {what} not found (a part of the path is a file)") from None
+    except UnicodeDecodeError as e:
+        raise error(f"{path}: not valid TOML: not UTF-8 text (byte {e.start})") from None
     except tomllib.TOMLDecodeError as e:
         raise error(f"{path}: not valid TOML: {e}") from None
 

@@ -132,6 +132,16 @@ def _missing_outputs(run_dir: Path, marker: StageMarker) -> list[str]:
     return [output for output in marker.outputs if not (Path(run_dir) / output).exists()]
 
 
+def outputs_intact(run_dir: Path, stage: str) -> bool:
+    """True if the stage's marker loads and every output it lists still exists: what a
+    listing of runs can check without recomputing each stage's inputs hash."""
+    try:
+        marker = _read_marker(run_dir, stage)
+    except StageError:
+        return False
+    return marker is not None and not _missing_outputs(run_dir, marker)
+
+
 def _status_and_marker(
     run_dir: Path, stage: str, inputs_hash: str
 ) -> tuple[StageStatus, StageMarker | None]:

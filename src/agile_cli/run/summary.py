@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from agile_cli.run.layout import INCOMPLETE_FILE, MANIFEST_FILE, RunError  # noqa: F401  (RunError: re-exported)
-from agile_cli.run.stages import MARKER_NAME
+from agile_cli.run.stages import MARKER_NAME, outputs_intact
 from agile_cli.run.stages import STAGES as STAGE_NAMES
 from agile_cli.tracking.epochs import METRICS_FILE, EpochCounts, read_epoch_log
 from agile_cli.tracking.manifest import MetricsLog, RunFileError, RunManifest
@@ -28,7 +28,7 @@ class RunSummary:
 
     path: Path
     manifest: RunManifest | None
-    error: str | None = None  # why the manifest could not be read
+    error: str | None = None  # why the manifest (or, in a listing, metrics.jsonl) could not be read
     records: list[dict[str, Any]] = field(default_factory=list)  # metrics.jsonl as written, every key
     epochs: list[EpochCounts] = field(default_factory=list)  # both epoch logs merged; not read for a listing
 
@@ -78,12 +78,15 @@ class RunSummary:
         return self.records[-1] if self.records else {}
 
     def stage_statuses(self) -> dict[str, str]:
-        """complete / incomplete / missing per pipeline stage, from the stage folders."""
+        """complete / incomplete / missing per pipeline stage, from the stage folders (a
+        stage whose marker is damaged or lists an output that is gone is incomplete)."""
         out = {}
         for stage in STAGE_NAMES:
             folder = self.path / stage
             if (folder / MARKER_NAME).exists():
-                out[stage] = "incomplete" if stage == "export" and _exported_before_training_ended(folder) else "complete"
+                complete = outputs_intact(self.path, stage) and not (
+                    stage == "export" and _exported_before_training_ended(folder))
+                out[stage] = "complete" if complete else "incomplete"
             elif (folder / INCOMPLETE_FILE).exists():
                 out[stage] = "incomplete"
             else:
@@ -115,8 +118,8 @@ def load_run(path: Path, *, listing: bool = False) -> RunSummary:
     A run that cannot be analysed is a RunError naming it and why: no folder, no or an
     unreadable manifest, no epoch log, a damaged log. With `listing` (what `agile runs`
     shows) only the manifest and metrics.jsonl are read, so that listing many runs never
-    opens their rollout logs, and an unreadable manifest is kept as `error`: the listing
-    still shows the run.
+    opens their rollout logs, and an unreadable manifest or metrics log is kept as
+    `error`: the listing still shows the run.
     """
     path = Path(path)
     if listing:
@@ -125,7 +128,11 @@ def load_run(path: Path, *, listing: bool = False) -> RunSummary:
         except RunFileError as e:
             return RunSummary(path, None, error=str(e))
         metrics = path / METRICS_FILE
-        return RunSummary(path, manifest, records=MetricsLog.read(metrics) if metrics.exists() else [])
+        try:
+            records = MetricsLog.read(metrics) if metrics.exists() else []
+        except RunFileError as e:  # one damaged log does not hide the other runs of a listing
+            return RunSummary(path, manifest, error=str(e))
+        return RunSummary(path, manifest, records=records)
     if not path.is_dir():
         raise RunError(f"{path}: no such run directory")
     if not (path / MANIFEST_FILE).exists():

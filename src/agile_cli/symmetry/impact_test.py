@@ -47,7 +47,7 @@ from typing import Literal
 
 import numpy as np
 from scipy import stats
-from pydantic import BaseModel, ConfigDict, NonNegativeFloat, PositiveFloat, PositiveInt, field_validator
+from pydantic import BaseModel, ConfigDict, NonNegativeFloat, NonNegativeInt, PositiveFloat, PositiveInt, field_validator
 
 from agile_cli.env.batched import A1Batch
 from agile_cli.env.config import EnvConfig
@@ -71,7 +71,7 @@ Policy = Callable[[np.ndarray], np.ndarray]
 class ImpactTestConfig(BaseModel):
     """Parameters of the impact test; defaults are the paper's where it gives them."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
 
     interval_s: PositiveFloat = 2.0  # time between pushes (the paper's t, value not given)
     pushes_per_test: PositiveInt = 3  # a test's length in pushes (not given in the paper)
@@ -80,7 +80,7 @@ class ImpactTestConfig(BaseModel):
     replicas: PositiveInt = 4  # copies of each round's tests run at once (1 = the paper)
     v_max0: PositiveFloat = 1.0  # paper: V_max = 1 (m/s)
     max_rounds: PositiveInt = 10
-    seed: int = 0
+    seed: NonNegativeInt = 0
 
     @field_validator("tests_per_round")
     @classmethod

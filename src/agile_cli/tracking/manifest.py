@@ -279,7 +279,10 @@ class RunManifest(BaseModel):
         try:
             return cls.model_validate(data)
         except ValidationError as exc:
-            raise RunFileError(f"{path}: run manifest has unexpected content:\n{exc}") from exc
+            first = exc.errors()[0]
+            where = ".".join(str(part) for part in first["loc"]) or "(top level)"
+            more = f" (and {exc.error_count() - 1} more)" if exc.error_count() > 1 else ""
+            raise RunFileError(f"{path}: run manifest has unexpected content: {where}: {first['msg']}{more}") from exc
 
 
 # ---------------------------------------------------------------------------
@@ -329,7 +332,8 @@ class MetricsLog:
         """All complete records of a metrics log, in order.
 
         A final line without its newline is a write torn by a kill and is ignored. A bad
-        line anywhere else is real corruption: ``RunFileError`` names file and line.
+        line anywhere else (not JSON, not an object, no whole "epoch" >= 0: every reader
+        orders records by it) is real corruption: ``RunFileError`` names file and line.
         """
         path = Path(path)
         try:
@@ -346,6 +350,10 @@ class MetricsLog:
                 raise RunFileError(f"{path}:{line_no}: corrupt metrics record ({exc})") from exc
             if not isinstance(record, dict):
                 raise RunFileError(f"{path}:{line_no}: metrics record is not a JSON object")
+            epoch = record.get("epoch")
+            if not isinstance(epoch, int) or isinstance(epoch, bool) or epoch < 0:
+                raise RunFileError(f"{path}:{line_no}: metrics record without a whole epoch number "
+                                   f"(\"epoch\": {json.dumps(epoch)})")
             records.append(record)
         return records
 
