@@ -507,3 +507,23 @@ def test_a_sigterm_while_the_cli_loads_is_exit_143():
         assert finished and interrupted_exit_code() == 143
     finally:
         note_stop_signal(None)
+
+
+def test_json_output_is_standard_json_even_with_a_diverged_metric(bad, tmp_path):
+    """A NaN in metrics.jsonl (a diverged run) is null in `--json`, not the `NaN` that
+    jq and strict parsers reject."""
+    run = tmp_path / "runs" / "nan-run"
+    shutil.copytree(bad / "run", run)
+    with open(run / "metrics.jsonl", "a") as f:
+        f.write('{"epoch": 2, "mean_reward": NaN, "err_vx": Infinity}\n')
+
+    def reject(constant):
+        raise ValueError(f"non-standard JSON constant {constant}")
+
+    for command in (["runs", "list", str(run.parent), "--json"], ["runs", "show", str(run), "--json"]):
+        result = CliRunner().invoke(app, command)
+        assert result.exit_code == 0, result.output
+        assert "NaN" in (run / "metrics.jsonl").read_text() and "NaN" not in result.stdout
+        json.loads(result.stdout, parse_constant=reject)
+    listed = json.loads(CliRunner().invoke(app, ["runs", "list", str(run.parent), "--json"]).stdout)
+    assert listed[0]["final"]["mean_reward"] is None and listed[0]["epochs"] == 3

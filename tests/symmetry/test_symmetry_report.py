@@ -506,6 +506,13 @@ def test_the_table_has_a_column_per_group_and_a_row_per_statistic(tmp_path, widt
         assert rows["seeds drifting L/R (p)"] == ["3/0 (0.25)", "3/0 (0.25)"]
 
 
+def test_a_seed_twice_in_a_group_is_an_error_naming_both_runs(tmp_path):
+    make_run(tmp_path / "g-s0", 0, [1.0, 1.2])
+    make_run(tmp_path / "g-s0-copy" / "g-s0", 0, [1.0, 1.2])
+    with pytest.raises(ReportError, match="group g has seed 0 twice: .*g-s0 and .*g-s0-copy/g-s0"):
+        build_report([str(tmp_path / "g-s0"), str(tmp_path / "g-s0-copy" / "g-s0")], group_by="name")
+
+
 def test_seeds_drifting_the_same_way_are_a_consistent_direction(tmp_path):
     for seed in range(6):
         make_run(tmp_path / f"g-s{seed}", seed, [1.0, 1.0, 1.5, 1.5])

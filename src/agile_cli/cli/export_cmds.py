@@ -12,14 +12,13 @@ RUN/export/parity.json and exits with status 1 if the parity check fails.
 
 from __future__ import annotations
 
-import json
 from typing import Annotated, Any
 
 import typer
 from rich.table import Table
 
 from agile_cli.cli.arguments import ExportFormat, resolve_run
-from agile_cli.cli.console import console
+from agile_cli.cli.console import console, json_text
 from agile_cli.interrupts import interrupts_held
 
 
@@ -60,7 +59,7 @@ def export_controller_cmd(
         parity_path = stage_dir(path, "export") / PARITY_FILE
         write_json_atomic(parity_path, report)
     if as_json:
-        print(json.dumps({"export": export, "parity": report}))
+        print(json_text({"export": export, "parity": report}))
     else:
         console.print(_table(report))
         verdict = "[bold green]passed[/]" if report["passed"] else "[bold red]FAILED[/]"

@@ -7,7 +7,6 @@ or a run name under runs/.
 from __future__ import annotations
 
 import errno
-import json
 import sys
 from pathlib import Path
 from typing import Annotated, Optional
@@ -20,7 +19,7 @@ from typer.core import TyperGroup
 
 from agile_cli.cli.arguments import RUNS_ROOT, Controller, Motor, Preset, Symmetry, Terrain, resolve_run, value
 from agile_cli.choices import EXPERIMENTS as EXPERIMENT_NAMES
-from agile_cli.cli.console import console, err_console, fail, number, print_error
+from agile_cli.cli.console import console, err_console, fail, json_text, number, print_error
 from agile_cli.errors import AgileError
 from agile_cli.interrupts import interrupted_exit_code, interrupts_held, sigterm_as_interrupt
 
@@ -299,7 +298,7 @@ def evaluate(
     if quick:
         result, source = out["quick"], out["source"]
         if as_json:
-            print(json.dumps({**result, "controller": kind, "source": source, "actuator": out["actuator"],
+            print(json_text({**result, "controller": kind, "source": source, "actuator": out["actuator"],
                               "robot": out["robot"]}))
             return
         on = f", robot {out['robot']}" if out["robot"] else ""
@@ -318,7 +317,7 @@ def evaluate(
         out = {"report": str(path / "evaluate" / "report.md"), "metrics": read_metrics(path)}
     if as_json:
         err_console.print(f"evaluate: the {kind} controller; report {out['report']}", highlight=False)  # stdout: JSON only
-        print(json.dumps(out["metrics"]))
+        print(json_text(out["metrics"]))
     else:
         console.print(f"report of the {kind} controller: {out['report']}", highlight=False)
 
@@ -339,7 +338,7 @@ def bench_env_cmd(
         fail("--envs and --steps must be positive")
     r = bench_env(envs, steps, threads)
     if as_json:
-        print(json.dumps(r))
+        print(json_text(r))
         return
     table = Table(title=f"A1 env throughput, {r['envs']} envs, {r['threads']} threads", header_style="bold cyan")
     table.add_column("what")
@@ -362,7 +361,7 @@ def bench_physics_cmd(
 
     rows = bench_physics(envs)
     if as_json:
-        print(json.dumps(rows))
+        print(json_text(rows))
         return
     table = Table(title="contact and solver settings", header_style="bold cyan")
     for col in rows[0]:
@@ -394,7 +393,7 @@ def bench_train_cmd(
         err_console.print(f"interrupted: nothing measured (the training so far is checkpointed in {folder})", highlight=False)
         raise typer.Exit(interrupted_exit_code())
     if as_json:
-        print(json.dumps(r))
+        print(json_text(r))
         return
     table = Table(title=f"{r['epochs']} epochs of {r['preset']} in {r['wall_s']:,.0f} s, {r['samples_per_epoch']:,} "
                         f"samples per epoch ({r['machine']['cpus']} CPUs)", header_style="bold cyan")
@@ -440,7 +439,7 @@ def bench_pipeline_cmd(
                           "a rerun of the bench starts that seed over)", highlight=False)
         raise typer.Exit(interrupted_exit_code())
     if as_json:
-        print(json.dumps(r))
+        print(json_text(r))
         return
     for run in r.get("runs", [r]):
         commit = (run.get("code") or {}).get("git_commit") or "?"
@@ -487,7 +486,7 @@ def bench_targets_cmd(
         fail(f"{metrics}: no evaluation yet; run `agile evaluate {run}` first")
     rows = read_targets(metrics)
     if as_json:
-        print(json.dumps({"run": str(path), "targets": rows, "targets_met": sum(r["met"] for r in rows)}))
+        print(json_text({"run": str(path), "targets": rows, "targets_met": sum(r["met"] for r in rows)}))
         return
     table = Table(title=f"{path}: targets met {sum(r['met'] for r in rows)} of {len(rows)}", header_style="bold cyan")
     for col in ("", "metric", "target", "measured", ""):
@@ -522,7 +521,7 @@ def bench_peer_cmd(
     preset = value(preset)
     r = bench_peer_seeds(budget_s, seed, preset, overrides=set_, learners=learners, log=None if as_json else console.print)
     if as_json:
-        print(json.dumps(r))
+        print(json_text(r))
         return
     overrides = f", --set {' '.join(set_)}" if set_ else ""
     table = Table(title=f"{budget_s:g} s of training each, preset {preset}{overrides}", header_style="bold cyan")
@@ -578,7 +577,7 @@ def bench_update_cmd(
     with interrupts_held():
         from agile_cli.bench.train_bench import bench_update
 
-    print(json.dumps(bench_update(envs, steps)))
+    print(json_text(bench_update(envs, steps)))
 
 
 def _register_plugins() -> None:

@@ -16,7 +16,7 @@ import typer
 from rich.table import Table
 
 from agile_cli.cli.arguments import Preset, RunStatus, resolve_run, value
-from agile_cli.cli.console import console, fail, number
+from agile_cli.cli.console import console, fail, json_text, number
 from agile_cli.run.compare import compare_runs, discover_runs, filter_runs
 from agile_cli.run.summary import FINAL_METRICS, STAGE_NAMES, load_run
 from agile_cli.interrupts import interrupts_held
@@ -60,7 +60,7 @@ def runs_list(
     status, preset = value(status), value(preset)
     runs = filter_runs([load_run(p, listing=True) for p in discover_runs(root)], status=status, preset=preset, glob=glob)
     if as_json:
-        print(json.dumps([r.as_dict() for r in runs], indent=1))
+        print(json_text([r.as_dict() for r in runs], indent=1))
         return
     table = Table(header_style="bold cyan", title=f"runs under {root}", caption="stages: " + ", ".join(STAGE_NAMES)
                   + " (✓ complete, ~ incomplete, · not run); wall: time spent in epochs")
@@ -99,7 +99,7 @@ def runs_show(
     m = RunManifest.load(path / "manifest.json")
     recs = MetricsLog.read(path / "metrics.jsonl") if (path / "metrics.jsonl").exists() else []
     if as_json:
-        print(json.dumps({"run": str(path), "manifest": m.model_dump(mode="json"),
+        print(json_text({"run": str(path), "manifest": m.model_dump(mode="json"),
                           "stages": load_run(path, listing=True).stage_statuses(), "last_epochs": recs[-10:]}, indent=1))
         return
     info = Table(show_header=False)
@@ -133,7 +133,7 @@ def runs_compare(
             fail(f"{run.error.splitlines()[0]}")
     result = compare_runs(summaries)
     if as_json:
-        print(json.dumps(result, indent=1, default=str))
+        print(json_text(result, indent=1, default=str))
         return
     names = [r.name for r in summaries]
     diff = Table(title="config keys that differ", header_style="bold cyan")

@@ -15,7 +15,7 @@ from typing import Annotated, Optional
 import typer
 from rich.table import Table
 
-from agile_cli.cli.console import console, err_console, fail, number
+from agile_cli.cli.console import console, err_console, fail, json_text, number
 from agile_cli.interrupts import interrupted_exit_code, interrupts_held
 
 
@@ -95,7 +95,7 @@ def symmetry_report(
             writer.writeheader()
             writer.writerows(report.csv_rows())
     if as_json:
-        print(json.dumps({**report.to_dict(), "figure": str(figure), "csv": str(csv_path) if csv_path else None}))
+        print(json_text({**report.to_dict(), "figure": str(figure), "csv": str(csv_path) if csv_path else None}))
         return
     console.print(symmetry_table(report, group_by))
     console.print(f"Rows: (sig.) = runs whose own 95% interval excludes 1.0 on one side for {PERSIST_EPOCHS} epochs in "

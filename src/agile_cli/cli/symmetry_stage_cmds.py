@@ -11,7 +11,6 @@ commands parse options, report errors as one line and draw the tables.
 
 from __future__ import annotations
 
-import json
 import math
 from typing import Annotated, Any
 
@@ -20,7 +19,7 @@ from pydantic import ValidationError
 from rich.table import Table
 
 from agile_cli.cli.arguments import resolve_run
-from agile_cli.cli.console import console, fail
+from agile_cli.cli.console import console, fail, json_text
 from agile_cli.interrupts import interrupts_held
 
 
@@ -70,7 +69,7 @@ def impact_test(
                         force=force, log=log)
     skipped, result = outcome.skipped, ImpactTestResult.model_validate(outcome.detail)
     if as_json:
-        print(json.dumps({"skipped": skipped, **result.model_dump(mode="json")}))
+        print(json_text({"skipped": skipped, **result.model_dump(mode="json")}))
         return
     table = Table(title=f"impact test of {result.policy_source}", header_style="bold cyan")
     for col in ("round", "V_max (m/s)", "falls left", "falls right", "tests", "decision", "p (Fisher)"):
@@ -129,7 +128,7 @@ def evaluate_symmetry(
     with run_lock(path, "agile evaluate-symmetry"):  # writes RUN/evaluate/symmetry.json
         report = run_evaluation(path, tests_per_side=tests_per_side, v_max=v_max, seed=seed)
     if as_json:
-        print(json.dumps(report))
+        print(json_text(report))
         return
     table = Table(title=f"push tests at V_max {report['v_max']:.3f} m/s, {tests_per_side} per side "
                         f"({report['advantage']} advantage, band {report['band']} rad)", header_style="bold cyan")

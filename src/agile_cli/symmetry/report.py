@@ -140,7 +140,7 @@ def group_runs(runs: Sequence[RunSummary], field: str = DEFAULT_GROUP_BY, allow_
 
     Runs of one group must share their config apart from `RUN_SPECIFIC_FIELDS`: a mean
     over seeds of different experiments would mean nothing. ReportError names the
-    differing fields unless `allow_mixed`.
+    differing fields unless `allow_mixed`, and a seed that two runs of a group share.
     """
     groups: dict[str, RunGroup] = {}
     for run in runs:
@@ -168,6 +168,12 @@ def group_runs(runs: Sequence[RunSummary], field: str = DEFAULT_GROUP_BY, allow_
                 raise ReportError("\n".join(lines))
     for group in ordered:
         group.runs.sort(key=lambda r: (r.seed, str(r.path)))
+        seen: dict[int, Path] = {}
+        for run in group.runs:  # the same config and seed twice (a copy) would count one seed twice in every test
+            if run.seed in seen and not allow_mixed:
+                raise ReportError(f"group {group.label} has seed {run.seed} twice: {seen[run.seed]} and {run.path}; "
+                                  f"name each run once")
+            seen[run.seed] = run.path
     return ordered
 
 
