@@ -283,6 +283,8 @@ def test_grouping_by_a_config_field_ignores_seeds_and_threads(tmp_path):
     assert [r.seed for r in groups[0].runs] == [0, 1]
     with pytest.raises(ReportError, match="no field 'env.nope'"):
         group_runs(runs, "env.nope")
+    with pytest.raises(ReportError, match="--group-by env: a section of the config, not a field; .*env.num_envs"):
+        group_runs(runs, "env")
 
 
 def test_mixed_configs_in_a_group_are_an_error_naming_the_fields(tmp_path):
@@ -385,6 +387,11 @@ def test_sweep_plan_and_actions(tmp_path):
     (run.run_dir / "manifest.json").write_text(
         (run.run_dir / "manifest.json").read_text().replace('"interrupted"', '"finished"'))
     assert next_action(run)[0] == "skip"
+    planned[1].run_dir.parent.mkdir(parents=True, exist_ok=True)
+    planned[1].run_dir.write_text("not a run\n")
+    action, detail = next_action(planned[1])
+    assert action == "conflict" and "is a file, not a run folder" in detail
+    planned[1].run_dir.unlink()
     write_manifest(planned[2].run_dir, {**cfg, "epochs": 7}, seed=1)
     action, detail = next_action(planned[2])
     assert action == "conflict" and "another config" in detail

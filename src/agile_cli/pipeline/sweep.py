@@ -183,6 +183,8 @@ def next_action(run: PlannedRun) -> tuple[Action, str]:
     from agile_cli.rl.checkpoint import CheckpointError, latest_checkpoint
 
     manifest_path = run.run_dir / "manifest.json"
+    if run.run_dir.exists() and not run.run_dir.is_dir():
+        return "conflict", f"{run.run_dir} is a file, not a run folder; move it away"
     if not manifest_path.exists():
         return "start", "new run"
     try:

@@ -151,6 +151,9 @@ def group_runs(runs: Sequence[RunSummary], field: str = DEFAULT_GROUP_BY, allow_
                 value = config_field(run.config, field)
             except KeyError:
                 raise ReportError(f"{run.path}: its config has no field {field!r} to group by") from None
+            if isinstance(value, dict):
+                raise ReportError(f"--group-by {field}: a section of the config, not a field; group by one of its "
+                                  f"fields ({', '.join(f'{field}.{k}' for k in list(value)[:4])}, ...)")
         key = json.dumps(value, sort_keys=True)
         groups.setdefault(key, RunGroup(field, value, [])).runs.append(run)
     ordered = sorted(groups.values(), key=lambda g: (0, g.value, "") if isinstance(g.value, (int, float))
