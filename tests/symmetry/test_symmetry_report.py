@@ -484,7 +484,8 @@ def test_a_group_of_one_seed_is_reported(tmp_path):
     make_run(tmp_path / "calm-s0", 0, [1.0, 1.0, 1.05, 1.0])
     for seed in range(2):
         make_run(tmp_path / f"drift-s{seed}", seed, [1.0, 1.0, 2.0, 2.0])
-    result = CliRunner().invoke(cli(), ["symmetry-report", str(tmp_path / "*"), "--group-by", "name", "--json"])
+    result = CliRunner().invoke(cli(), ["symmetry-report", str(tmp_path / "*"), "--group-by", "name", "--json",
+                                        "--out", str(tmp_path / "figures")])
     assert result.exit_code == 0, result.output
     groups = {g["value"]: g for g in json.loads(result.output)["groups"]}
     # 3 splits of the three seeds into 1 + 2; only the observed one (calm alone) is as extreme: p = 1/3
