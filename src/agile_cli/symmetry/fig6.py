@@ -80,15 +80,20 @@ def plot_fig6(report: SymmetryReport, path: Path) -> Path:
                           color=RATIO_COLOR, lw=0.6, alpha=0.35)
         _band(ratio_ax, group.ratio, RATIO_COLOR)
         ratio_ax.axhline(1.0, color="black", ls="--", lw=1.0, label="1.0 (balanced)")
-        ratio_ax.set_title(f"({letter}) {group.label}\n{len(group.runs)} seeds", fontsize=10)
+        ratio_ax.set_title(f"({letter}) {group.label}\n{len(group.runs)} seed{'s' if len(group.runs) != 1 else ''}",
+                           fontsize=10)
         ratio_ax.set_ylabel("left / right data samples")
-        ratio_ax.set_ylim(bottom=0.0)  # a ratio is never negative; a t band over few seeds can be
         ratio_ax.grid(alpha=0.3)
         _band(reward_ax, group.reward, REWARD_COLOR)
         reward_ax.set_ylabel("training reward per step")
         reward_ax.set_xlabel(_epoch_label(group))
         reward_ax.xaxis.set_major_locator(MaxNLocator(integer=True))
         reward_ax.grid(alpha=0.3)
+    # one ratio scale for every column, from 0 (a ratio is never negative; a t band over
+    # few seeds can be) to the highest seed of any group: no seed's curve is cut off, and
+    # the band of two or three seeds (t = 12.7 or 4.3) does not squash the curves flat
+    tops = [r for g in report.groups for run in g.run_ratios for r in run["ratio"] if r is not None]
+    axes[0][0].set_ylim(0.0, 1.05 * max([2.0, *tops]))
     axes[0][0].legend(loc="best", fontsize=8)
     fig.suptitle("Unbalanced data samples (Fig. 6): left = commanded vy > 0, right = vy < 0; "
                  "thin lines: seeds; shaded: 95% CI over seeds (t)", fontsize=10)
