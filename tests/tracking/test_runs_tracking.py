@@ -134,3 +134,24 @@ def test_a_damaged_run_is_listed_as_unreadable_and_a_stage_missing_its_outputs_a
     table = CliRunner().invoke(app, ["runs", "list", str(tmp_path)])
     assert table.exit_code == 0 and "unreadable changed:" in " ".join(table.output.split())
     assert load_run(two_runs / "base", listing=True).stage_statuses()["train"] == "complete"  # the original
+
+
+@pytest.mark.parametrize("width", [40, 80, 200])
+def test_list_fits_the_terminal_by_leaving_columns_out_never_by_cutting_cells(two_runs, width):
+    from agile_cli.cli.console import console
+
+    saved, console.width = console.width, width
+    try:
+        result = CliRunner().invoke(app, ["runs", "list", str(two_runs)])
+    finally:
+        console.width = saved
+    assert result.exit_code == 0, result.output
+    table = [line for line in result.output.splitlines() if line[:1] in "┏┃┡│└"]
+    assert "…" not in result.output and all(len(line) <= width for line in table)
+    header = next(line for line in table if line.startswith("┃"))
+    assert all(col in header for col in ("run", "status", "reward"))
+    text = " ".join(result.output.split())
+    if width == 200:
+        assert "samples" in header and "not shown" not in text
+    else:
+        assert "samples" not in header and "samples" in text.split("not shown at this width:")[1]

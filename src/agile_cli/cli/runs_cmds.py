@@ -14,6 +14,7 @@ from typing import Annotated, Any, Optional
 
 import typer
 from rich.table import Table
+from rich.text import Text
 
 from agile_cli.cli.arguments import Preset, RunStatus, resolve_run, value
 from agile_cli.cli.console import console, fail, json_text, number
@@ -41,6 +42,29 @@ def _runs(paths: list[str]) -> list:
 
 
 # ------------------------------------------------------------------------------- list
+LIST_COLUMNS = ("run", "status", "preset", "seed", "epochs", "samples", "wall", "reward", "|vx err|", "falls", "stages")
+# In a terminal too narrow for every column these go first, in this order; run, status,
+# epochs and reward always stay (a table of cut-off cells "fini…" says nothing).
+DROP_ORDER = ("samples", "|vx err|", "wall", "preset", "seed", "falls", "stages")
+
+
+def _fitting_columns(columns: tuple[str, ...], rows: list[dict[str, str]], width: int) -> tuple[list[str], bool]:
+    """The columns whose full content fits in `width` terminal cells, dropping `DROP_ORDER`'s
+    first, and whether they fit (if not, even the columns that always stay must wrap)."""
+    def cells(col: str) -> int:
+        return max([len(col), *(Text.from_markup(row.get(col, "")).cell_len for row in rows)])
+
+    def fits(shown: list[str]) -> bool:
+        return sum(cells(c) for c in shown) + 3 * len(shown) + 1 <= width  # "│ cell " per column, one closing "│"
+
+    shown = list(columns)
+    for col in DROP_ORDER:
+        if fits(shown):
+            break
+        shown.remove(col)
+    return shown, fits(shown)
+
+
 @runs_app.command("list")
 def runs_list(
     root: Annotated[Optional[Path], typer.Argument(help="Folder holding runs (searched at any depth) [default: runs].",
@@ -62,20 +86,27 @@ def runs_list(
     if as_json:
         print(json_text([r.as_dict() for r in runs], indent=1))
         return
-    table = Table(header_style="bold cyan", title=f"runs under {root}", caption="stages: " + ", ".join(STAGE_NAMES)
-                  + " (✓ complete, ~ incomplete, · not run); wall: time spent in epochs")
-    for col in ("run", "status", "preset", "seed", "epochs", "samples", "wall", "reward", "|vx err|", "falls", "stages"):
-        table.add_column(col, justify="left" if col in ("run", "status", "preset", "stages") else "right", no_wrap=True,
-                         min_width=max((len(r.name) for r in runs), default=3) if col == "run" else None)
+    rows = []
     for run in runs:
         if run.error:  # why, below the table: a long message would squash every column
-            table.add_row(run.name, "[red]unreadable[/]", *[""] * 9)
+            rows.append({"run": run.name, "status": "[red]unreadable[/]"})
             continue
         last = run.last
-        table.add_row(run.name, run.status, str(run.preset), str(run.manifest.seed),
-                      f"{len(run.records)}/{run.epochs_planned}", _millions(run.samples), _duration(run.wall_time_s),
-                      number(last.get("mean_reward")), number(last.get("err_vx")), number(last.get("fall_rate"), "{:.0%}"),
-                      "".join(STAGE_MARK[s] for s in run.stage_statuses().values()))
+        rows.append({"run": run.name, "status": run.status, "preset": str(run.preset), "seed": str(run.manifest.seed),
+                     "epochs": f"{len(run.records)}/{run.epochs_planned}", "samples": _millions(run.samples),
+                     "wall": _duration(run.wall_time_s), "reward": number(last.get("mean_reward")),
+                     "|vx err|": number(last.get("err_vx")), "falls": number(last.get("fall_rate"), "{:.0%}"),
+                     "stages": "".join(STAGE_MARK[s] for s in run.stage_statuses().values())})
+    shown, fit = _fitting_columns(LIST_COLUMNS, rows, console.width)
+    hidden = [c for c in LIST_COLUMNS if c not in shown]
+    caption = ("stages: " + ", ".join(STAGE_NAMES) + " (✓ complete, ~ incomplete, · not run); wall: time spent in epochs"
+               + (f"; not shown at this width: {', '.join(hidden)} (--json has every field)" if hidden else ""))
+    table = Table(header_style="bold cyan", title=f"runs under {root}", caption=caption)
+    for col in shown:
+        table.add_column(col, justify="left" if col in ("run", "status", "preset", "stages") else "right",
+                         no_wrap=fit, overflow="fold")  # too narrow even so: wrap, never cut
+    for row in rows:
+        table.add_row(*(row.get(col, "") for col in shown))
     console.print(table)
     for run in runs:
         if run.error:
