@@ -122,6 +122,7 @@ def test_permutation_p_value_beyond_the_exact_limit_is_a_seeded_monte_carlo(monk
     sampled = permutation_p_value(a, b)
     assert 0.005 < exact < 0.2 and sampled == pytest.approx(exact, abs=0.01)  # 20,000 resamples: sd ~0.002
     assert permutation_p_value(a, b) == sampled  # seeded: the same report twice
+    assert permutation_p_value(b[:5], a) == permutation_p_value(a, b[:5])  # either group's cell of the table
     assert permutation_p_value([0.0] * 11, [1.0] * 11) == 1 / 20_001  # never 0
 
 
@@ -505,9 +506,8 @@ def test_the_table_has_a_column_per_group_and_a_row_per_statistic(tmp_path, widt
     header = next(line for line in result.output.splitlines() if "calm" in line)
     assert "drifting" in header  # both names whole, side by side, at any width
     text = " ".join(result.output.split())
-    # 3 seeds against 3, completely separated: 2 of the C(6, 3) = 20 splits -> p = 0.1
-    assert "0.1" in text and "3/0 (0.25)" in text  # each group's seeds lean left: sign test 2 / 2**3
-    if width == 120:
+    assert "3/0 (0.25)" in text  # each group's seeds lean left: sign test 2 / 2**3
+    if width == 120:  # 3 seeds against 3, completely separated: 2 of the C(6, 3) = 20 splits -> p = 0.1
         rows = {line.split("│")[1].strip(): [c.strip() for c in line.split("│")[2:4]]
                 for line in result.output.splitlines() if line.startswith("│")}
         assert rows["runs (sig.)"][0] == "3 (0)" and rows["|ln L/R| vs calm (p)"] == ["-", "0.1"]

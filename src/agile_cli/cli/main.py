@@ -29,7 +29,7 @@ EXIT_CODES = ("Exit codes: 0 done, 2 user error (one `error:` line), 130 interru
 # The file-system errors a user causes and fixes (a read-only or full disk, no permission, a
 # file named where a folder belongs or the other way round): one line, with what it means
 USER_ERRNOS = {errno.EROFS: None, errno.EACCES: None, errno.EPERM: None, errno.ENOSPC: None, errno.EDQUOT: None,
-               errno.EEXIST: "exists, and is not a folder", errno.ENOTDIR: "a part of this path is a file, not a folder",
+               errno.EEXIST: "a file is in the way of a folder", errno.ENOTDIR: "a part of this path is a file, not a folder",
                errno.EISDIR: "a folder, where a file is expected"}
 
 
@@ -53,7 +53,8 @@ class AgileGroup(TyperGroup):
         except OSError as e:
             if e.errno not in USER_ERRNOS or e.filename is None:
                 raise
-            print_error(f"{e.filename}: {USER_ERRNOS[e.errno] or e.strerror}")
+            hint = USER_ERRNOS[e.errno]
+            print_error(f"{e.filename}: {e.strerror}" + (f" ({hint})" if hint else ""))
             raise typer.Exit(EXIT_USER_ERROR) from None
 
     def main(self, args=None, prog_name=None, complete_var=None, standalone_mode=True, **extra):

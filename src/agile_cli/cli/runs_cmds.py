@@ -14,6 +14,7 @@ from typing import Annotated, Any, Optional
 
 import typer
 from rich.table import Table
+from rich.markup import escape
 from rich.text import Text
 
 from agile_cli.cli.arguments import Preset, RunStatus, resolve_run, value
@@ -89,10 +90,10 @@ def runs_list(
     rows = []
     for run in runs:
         if run.error:  # why, below the table: a long message would squash every column
-            rows.append({"run": run.name, "status": "[red]unreadable[/]"})
+            rows.append({"run": escape(run.name), "status": "[red]unreadable[/]"})
             continue
         last = run.last
-        rows.append({"run": run.name, "status": run.status, "preset": str(run.preset), "seed": str(run.manifest.seed),
+        rows.append({"run": escape(run.name), "status": run.status, "preset": str(run.preset), "seed": str(run.manifest.seed),
                      "epochs": f"{len(run.records)}/{run.epochs_planned}", "samples": _millions(run.samples),
                      "wall": _duration(run.wall_time_s), "reward": number(last.get("mean_reward")),
                      "|vx err|": number(last.get("err_vx")), "falls": number(last.get("fall_rate"), "{:.0%}"),

@@ -62,9 +62,9 @@ def symmetry_table(report, group_by: str) -> Table:
     row("|ln L/R|", lambda g: _mean_ci_text(g.abs_log_ratio))
     row("seeds drifting L/R (p)", lambda g: f"{g.drift_left}/{g.drift_right} ({_p_value(g.sign_consistency_p)})")
     for other in report.groups:
-        label = other.label
         row(f"|ln L/R| vs {_group_text(other.value)} (p)",
-            lambda g: "-" if g is other or g.comparisons.get(label) is None else _p_value(g.comparisons[label]))
+            lambda g, other=other: "-" if g is other or g.comparisons.get(other.label) is None
+            else _p_value(g.comparisons[other.label]))
     row("1st sig. epoch", lambda g: number(g.first_significant_epoch, "{}"))
     row("falls L / R (p)", lambda g: f"{g.falls_left} / {g.falls_right} ({_p_value(g.falls_p_value)})")
     row("final reward", lambda g: _mean_ci_text(g.final_reward))

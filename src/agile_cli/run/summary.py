@@ -46,7 +46,7 @@ class RunSummary:
 
     @property
     def status(self) -> str:
-        return self.manifest.status if self.manifest else "unreadable"
+        return "unreadable" if self.error or not self.manifest else self.manifest.status
 
     @property
     def preset(self) -> str | None:

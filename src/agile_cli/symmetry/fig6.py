@@ -93,7 +93,7 @@ def plot_fig6(report: SymmetryReport, path: Path) -> Path:
     # few seeds can be) to the highest seed of any group: no seed's curve is cut off, and
     # the band of two or three seeds (t = 12.7 or 4.3) does not squash the curves flat
     tops = [r for g in report.groups for run in g.run_ratios for r in run["ratio"] if r is not None]
-    axes[0][0].set_ylim(0.0, 1.05 * max([2.0, *tops]))
+    axes[0][0].set_ylim(0.0, 1.05 * max([2.0, *tops]))  # the other columns share it (sharey above)
     axes[0][0].legend(loc="best", fontsize=8)
     fig.suptitle("Unbalanced data samples (Fig. 6): left = commanded vy > 0, right = vy < 0; "
                  "thin lines: seeds; shaded: 95% CI over seeds (t)", fontsize=10)

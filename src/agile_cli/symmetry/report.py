@@ -153,7 +153,8 @@ def group_runs(runs: Sequence[RunSummary], field: str = DEFAULT_GROUP_BY, allow_
                 raise ReportError(f"{run.path}: its config has no field {field!r} to group by") from None
             if isinstance(value, dict):
                 raise ReportError(f"--group-by {field}: a section of the config, not a field; group by one of its "
-                                  f"fields ({', '.join(f'{field}.{k}' for k in list(value)[:4])}, ...)")
+                                  f"fields ({', '.join(f'{field}.{k}' for k in list(value)[:4])}"
+                                  f"{', ...' if len(value) > 4 else ''})")
         key = json.dumps(value, sort_keys=True)
         groups.setdefault(key, RunGroup(field, value, [])).runs.append(run)
     ordered = sorted(groups.values(), key=lambda g: (0, g.value, "") if isinstance(g.value, (int, float))

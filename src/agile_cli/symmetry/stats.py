@@ -1,5 +1,5 @@
 """The statistics of the symmetry report as small pure functions: Student t intervals,
-the exact sign test, a permutation test (exact up to 10 seeds per group), a conservative interval for a left/right
+the exact sign test, a permutation test (exact up to 200,000 splits: 10 seeds against 10), a conservative interval for a left/right
 ratio, and the first run of consecutive significant epochs.
 
 They know nothing of runs or epoch logs (`agile_cli.symmetry.report` applies them);
@@ -87,6 +87,9 @@ def permutation_p_value(a: Sequence[float], b: Sequence[float]) -> float | None:
     """
     if len(a) == 0 or len(b) == 0:
         return None
+    # |mean difference| does not care which sample is which: a fixed order makes p(a, b) ==
+    # p(b, a) on the Monte Carlo path too, and enumerating the smaller side keeps it small
+    a, b = sorted([[float(v) for v in a], [float(v) for v in b]], key=lambda values: (len(values), values))
     pooled = np.asarray([*a, *b], dtype=float)
     n, k = len(pooled), len(a)
     total = pooled.sum()

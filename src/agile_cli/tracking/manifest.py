@@ -319,8 +319,8 @@ class MetricsLog:
     def append(self, record: dict[str, Any]) -> None:
         """Write ``record`` as one line and make it durable before returning."""
         epoch = record.get("epoch")
-        if not isinstance(epoch, int) or isinstance(epoch, bool):
-            raise ValueError(f"metrics record needs an integer 'epoch', got {epoch!r}")
+        if not isinstance(epoch, int) or isinstance(epoch, bool) or epoch < 0:
+            raise ValueError(f"metrics record needs a whole 'epoch' >= 0, got {epoch!r}")
         line = json.dumps(record, separators=(",", ":")) + "\n"
         with open(self.path, "ab") as f:
             f.write(line.encode("utf-8"))
@@ -368,11 +368,8 @@ class MetricsLog:
         path = Path(path)
         records = MetricsLog.read(path)
         kept = []
-        for line_no, record in enumerate(records, start=1):
-            record_epoch = record.get("epoch")
-            if not isinstance(record_epoch, int):
-                raise RunFileError(f"{path}:{line_no}: metrics record has no integer 'epoch'")
-            if record_epoch <= epoch:
+        for record in records:  # read() checked that every record has a whole epoch
+            if record["epoch"] <= epoch:
                 kept.append(record)
         text = "".join(json.dumps(r, separators=(",", ":")) + "\n" for r in kept)
         atomic_write_bytes(path, text.encode("utf-8"))
