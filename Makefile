@@ -40,7 +40,7 @@ bench-pipeline: $(STAMP)
 
 reproduce-fig6: $(STAMP)
 	$(AGILE) sweep experiments/fig6.toml
-	$(AGILE) symmetry-report runs/fig6/* --group-by name --out figures
+	$(AGILE) symmetry-report runs/fig6/* --group-by name --out figures --csv figures/fig6.csv
 
 clean:
 	rm -rf $(VENV) build *.egg-info
