@@ -514,6 +514,18 @@ def test_the_table_has_a_column_per_group_and_a_row_per_statistic(tmp_path, widt
         assert rows["seeds drifting L/R (p)"] == ["3/0 (0.25)", "3/0 (0.25)"]
 
 
+def test_seeds_falling_more_on_the_side_they_drift_away_from(tmp_path):
+    """The paper's mechanism per seed: drifting left (more left samples), the falls lean
+    right (the weak side). 4 such seeds, 1 the other way, 1 with even falls (not counted)."""
+    for seed, (ratios, falls) in enumerate([([1.0, 2.0], (1, 3)), ([1.0, 2.0], (1, 2)), ([1.0, 0.5], (3, 1)),
+                                            ([1.0, 0.5], (2, 1)), ([1.0, 2.0], (3, 1)), ([1.0, 2.0], (2, 2))]):
+        make_run(tmp_path / f"g-s{seed}", seed, ratios, falls=falls)
+    group = build_report([str(tmp_path / "*")], group_by="name").groups[0]
+    assert (group.weak_side_falls, group.weak_side_seeds) == (4, 5)
+    assert group.weak_side_p == pytest.approx(2 * (1 + 5) / 32)  # two-sided binomial, 4 of 5
+    assert build_report([str(tmp_path / "g-s[01]")], group_by="name").groups[0].weak_side_p == pytest.approx(0.5)
+
+
 def test_a_seed_twice_in_a_group_is_an_error_naming_both_runs(tmp_path):
     make_run(tmp_path / "g-s0", 0, [1.0, 1.2])
     make_run(tmp_path / "g-s0-copy" / "g-s0", 0, [1.0, 1.2])

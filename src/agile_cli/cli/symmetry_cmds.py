@@ -65,6 +65,8 @@ def symmetry_table(report, group_by: str) -> Table:
         row(f"|ln L/R| vs {_group_text(other.value)} (p)",
             lambda g, other=other: "-" if g is other or g.comparisons.get(other.label) is None
             else _p_value(g.comparisons[other.label]))
+    row("seeds falling more on their weak side (p)",
+        lambda g: f"{g.weak_side_falls} of {g.weak_side_seeds} ({_p_value(g.weak_side_p)})")
     row("1st sig. epoch", lambda g: number(g.first_significant_epoch, "{}"))
     row("falls L / R (p)", lambda g: f"{g.falls_left} / {g.falls_right} ({_p_value(g.falls_p_value)})")
     row("final reward", lambda g: _mean_ci_text(g.final_reward))
@@ -102,7 +104,7 @@ def symmetry_report(
                   f"a row. final L/R: mean over seeds at the last epoch every run reached. |ln L/R|: per seed the mean "
                   f"over its second half, mean over seeds (the drift's size, whatever its side). seeds drifting L/R: "
                   f"the sign of each seed's mean ln L/R over that half, with the binomial test that they agree more "
-                  f"than chance. vs <group>: permutation test of the seeds' |ln L/R|. 1st sig. epoch: from it the "
+                  f"than chance. vs <group>: permutation test of the seeds' |ln L/R|. weak side: the side a seed's samples drift away from; its falls leaning there is the paper's mechanism, binomial test against a coin. 1st sig. epoch: from it the "
                   f"group's 95% CI (t over seeds) excludes 1.0 on one side for {PERSIST_EPOCHS} epochs. falls: sign "
                   f"test of left vs right (a fall counts on the side of the command in force). final reward: per "
                   f"step over each run's last {FINAL_REWARD_EPOCHS} epochs, mean over seeds. Intervals are 95%; "

@@ -40,6 +40,11 @@ Statistics (all definitions are also in the report's JSON under "definitions"):
   rather than at the learning dynamics).
 * between groups (`vs_<group>_p`): two-sided permutation test of the seeds'
   abs_log_ratio, group against group.
+* mechanism (`weak_side_falls`): the seeds whose falls lean to the side their samples
+  drift away from (drifting left, more falls on right commands, or the other way), with
+  the two-sided binomial test against a coin. "The strong get stronger" says the weak
+  side falls more and so fills less of the batch; exposure alone would put more falls on
+  the side with more samples, so agreement is evidence against it.
 """
 
 from __future__ import annotations
@@ -82,6 +87,9 @@ DEFINITIONS = {
     "sign_consistency_p": "two-sided binomial test (p0 = 1/2) of the seeds drifting left (mean ln ratio > 0 over "
                           "the second half) against those drifting right",
     "vs_<group>_p": "two-sided permutation test of the seeds' abs_log_ratio between this group and <group>",
+    "weak_side_falls": "seeds with mean ln ratio > 0 and falls_right > falls_left, or < 0 and falls_left > falls_right, "
+                       "of weak_side_seeds (seeds with a drift direction and unequal falls); weak_side_p: two-sided "
+                       "binomial test (p0 = 1/2)",
     "falls_side": "a fall counts on the side of the command in force when it happened",
     "final_reward": f"run: mean reward per step over its last {FINAL_REWARD_EPOCHS} epochs; group: mean over "
                     f"seeds with a 95% t interval (did the policies learn to walk?)",
@@ -300,6 +308,9 @@ class GroupStats:
     drift_left: int  # seeds whose second half leans left (mean ln(L/R) > 0) ...
     drift_right: int  # ... and right
     sign_consistency_p: float  # two-sided binomial test of drift_left vs drift_right
+    weak_side_falls: int  # seeds whose falls lean to the side they drift away from ...
+    weak_side_seeds: int  # ... of the seeds with a direction and unequal falls
+    weak_side_p: float  # two-sided binomial test of weak_side_falls of weak_side_seeds
     final_reward: dict[str, Any] | None  # mean over seeds of their final_reward, 95% t interval
     comparisons: dict[str, float | None] = field(default_factory=dict)  # other group -> permutation p
 
@@ -316,6 +327,10 @@ def group_stats(group: RunGroup) -> GroupStats:
     leans = [r.log_ratio for r in runs if r.log_ratio is not None and r.log_ratio != 0.0]
     left, right = sum(v > 0 for v in leans), sum(v < 0 for v in leans)
     rewards = [r.final_reward for r in runs if r.final_reward is not None]
+    # +1 where the falls lean right, -1 left; a seed drifting left (log ratio > 0) with +1 falls on its weak side
+    leaning = [(r.log_ratio, (r.falls_right > r.falls_left) - (r.falls_right < r.falls_left)) for r in runs
+               if r.log_ratio is not None and r.log_ratio != 0.0 and r.falls_left != r.falls_right]
+    weak = sum((log_ratio > 0) == (falls_side > 0) for log_ratio, falls_side in leaning)
     return GroupStats(
         label=group.label, value=group.value,
         samples_per_epoch=sorted({r.samples_per_epoch for r in group.runs}),
@@ -331,6 +346,7 @@ def group_stats(group: RunGroup) -> GroupStats:
         falls_p_value=binomial_sign_test(falls_left, falls_left + falls_right),
         abs_log_ratio=_ci_dict(drift),
         drift_left=left, drift_right=right, sign_consistency_p=binomial_sign_test(left, left + right),
+        weak_side_falls=weak, weak_side_seeds=len(leaning), weak_side_p=binomial_sign_test(weak, len(leaning)),
         final_reward=_ci_dict(rewards),
     )
 
