@@ -131,6 +131,7 @@ CASES = [
     ("runs compare {root}/run", "two or more runs"),
     ("runs compare {root}/run {root}/bad-manifest", "bad-manifest/manifest.json: run manifest is not readable JSON"),
     ("symmetry-report {root}/run --out {root}/a-file", "a-file: File exists (a file is in the way of a folder)"),
+    ("symmetry-report {root}/run --out /proc/agile-figures", "/proc/agile-figures: No such file or directory"),
     ("symmetry-report {root}/run --csv {root}/damaged --out {root}/figures", "damaged: Is a directory (a folder, where a file is expected)"),
     ("symmetry-report {root}/no-epoch", "without a whole epoch number"),
     ("sweep {root}/damaged", "a folder, not a"),

@@ -26,9 +26,10 @@ from agile_cli.interrupts import interrupted_exit_code, interrupts_held, sigterm
 EXIT_DONE, EXIT_BUG, EXIT_USER_ERROR = 0, 1, 2  # interrupted: `interrupted_exit_code()`, 130 or 143
 EXIT_CODES = ("Exit codes: 0 done, 2 user error (one `error:` line), 130 interrupted by Ctrl-C and 143 by SIGTERM "
               "(a training checkpoints first and says how to continue), 1 a bug (a traceback: please report it).")
-# The file-system errors a user causes and fixes (a read-only or full disk, no permission, a
+# The file-system errors a user causes and fixes (a folder that cannot be made there, e.g. under
+# /proc; a read-only or full disk, no permission, a
 # file named where a folder belongs or the other way round): one line, with what it means
-USER_ERRNOS = {errno.EROFS: None, errno.EACCES: None, errno.EPERM: None, errno.ENOSPC: None, errno.EDQUOT: None,
+USER_ERRNOS = {errno.ENOENT: None, errno.EROFS: None, errno.EACCES: None, errno.EPERM: None, errno.ENOSPC: None, errno.EDQUOT: None,
                errno.EEXIST: "a file is in the way of a folder", errno.ENOTDIR: "a part of this path is a file, not a folder",
                errno.EISDIR: "a folder, where a file is expected"}
 
