@@ -97,7 +97,7 @@ def permutation_p_value(a: Sequence[float], b: Sequence[float]) -> float | None:
     def abs_differences(sums_of_a: np.ndarray) -> np.ndarray:
         return np.abs(sums_of_a / k - (total - sums_of_a) / (n - k))
 
-    observed = abs_differences(np.array([pooled[:k].sum()]))[0]
+    observed = abs(np.mean(a) - np.mean(b))
     # a split with the same difference up to rounding counts as "at least as large"
     threshold = observed - 1e-12 * max(1.0, float(np.abs(pooled).max()))
     if math.comb(n, k) <= EXACT_PERMUTATION_LIMIT:
