@@ -6,7 +6,7 @@ from pathlib import Path
 PACKAGE = Path(__file__).resolve().parents[1] / "src" / "agile_cli"
 # Each layer may import the layers listed before it, never those after it.
 LAYERS = [
-    {"errors", "choices", "interrupts", "robot"},
+    {"errors", "choices", "interrupts", "jsonable", "robot"},
     {"env", "tracking"},
     {"rl"},
     {"control"},

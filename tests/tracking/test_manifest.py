@@ -143,6 +143,18 @@ def test_host_info():
     assert host["cpu_count"] >= 1
     assert 1 <= host["usable_cpus"] <= host["cpu_count"]
     assert host["hostname"] and host["machine"]
+    assert isinstance(host["cpu_model"], str) and host["cpu_model"]
+
+
+def test_cpu_model_reads_the_model_name_or_falls_back(monkeypatch, tmp_path):
+    cpuinfo = tmp_path / "cpuinfo"
+    cpuinfo.write_text("processor\t: 0\nvendor_id\t: AuthenticAMD\nmodel name\t: AMD EPYC 7B13\n")
+    real_open = open
+    monkeypatch.setattr("builtins.open", lambda path, *a, **k: real_open(cpuinfo if path == "/proc/cpuinfo" else path, *a, **k))
+    assert manifest.cpu_model() == "AMD EPYC 7B13"
+    cpuinfo.write_text("processor\t: 0\nmodel name\t:\n")  # an empty name is no name
+    monkeypatch.setattr(manifest.platform, "processor", lambda: "")
+    assert manifest.cpu_model() == manifest.platform.machine()
 
 
 # --- the manifest -------------------------------------------------------------

@@ -18,6 +18,7 @@ import time
 import mujoco
 import numpy as np
 
+from agile_cli.bench.machine import bench_machine
 from agile_cli.env import core
 from agile_cli.env.batched import A1Batch
 from agile_cli.env.config import EnvConfig
@@ -64,7 +65,7 @@ def bench_env(num_envs: int = 2048, steps: int = 50, threads: int | None = None,
         "threads": sim.threads,
         "steps": steps,
         "physics_steps_per_s_raw": raw_sps * sim.substeps,
-        "machine": {"cpus": os.cpu_count()},
+        "machine": bench_machine(),
     }
 
 

@@ -22,7 +22,6 @@ from __future__ import annotations
 import contextlib
 import hashlib
 import os
-import platform
 import shutil
 import sys
 import time
@@ -32,6 +31,7 @@ from typing import Any, Sequence
 import numpy as np
 import torch
 
+from agile_cli.bench.machine import bench_machine
 from agile_cli.env.batched import A1Batch
 from agile_cli.errors import AgileError
 from agile_cli.evaluation.experiments import omnidirectional_tracking
@@ -228,7 +228,7 @@ def bench_peer(budget_s: float, seed: int = 0, preset: str = "small", run_dir: P
     if "agile" in learners:
         agile_actor, agile = train_agile(cfg, budget_s, Path(run_dir or default_agile_run_dir(seed, overrides)))
         out["agile"] = {**agile, **evaluate_learner(agile_actor, cfg, seed)}
-    out["machine"] = {"cpus": os.cpu_count(), "processor": platform.processor() or platform.machine()}
+    out["machine"] = bench_machine()
     out["differences"] = learner_differences(cfg)
     out["omnidirectional_error_ratio_agile_over_rsl_rl"] = _ratio(_omni_error(out, "agile"), _omni_error(out, "rsl_rl"))
     return out

@@ -19,13 +19,13 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import platform
 import re
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from agile_cli.bench.machine import bench_machine
 from agile_cli.pipeline.pipeline import load_pipeline, run_pipeline
 from agile_cli.pipeline.runs import clear_run_dir
 from agile_cli.run.lock import run_lock
@@ -211,8 +211,7 @@ def bench_pipeline(file: Path, run_dir: Path | None = None, log=print, seed: int
         "file": str(file), "file_sha256": file_digest(file), "seed": data.get("seed"), "run_dir": str(run_dir), "stage_seconds": timings, "total_seconds": round(total, 1),
         "budget_seconds": PIPELINE_BUDGET_S, "within_budget": total <= PIPELINE_BUDGET_S,
         "curriculum": {k: curriculum.get(k) for k in ("status", "terrain_reached", "transitions")},
-        "targets": targets, "targets_met": sum(r["met"] for r in targets), "code": run_code(run_dir), "machine": {
-            "cpus": os.cpu_count(), "processor": platform.processor() or platform.machine()},
+        "targets": targets, "targets_met": sum(r["met"] for r in targets), "code": run_code(run_dir), "machine": bench_machine(),
     }
     write_json_atomic(run_dir / BENCH_FILE, result)
     return result

@@ -17,13 +17,13 @@ check (`agile evaluate --quick`) tells whether the training that fit the budget 
 from __future__ import annotations
 
 import os
-import platform
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
+from agile_cli.bench.machine import bench_machine
 from agile_cli.control.batched import PolicyController
 from agile_cli.env import core
 from agile_cli.env.batched import A1Batch
@@ -92,7 +92,7 @@ def bench_train(preset: str, seed: int, budget_s: float, run_dir: Path, epochs: 
         "target_met": bool(quick["1.0"]["abs_vx_err"] is not None and quick["1.0"]["abs_vx_err"] < 0.15
                            and quick["1.0"]["fall_rate"] < 0.05),
         "threads": {"mujoco": cfg.env.threads, "torch": cfg.torch_threads},
-        "machine": {"cpus": os.cpu_count(), "processor": platform.processor() or platform.machine()},
+        "machine": bench_machine(),
         "run_dir": str(run_dir),
     }
 

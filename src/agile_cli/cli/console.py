@@ -13,24 +13,16 @@ import typer
 from rich.console import Console
 from rich.markup import escape
 
+from agile_cli.jsonable import plain_json
+
 console = Console(soft_wrap=True)
 err_console = Console(stderr=True, soft_wrap=True)
 
 
-def _finite(value: Any) -> Any:
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    if isinstance(value, dict):
-        return {k: _finite(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_finite(v) for v in value]
-    return value
-
-
 def json_text(value: Any, **options: Any) -> str:
-    """`--json` output: standard JSON, so NaN and infinities (a diverged metric) are null
-    rather than the `NaN` that jq and most parsers reject; `options` go to json.dumps."""
-    return json.dumps(_finite(value), allow_nan=False, **options)
+    """`--json` output: standard JSON (`agile_cli.jsonable`: NaN and infinities are null);
+    `options` go to json.dumps."""
+    return json.dumps(plain_json(value), allow_nan=False, **options)
 
 
 def print_error(message: str) -> None:

@@ -398,7 +398,8 @@ def bench_train_cmd(
         print(json_text(r))
         return
     table = Table(title=f"{r['epochs']} epochs of {r['preset']} in {r['wall_s']:,.0f} s, {r['samples_per_epoch']:,} "
-                        f"samples per epoch ({r['machine']['cpus']} CPUs)", header_style="bold cyan")
+                        f"samples per epoch ({r['machine']['cpus']} CPUs, {r['machine']['processor']}, "
+                        f"bf16 {'on' if r['machine']['bf16'] else 'off'})", header_style="bold cyan")
     for col in ("per epoch", "seconds", "share"):
         table.add_column(col, justify="right" if col != "per epoch" else "left")
     wall = r["per_epoch_s"]["wall"]

@@ -16,9 +16,10 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from agile_cli.evaluation.experiments import EXPERIMENTS, ExperimentResult, json_safe
+from agile_cli.evaluation.experiments import EXPERIMENTS, ExperimentResult
 from agile_cli.evaluation.foxglove import write_episodes_mcap
 from agile_cli.evaluation.video import VideoResult, clip_name
+from agile_cli.jsonable import plain_json
 from agile_cli.tracking.manifest import write_json_atomic
 
 REPORT_FILE = "report.md"
@@ -92,7 +93,7 @@ def write_report(results: Sequence[ExperimentResult], out_dir: Path, *, context:
     report_path.write_text("\n".join(lines), encoding="utf-8")
 
     metrics = {
-        "context": json_safe(context),
+        "context": plain_json(context),
         "experiments": {r.name: r.metrics() for r in results},
         "episodes_mcap": {"file": MCAP_FILE, "episode_start_s": starts},
         "video": None if videos is None else {"backend": videos.backend, "error": videos.error,

@@ -165,9 +165,25 @@ def host_info() -> dict[str, Any]:
         "hostname": socket.gethostname(),
         "platform": platform.platform(),
         "machine": platform.machine(),
+        "cpu_model": cpu_model(),
         "cpu_count": os.cpu_count(),
         "usable_cpus": usable,
     }
+
+
+def cpu_model() -> str:
+    """The processor's model name ("AMD EPYC 7B13", "Intel(R) Xeon(R) Platinum 8481C"): per-epoch
+    seconds and bf16 support differ by CPU, so every timing names it. Linux reads
+    /proc/cpuinfo; elsewhere platform.processor(), or the architecture."""
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8", errors="replace") as f:
+            for line in f:
+                key, _, value = line.partition(":")
+                if key.strip() == "model name" and value.strip():
+                    return value.strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
 
 
 def canonical_json(obj: Any) -> bytes:

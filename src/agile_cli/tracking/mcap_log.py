@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import io
 import json
-import math
 import os
 import re
 import struct
@@ -38,7 +37,6 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any, Literal
 
-import numpy as np
 import zstandard
 from mcap.data_stream import ReadDataStream
 from mcap.exceptions import McapError
@@ -50,6 +48,7 @@ from mcap.well_known import MessageEncoding, SchemaEncoding
 from mcap.writer import CompressionType, Writer
 
 from agile_cli.errors import AgileError
+from agile_cli.jsonable import plain_json
 from agile_cli.tracking.schemas import TOPICS, check_message
 
 ROLLOUT_LOG_NAME = "rollouts.mcap"
@@ -85,34 +84,6 @@ class LogMessage:
 
 
 # --------------------------------------------------------------------------- writing
-
-
-def to_jsonable(value: Any, where: str = "message") -> Any:
-    """Return ``value`` as plain JSON data: numpy scalars and arrays become Python
-    numbers and lists, tuples become lists, and NaN or infinite floats become None
-    (JSON has no NaN). Raise TypeError, naming the field, for anything else."""
-    if isinstance(value, np.ndarray):
-        value = value.tolist()
-    elif isinstance(value, np.generic):
-        value = value.item()
-
-    if value is None or isinstance(value, (bool, int, str)):
-        return value
-    if isinstance(value, float):
-        return value if math.isfinite(value) else None
-    if isinstance(value, Mapping):
-        return {_json_key(key, where): to_jsonable(v, f"{where}.{key}") for key, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [to_jsonable(v, f"{where}[{i}]") for i, v in enumerate(value)]
-    raise TypeError(f"{where}: cannot log a value of type {type(value).__name__}")
-
-
-def _json_key(key: Any, where: str) -> str:
-    if isinstance(key, np.integer):
-        key = key.item()
-    if isinstance(key, str) or (isinstance(key, int) and not isinstance(key, bool)):
-        return str(key)
-    raise TypeError(f"{where}: object keys must be strings, got {type(key).__name__}")
 
 
 class McapLogWriter:
@@ -161,7 +132,7 @@ class McapLogWriter:
         typed one, and TypeError for a value that has no JSON form.
         """
         self._check_open()
-        data = to_jsonable(message)
+        data = plain_json(message, "message", strict=True)
         check_message(topic, data)
         log_time = time.time_ns() if log_time_ns is None else int(log_time_ns)
         if not 0 <= log_time < 2**64:

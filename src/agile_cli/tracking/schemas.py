@@ -161,7 +161,7 @@ _TYPE_CHECKS = {
 def check_message(topic: str, message: Mapping[str, Any]) -> None:
     """Raise ValueError if ``message`` lacks a required key or has a wrongly typed field.
 
-    ``message`` must already be plain JSON data (see ``mcap_log.to_jsonable``), so that
+    ``message`` must already be plain JSON data (see ``agile_cli.jsonable.plain_json``), so that
     numpy scalars have become Python numbers and NaN has become None.
     """
     schema = TOPICS.get(topic)

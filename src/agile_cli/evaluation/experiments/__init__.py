@@ -19,7 +19,7 @@ from agile_cli.evaluation.experiments.disturbance import (
     DISTURBANCE, DROP, ROLL_RECOVERY, anti_disturbance, drop_test, recovery_ok, roll_recovery,
 )
 from agile_cli.evaluation.experiments.gait import ENERGY, FOOT_TRAJECTORIES, energy_and_impacts, foot_trajectories
-from agile_cli.evaluation.experiments.result import Experiment, ExperimentResult, json_safe
+from agile_cli.evaluation.experiments.result import Experiment, ExperimentResult
 from agile_cli.evaluation.experiments.rope import (
     ROPE, ROPE_DECAY, ROPE_GAIN, ROPE_MAX_FORCE, ROPE_SLACK, ROPE_STIFFNESS, rope_command, rope_force, rope_guidance,
 )
@@ -46,7 +46,7 @@ EXPERIMENTS: dict[str, Experiment] = {experiment.name: experiment for experiment
 assert tuple(EXPERIMENTS) == EXPERIMENT_NAMES  # one list: the CLI's help reads the names without loading this package
 
 __all__ = [
-    "EXPERIMENTS", "Experiment", "ExperimentResult", "json_safe",
+    "EXPERIMENTS", "Experiment", "ExperimentResult",
     "linear_speed_tracking", "angular_speed_tracking", "omnidirectional_tracking", "foot_trajectories",
     "command_grid", "roll_recovery", "anti_disturbance", "drop_test", "terrain_traversal", "breaking_points",
     "energy_and_impacts", "rope_guidance",

@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 
 from agile_cli.evaluation.rollout import EpisodeLog
+from agile_cli.jsonable import plain_json
 
 
 @dataclass
@@ -39,22 +40,7 @@ class ExperimentResult:
 
     def metrics(self) -> dict[str, Any]:
         """The JSON-able part: title, summary and groups (NaN becomes null)."""
-        return json_safe({"title": self.title, "summary": self.summary, "groups": self.groups})
-
-
-def json_safe(value: Any) -> Any:
-    """numpy scalars to Python numbers, NaN and infinities to None, recursively."""
-    if isinstance(value, dict):
-        return {str(k): json_safe(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [json_safe(v) for v in value]
-    if isinstance(value, (bool, np.bool_)):
-        return bool(value)
-    if isinstance(value, (int, np.integer)):
-        return int(value)
-    if isinstance(value, (float, np.floating)):
-        return float(value) if math.isfinite(value) else None
-    return value
+        return plain_json({"title": self.title, "summary": self.summary, "groups": self.groups})
 
 
 @dataclass(frozen=True)
