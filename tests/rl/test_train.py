@@ -327,3 +327,17 @@ def test_resume_with_no_intact_checkpoint_is_one_error_line(tmp_path):
                          capture_output=True, text=True)
     assert out.returncode == 2 and "Traceback" not in out.stderr
     assert out.stderr.startswith("error:") and "no intact checkpoint" in out.stderr and str(only) in out.stderr
+
+
+def test_bf16_on_a_cpu_without_it_is_warned_once_at_start(tmp_path, monkeypatch, caplog):
+    from agile_cli.rl import runner
+
+    monkeypatch.setattr(runner, "cpu_supports_bf16", lambda: False)
+    runner.Trainer(smoke(epochs=1, extra=["network.bf16=true"]), tmp_path / "a").close()
+    assert caplog.text.count("network.bf16 = true on a CPU without bf16 matmuls") == 1
+    caplog.clear()
+    runner.Trainer(smoke(epochs=1, extra=["network.bf16=false"]), tmp_path / "b").close()
+    monkeypatch.setattr(runner, "cpu_supports_bf16", lambda: True)
+    runner.Trainer(smoke(epochs=1, extra=["network.bf16=true"]), tmp_path / "c").close()
+    assert "bf16" not in caplog.text
+

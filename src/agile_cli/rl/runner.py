@@ -38,11 +38,11 @@ from agile_cli.rl.checkpoint import (
     CheckpointError, checkpoint_path, find_resume_checkpoint, load_checkpoint, prune_checkpoints, restore_rng_state,
     rng_state_dict, save_checkpoint,
 )
-from agile_cli.rl.config import TrainConfig
+from agile_cli.rl.config import TrainConfig, cpu_supports_bf16
 from agile_cli.rl.curriculum import CurriculumState
 from agile_cli.rl.ppo import PPO
 from agile_cli.rl.training_log import TrainingLog, epoch_record
-from agile_cli.tracking.manifest import MetricsLog
+from agile_cli.tracking.manifest import MetricsLog, cpu_model
 
 Reporter = Callable[[dict[str, Any]], None]
 log = logging.getLogger(__name__)  # unconfigured, warnings reach stderr as bare lines
@@ -107,6 +107,11 @@ class Trainer:
         self.ckpt_dir = self.out_dir / "checkpoints"
         self.reporter = reporter or (lambda record: None)
         seed_everything(cfg.seed, cfg.torch_threads)
+        if cfg.network.bf16 is True and not cpu_supports_bf16():
+            # a config resolved on an AMX/AVX-512-bf16 CPU (a run resumed or a file copied from one):
+            # oneDNN emulates bf16 here, and the update runs several times slower than in float32
+            log.warning(f"warning: network.bf16 = true on a CPU without bf16 matmuls ({cpu_model()}): the update "
+                        "runs emulated, several times slower than float32 here; network.bf16 = \"auto\" chooses per CPU")
         self.curriculum = CurriculumState.for_training(cfg, terrains, curriculum_threshold)
         self.actor, self.critic, self.actor_net, self.critic_net = build_actor_critic(
             OBS_SIZE, ACTION_SIZE, cfg.network.hidden, cfg.ppo.init_noise_std, cfg.network.bf16 is True
