@@ -528,3 +528,10 @@ def test_json_output_is_standard_json_even_with_a_diverged_metric(bad, tmp_path)
         json.loads(result.stdout, parse_constant=reject)
     listed = json.loads(CliRunner().invoke(app, ["runs", "list", str(run.parent), "--json"]).stdout)
     assert listed[0]["final"]["mean_reward"] is None and listed[0]["epochs"] == 3
+
+
+def test_runs_show_names_the_cpu_and_reads_older_manifests_without_it():
+    from agile_cli.cli.runs_cmds import _host
+
+    assert _host({"hostname": "h", "cpu_count": 2, "cpu_model": "AMD EPYC 7B13"}) == "h (2 cpus, AMD EPYC 7B13)"
+    assert _host({"hostname": "h", "cpu_count": 2}) == "h (2 cpus)"  # written before the model was recorded

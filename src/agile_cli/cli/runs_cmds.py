@@ -137,7 +137,7 @@ def runs_show(
     info = Table(show_header=False)
     for key, field in [("run", m.run_id), ("status", m.status), ("seed", m.seed), ("config hash", m.config_hash),
                        ("code", m.code_version), ("git", f"{m.git.get('commit')} dirty={m.git.get('dirty')}"),
-                       ("host", f"{m.host.get('hostname')} ({m.host.get('cpu_count')} cpus)"), ("threads", m.threads),
+                       ("host", _host(m.host)), ("threads", m.threads),
                        ("started", m.start_time), ("ended", m.end_time), ("torch", m.versions.get("torch")),
                        ("mujoco", m.versions.get("mujoco"))]:
         info.add_row(key, str(field))
@@ -226,3 +226,10 @@ def runs_plot(
 def register(app: typer.Typer) -> None:
     """Add `runs list|show|compare|plot` to the `agile` app."""
     app.add_typer(runs_app, name="runs")
+
+
+def _host(host: dict) -> str:
+    """"name (2 cpus, AMD EPYC 7B13)"; runs from before the CPU model was recorded show without it."""
+    parts = [f"{host.get('cpu_count')} cpus", *([host["cpu_model"]] if host.get("cpu_model") else [])]
+    return f"{host.get('hostname')} ({', '.join(parts)})"
+
