@@ -340,4 +340,3 @@ def test_bf16_on_a_cpu_without_it_is_warned_once_at_start(tmp_path, monkeypatch,
     monkeypatch.setattr(runner, "cpu_supports_bf16", lambda: True)
     runner.Trainer(smoke(epochs=1, extra=["network.bf16=true"]), tmp_path / "c").close()
     assert "bf16" not in caplog.text
-

@@ -6,7 +6,6 @@ the terminal; they take their width from the console, not from line wrapping.
 """
 
 import json
-import math
 from typing import Any
 
 import typer

@@ -232,4 +232,3 @@ def _host(host: dict) -> str:
     """"name (2 cpus, AMD EPYC 7B13)"; runs from before the CPU model was recorded show without it."""
     parts = [f"{host.get('cpu_count')} cpus", *([host["cpu_model"]] if host.get("cpu_model") else [])]
     return f"{host.get('hostname')} ({', '.join(parts)})"
-
