@@ -104,8 +104,9 @@ def test_config_file_errors_name_the_file(tmp_path):
 def _agile(*args, **kw):
     # SIGINT at its default, as a terminal starts a command (a background test run would hand it ignored)
     kw.setdefault("preexec_fn", lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    kw.setdefault("stderr", subprocess.STDOUT)
     return subprocess.Popen([sys.executable, "-m", "agile_cli.cli.main", *args], stdout=subprocess.PIPE,
-                            stderr=subprocess.STDOUT, text=True, **kw)
+                            text=True, **kw)
 
 
 def test_resume_after_sigkill_is_bit_identical(tmp_path):
@@ -232,6 +233,24 @@ def test_ctrl_c_finishes_the_checkpoint_and_exits_130(tmp_path):
     last = MetricsLog.read(run / "metrics.jsonl")[-1]["epoch"]
     assert latest.read_text().strip() == f"iter_{last:06d}.pt"  # the last epoch logged is checkpointed
     assert last < 399
+
+
+def test_a_closed_output_pipe_stops_the_training_resumably_with_141(tmp_path):
+    """`agile train | head -1`: the reader goes away after the first line; the training stops
+    after its checkpoint, recorded as interrupted (not failed), and resumes to the end."""
+    run = tmp_path / "r"
+    args = ["train", "--preset", "smoke", "--seed", "1", "--quiet", "--run-dir", str(run),
+            "--set", "epochs=3", "--set", "env.threads=2", "--set", "torch_threads=1"]
+    proc = _agile(*args, stderr=subprocess.PIPE)
+    assert proc.stdout.readline().startswith(f"run {run}: preset smoke")
+    proc.stdout.close()  # as `head -1` exits
+    err = proc.stderr.read()
+    assert proc.wait(timeout=120) == 141, err
+    assert err.strip().splitlines()[-1] == "stopped: the output pipe was closed" and "Traceback" not in err
+    assert RunManifest.load(run / "manifest.json").status == "interrupted"
+    resumed = subprocess.run([sys.executable, "-m", "agile_cli.cli.main", "train", "--resume", str(run), "--quiet"],
+                             capture_output=True, text=True, timeout=120)
+    assert resumed.returncode == 0 and RunManifest.load(run / "manifest.json").status == "finished", resumed.stderr
 
 
 def test_sigterm_stops_a_background_training_after_its_checkpoint_with_143(tmp_path):

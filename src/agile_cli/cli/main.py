@@ -7,6 +7,8 @@ or a run name under runs/.
 from __future__ import annotations
 
 import errno
+import os
+import signal
 import sys
 from pathlib import Path
 from typing import Annotated, Optional
@@ -25,7 +27,8 @@ from agile_cli.interrupts import interrupted_exit_code, interrupts_held, sigterm
 
 EXIT_DONE, EXIT_BUG, EXIT_USER_ERROR = 0, 1, 2  # interrupted: `interrupted_exit_code()`, 130 or 143
 EXIT_CODES = ("Exit codes: 0 done, 2 user error (one `error:` line), 130 interrupted by Ctrl-C and 143 by SIGTERM "
-              "(a training checkpoints first and says how to continue), 1 a bug (a traceback: please report it).")
+              "(a training checkpoints first and says how to continue), 141 its output pipe closed (`| head`), "
+              "1 a bug (a traceback: please report it).")
 # The file-system errors a user causes and fixes (a folder that cannot be made there, e.g. under
 # /proc; a read-only or full disk, no permission, a
 # file named where a folder belongs or the other way round): one line, with what it means
@@ -39,7 +42,8 @@ class AgileGroup(TyperGroup):
 
     A user-facing error (`AgileError`, a bad option value, a read-only or full disk) is one
     `error: ...` line and exit code 2; Ctrl-C is one `interrupted` line and 130, SIGTERM the
-    same with 143 (`interrupts.sigterm_as_interrupt`); anything else is a bug and keeps its
+    same with 143 (`interrupts.sigterm_as_interrupt`); a closed output pipe (`agile train | head`)
+    stops the command with 141, as SIGPIPE would; anything else is a bug and keeps its
     traceback (exit 1)."""
 
     def invoke(self, ctx):
@@ -51,6 +55,12 @@ class AgileGroup(TyperGroup):
         except KeyboardInterrupt:
             err_console.print("interrupted", highlight=False)
             raise typer.Exit(interrupted_exit_code()) from None
+        except BrokenPipeError:
+            # the reader went away; further writes (and the flush at exit) go nowhere instead of
+            # failing again. A training stopped here after its epoch's checkpoint (`pipeline.runs`).
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+            err_console.print("stopped: the output pipe was closed", highlight=False)
+            raise typer.Exit(128 + signal.SIGPIPE) from None
         except OSError as e:
             if e.errno not in USER_ERRNOS or e.filename is None:
                 raise

@@ -164,7 +164,9 @@ def _run_train_stage(cfg: TrainConfig, run_dir: Path, manifest: RunManifest, tra
             manifest.stages["train"] = marker
         return {"skipped": False, "run_dir": str(run_dir), "status": status, "last": record,
                 "interrupted_by_user": trainer.interrupted}
-    except KeyboardInterrupt:
+    except (KeyboardInterrupt, BrokenPipeError):
+        # Ctrl-C, or the progress display's reader went away (`| head`): both come after the
+        # epoch's checkpoint (the trainer reports an epoch once it is saved), so it resumes
         status = "interrupted"
         raise
     finally:
