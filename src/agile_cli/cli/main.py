@@ -210,7 +210,9 @@ def curriculum(
     force: Annotated[bool, typer.Option(help="Redo the stage from the trained flat policy.")] = False,
     quiet: Annotated[bool, typer.Option(help="Plain log lines (always so off a terminal).")] = False,
 ) -> None:
-    """Continue a trained flat-ground policy through slopes and then steps (Fig. 5C)."""
+    """Continue a trained flat-ground policy through slopes and then steps (Fig. 5C), or, with
+    curriculum.mode = "levels" in the run's config, on both at once with a difficulty level per
+    robot (legged_gym's terrain levels)."""
     path = resolve_run(run)
     with interrupts_held():
         from agile_cli.cli.display import TrainDisplay
@@ -234,6 +236,10 @@ def curriculum(
         err_console.print(f"[bold yellow]warning:[/] curriculum stage incomplete: the budget of {result['epochs']} epochs ran out "
                           f"on {result['terrain_reached']} (reward threshold {result['reward_threshold']:.4g}); "
                           f"its policy is {path}/curriculum/policy-incomplete.pt, later stages use the train policy", highlight=False)
+    elif "levels_reached" in result:
+        levels = ", ".join(f"{name} {share:.2f}" for name, share in result["levels_reached"].items())
+        console.print(f"curriculum stage {result['status']} (mean terrain level, 1 = the paper's terrain: {levels})",
+                      highlight=False)
     else:
         moves = ", ".join(f"{t['from']} -> {t['to']} at epoch {t['epoch']}" for t in result["transitions"]) or "none"
         console.print(f"curriculum stage {result['status']} (transitions: {moves})", highlight=False)

@@ -33,12 +33,13 @@ from agile_cli.env.config import EnvConfig
 from agile_cli.env.seeding import rng as seeded_rng
 from agile_cli.env.core import REWARD_TERMS, STATE_QPOS, STATE_QVEL, STATE_SIZE
 from agile_cli.env.observation import OBS_LAYOUT, OBS_SIZE
-from agile_cli.env.terrain import ground_height, make_ground, wrap_xy
+from agile_cli.env.terrain import ground_height, level_terrain, make_ground, wrap_xy
 from agile_cli.robot import a1
 from agile_cli.robot.description import build_description_model
 from agile_cli.robot.layout import NUM_JOINTS
 
 S = a1.SENSOR_SLICES
+LIN_VEL_TERM = REWARD_TERMS.index("lin_vel")  # r_lv's column of the episode's term sums (terrain levels)
 
 
 @dataclass
@@ -127,44 +128,51 @@ def build_robot_model(cfg: EnvConfig, ground: a1.Ground, leg_distances: bool = F
     return model
 
 
+class Randomization:
+    """Each environment's domain-randomized parameters, drawn once, applied to a copy of any
+    ground's model (`model_for`): with terrain levels an env changes grounds, not parameters."""
+
+    def __init__(self, cfg: EnvConfig, rng: np.random.Generator):
+        dr, n = cfg.randomization, cfg.num_envs
+
+        def draw(item: str, shape=()) -> np.ndarray | None:
+            if not dr.active(item):
+                return None
+            return getattr(dr, item).sample(rng, (n, *shape))
+
+        self.friction = draw("friction")
+        self.mass = draw("added_mass")
+        self.com = draw("com_shift", (2,))
+        self.strength = draw("motor_strength")
+        self.joint_friction = draw("joint_friction", (NUM_JOINTS,))
+        self.joint_damping = draw("joint_damping", (NUM_JOINTS,))
+        self.back_emf = a1.DriveGains(motor=cfg.control.motor).back_emf
+
+    def model_for(self, base: mujoco.MjModel, i: int) -> mujoco.MjModel:
+        """A copy of `base` with environment i's parameters."""
+        m = copy.copy(base)
+        trunk = mujoco.mj_name2id(base, mujoco.mjtObj.mjOBJ_BODY, "trunk")
+        if self.friction is not None:
+            m.geom_friction[base.geom_bodyid == 0, 0] = self.friction[i]  # the ground's geoms belong to the world body
+        if self.mass is not None:
+            m.body_mass[trunk] = base.body_mass[trunk] + self.mass[i]
+        if self.com is not None:
+            m.body_ipos[trunk, :2] = base.body_ipos[trunk, :2] + self.com[i]
+        if self.strength is not None:  # kp and kd scale; the motor's back-EMF (if any) does not
+            m.actuator_gainprm[:, 0] = base.actuator_gainprm[:, 0] * self.strength[i]
+            m.actuator_biasprm[:, 1] = base.actuator_biasprm[:, 1] * self.strength[i]
+            m.actuator_biasprm[:, 2] = (base.actuator_biasprm[:, 2] - self.back_emf) * self.strength[i] + self.back_emf
+        if self.joint_friction is not None:
+            m.dof_frictionloss[6:] = self.joint_friction[i]
+        if self.joint_damping is not None:
+            m.dof_damping[6:] = self.joint_damping[i] + self.back_emf
+        return m
+
+
 def randomized_models(base: mujoco.MjModel, cfg: EnvConfig, rng: np.random.Generator) -> list[mujoco.MjModel]:
     """One model copy per environment with its domain-randomized parameters."""
-    dr = cfg.randomization
-    n = cfg.num_envs
-
-    def draw(item: str, shape=()) -> np.ndarray | None:
-        if not dr.active(item):
-            return None
-        return getattr(dr, item).sample(rng, (n, *shape))
-
-    friction = draw("friction")
-    mass = draw("added_mass")
-    com = draw("com_shift", (2,))
-    strength = draw("motor_strength")
-    jfric = draw("joint_friction", (NUM_JOINTS,))
-    jdamp = draw("joint_damping", (NUM_JOINTS,))
-    trunk = mujoco.mj_name2id(base, mujoco.mjtObj.mjOBJ_BODY, "trunk")
-    ground_geoms = np.flatnonzero(base.geom_bodyid == 0)  # the ground's geoms belong to the world body
-    back_emf = a1.DriveGains(motor=cfg.control.motor).back_emf
-    models = []
-    for i in range(n):
-        m = copy.copy(base)
-        if friction is not None:
-            m.geom_friction[ground_geoms, 0] = friction[i]
-        if mass is not None:
-            m.body_mass[trunk] = base.body_mass[trunk] + mass[i]
-        if com is not None:
-            m.body_ipos[trunk, :2] = base.body_ipos[trunk, :2] + com[i]
-        if strength is not None:  # kp and kd scale; the motor's back-EMF (if any) does not
-            m.actuator_gainprm[:, 0] = base.actuator_gainprm[:, 0] * strength[i]
-            m.actuator_biasprm[:, 1] = base.actuator_biasprm[:, 1] * strength[i]
-            m.actuator_biasprm[:, 2] = (base.actuator_biasprm[:, 2] - back_emf) * strength[i] + back_emf
-        if jfric is not None:
-            m.dof_frictionloss[6:] = jfric[i]
-        if jdamp is not None:
-            m.dof_damping[6:] = jdamp[i] + back_emf
-        models.append(m)
-    return models
+    randomization = Randomization(cfg, rng)
+    return [randomization.model_for(base, i) for i in range(cfg.num_envs)]
 
 
 class A1Batch:
@@ -176,17 +184,31 @@ class A1Batch:
         leg_distances=True adds the leg-leg distance sensors (`leg_distances()`), for evaluations."""
         self.cfg = cfg
         self.num_envs = n = cfg.num_envs
-        self.ground = make_ground(cfg.terrain, cfg.terrain_seed)
-        self.model = build_robot_model(cfg, self.ground, leg_distances)
+        # The grounds: one, or with terrain levels one per (terrain, level), ground index
+        # terrain * levels + level. `env_ground` says which each env walks on.
+        levels = cfg.terrain_levels
+        names = [cfg.terrain] if levels is None else \
+            [level_terrain(t, k, levels.levels) for t in levels.terrains for k in range(levels.levels)]
+        self.grounds = [make_ground(name, cfg.terrain_seed) for name in names]
+        self.ground = self.grounds[0]
+        self.ground_models = [build_robot_model(cfg, g, leg_distances) for g in self.grounds]
+        self.model = self.ground_models[0]  # every ground's model has the same robot, sensors and state layout
         available = _available_memory_bytes()
         check_batch_fits(self.model, cfg, available)  # before anything of size num_envs is allocated
         self.rng = seeded_rng(seed, "sim")
-        self.models: list[mujoco.MjModel] = [self.model] * n  # rollout takes one model per env
+        self.env_terrain = np.arange(n) % (1 if levels is None else len(levels.terrains))
+        self.env_level = np.zeros(n, dtype=np.int64)
+        self._terminated = np.zeros(n, dtype=bool)  # how each env's last step ended, for its level at reset
+        self.randomization: Randomization | None = None
         if cfg.randomization.enabled:
-            check_model_copies_fit(self.model, cfg, available)
-            self.models = randomized_models(self.model, cfg, seeded_rng(seed, "randomization"))
+            check_model_copies_fit(max(self.ground_models, key=lambda m: m.nbuffer), cfg, available)
+            self.randomization = Randomization(cfg, seeded_rng(seed, "randomization"))
+        self._models = np.empty(n, dtype=object)  # rollout takes one model per env (see `models`)
+        self._set_grounds(np.arange(n))
         self.threads = min(cfg.threads, n)
-        self.datas = [mujoco.MjData(self.model) for _ in range(self.threads)]
+        # MjData sized for each ground's model (rollout needs one per thread, of the models' size)
+        self.ground_datas = [[mujoco.MjData(m) for _ in range(self.threads)] for m in self.ground_models]
+        self.datas = self.ground_datas[0]
         self.pool = mujoco.rollout.Rollout(nthread=self.threads)
         self.default_joint_pos = a1.standing_joint_positions()
         self.substeps = cfg.control.substeps
@@ -245,12 +267,14 @@ class A1Batch:
         idx = np.flatnonzero(mask)
         k = len(idx)
         if k:
+            if self.cfg.terrain_levels is not None:
+                self._update_levels(idx)
             rng = self.rng
             qpos = np.tile(a1.standing_qpos(self.model), (k, 1))
             xy = rng.uniform(-4.0, 4.0, size=(k, 2))
             yaw = rng.uniform(-np.pi, np.pi, size=k)
             qpos[:, 0:2] = xy
-            qpos[:, 2] += ground_height(self.ground, xy[:, 0], xy[:, 1]) + (0.05 if self.ground.heights is not None else 0.0)
+            qpos[:, 2] += self._spawn_height(idx, xy)
             qpos[:, 3] = np.cos(yaw / 2)
             qpos[:, 6] = np.sin(yaw / 2)
             qpos[:, 7:19] += rng.uniform(-0.1, 0.1, size=(k, NUM_JOINTS))
@@ -271,6 +295,64 @@ class A1Batch:
             self.episode_terms[idx] = 0.0
             self.obs[idx] = self._observe(idx)
         return self.obs
+
+    def _spawn_height(self, idx: np.ndarray, xy: np.ndarray) -> np.ndarray:
+        """The ground's height under each spawn point (k,), plus 5 cm on uneven ground."""
+        height = np.zeros(len(idx))
+        grounds = self.env_ground[idx]
+        for g in np.unique(grounds):
+            sel = grounds == g
+            ground = self.grounds[g]
+            height[sel] = ground_height(ground, xy[sel, 0], xy[sel, 1]) + (0.05 if ground.heights is not None else 0.0)
+        return height
+
+    @property
+    def models(self) -> list[mujoco.MjModel]:
+        """Each env's model (its ground's, with its randomization), in env order."""
+        return self._models.tolist()
+
+    # ------------------------------------------------------------------ terrain levels
+    @property
+    def env_ground(self) -> np.ndarray:
+        """(N,) index into `self.grounds` of the ground each env walks on."""
+        levels = 1 if self.cfg.terrain_levels is None else self.cfg.terrain_levels.levels
+        return self.env_terrain * levels + self.env_level
+
+    def _set_grounds(self, idx: np.ndarray) -> None:
+        """Give the envs `idx` the model of their current ground (with their own randomization)."""
+        grounds = self.env_ground[idx]
+        if self.randomization is None:
+            self._models[idx] = np.array(self.ground_models, dtype=object)[grounds]
+        else:  # a model copy per env: built once, then only for the envs that change ground
+            for i, g in zip(idx.tolist(), grounds.tolist()):
+                self._models[i] = self.randomization.model_for(self.ground_models[g], i)
+
+    def _update_levels(self, idx: np.ndarray) -> None:
+        """The level rule of `TerrainLevels` for the envs `idx` whose episode has ended."""
+        levels = self.cfg.terrain_levels
+        ended = idx[self.episode_step[idx] > 0]
+        if not len(ended):
+            return
+        fell = self._terminated[ended]
+        tracking = self.episode_terms[ended, LIN_VEL_TERM] / self.episode_step[ended]
+        level = self.env_level[ended] + (~fell & (tracking >= levels.promote_tracking)) - fell
+        beyond = level >= levels.levels
+        level[beyond] = self.rng.integers(0, levels.levels, size=int(beyond.sum()))
+        level = np.maximum(level, 0)
+        changed = ended[level != self.env_level[ended]]
+        self.env_level[ended] = level
+        if len(changed):
+            self._set_grounds(changed)
+
+    def terrain_levels(self) -> dict[str, float]:
+        """Mean level of the robots on each terrain, as a share of the top level (0: all on the
+        easiest, 1: all on the paper's terrain); empty without terrain levels."""
+        levels = self.cfg.terrain_levels
+        if levels is None:
+            return {}
+        top = max(levels.levels - 1, 1)
+        return {name: float(self.env_level[self.env_terrain == t].mean() / top) if (self.env_terrain == t).any() else 0.0
+                for t, name in enumerate(levels.terrains)}
 
     def set_command(self, command: np.ndarray, mask: np.ndarray | None = None) -> np.ndarray:
         """Override the commands (evaluation, impact tests); returns the updated observations."""
@@ -322,11 +404,7 @@ class A1Batch:
         self._apply_pushes()
         t_before = self.state[:, 0].copy()
 
-        self.pool.rollout(
-            self.models, self.datas, self.state, self._ctrl,
-            nstep=self.substeps, control_spec=self._control_spec, initial_warmstart=self._warmstart,
-            state=self._out_state, sensordata=self._out_sensor, skip_checks=True,
-        )
+        self._rollout()
         final = self._out_state[:, -1]
         diverged = ~np.isfinite(final).all(axis=1) | (np.abs(final[:, STATE_QVEL]).max(axis=1) > cfg.divergence_velocity)
         # MuJoCo resets a simulation whose accelerations blow up (time jumps back): diverged too
@@ -354,6 +432,7 @@ class A1Batch:
         for name in terms:
             terms[name] = np.where(diverged, 0.0, terms[name])
 
+        self._terminated = terminated
         self.episode_step += 1
         self.steps_since_scale_change += 1
         truncated = (self.episode_step >= self.episode_limit) & ~terminated
@@ -386,6 +465,30 @@ class A1Batch:
                         "terms": self.episode_terms.copy()},
         }
         return StepResult(self.obs, reward, terms, terminated, truncated, info)
+
+    def _rollout(self) -> None:
+        """The control step's physics for every env: one pool call, or with several grounds one
+        per ground (rollout's models must share their sizes, and a ground's geoms set them)."""
+        if len(self.grounds) == 1:
+            self.pool.rollout(
+                self.models, self.datas, self.state, self._ctrl,
+                nstep=self.substeps, control_spec=self._control_spec, initial_warmstart=self._warmstart,
+                state=self._out_state, sensordata=self._out_sensor, skip_checks=True,
+            )
+            return
+        grounds = self.env_ground
+        for g, datas in enumerate(self.ground_datas):
+            idx = np.flatnonzero(grounds == g)
+            if not len(idx):
+                continue
+            out_state = np.empty((len(idx), self.substeps, STATE_SIZE))
+            out_sensor = np.empty((len(idx), self.substeps, self.model.nsensordata))
+            self.pool.rollout(
+                self._models[idx].tolist(), datas, self.state[idx], self._ctrl[idx],
+                nstep=self.substeps, control_spec=self._control_spec, initial_warmstart=self._warmstart[idx],
+                state=out_state, sensordata=out_sensor, skip_checks=True,
+            )
+            self._out_state[idx], self._out_sensor[idx] = out_state, out_sensor
 
     def _apply_pushes(self) -> None:
         push = self.cfg.randomization.push
@@ -476,7 +579,9 @@ class A1Batch:
 
     # Everything `state_dict` saves, named once: arrays (copied) and scalars.
     _STATE_ARRAYS = ("state", "command", "last_action", "episode_step", "episode_limit", "episode_return",
-                     "episode_terms", "episode_side", "xy_offset", "obs", "push_clock", "joint_targets")
+                     "episode_terms", "episode_side", "xy_offset", "obs", "push_clock", "joint_targets",
+                     "env_level", "_terminated")
+    _ADDED_LATER = ("joint_targets", "env_level", "_terminated")  # absent from older checkpoints: keep the fresh ones
     _STATE_SCALARS = ("diverged_total", "command_scale", "steps_since_scale_change")
 
     def state_dict(self) -> dict:
@@ -486,12 +591,14 @@ class A1Batch:
 
     def load_state_dict(self, d: dict) -> None:
         for key in self._STATE_ARRAYS:
-            if key == "joint_targets" and key not in d:  # a checkpoint from before latency: none acted late
+            if key in self._ADDED_LATER and key not in d:  # e.g. from before latency: no target acted late
                 continue
             getattr(self, key)[...] = np.asarray(d[key])
         for key in self._STATE_SCALARS:
             setattr(self, key, type(getattr(self, key))(d[key]))
         self.rng.bit_generator.state = d["rng"]
+        if self.cfg.terrain_levels is not None:
+            self._set_grounds(np.arange(self.num_envs))  # the levels reached: their grounds
 
     def close(self) -> None:
         self.pool.close()

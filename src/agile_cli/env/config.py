@@ -14,7 +14,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, PositiveFloat, PositiveInt, field_validator, model_validator
 
 from agile_cli.choices import MOTORS, PRESETS
-from agile_cli.env.terrain import parse_terrain
+from agile_cli.env.terrain import GRADED_TERRAINS, parse_terrain
 from agile_cli.robot.a1 import PHYSICS_DT
 
 Range = tuple[float, float]
@@ -182,10 +182,44 @@ class TerminationConfig(Strict):
     max_tilt_deg: Annotated[float, Field(gt=0, le=180)] = 90.0
 
 
+class TerrainLevels(Strict):
+    """Mixed terrains in one batch, with a difficulty level per robot (legged_gym's terrain
+    levels), instead of the whole batch moving from one terrain to the next (Fig. 5C).
+
+    Robot i walks the terrain `terrains[i % len(terrains)]` at level k of `levels`: the
+    graded ground "slopes:<15 (k+1)/levels>" or "steps:<0.05 (k+1)/levels>" (the paper's
+    15 deg and 5 cm at the top level; `env.terrain.level_terrain`), each the map of
+    `EnvConfig.terrain_seed` with its angles or rises scaled.
+    When an episode ends, a robot that fell goes one level down; one that ran out its time
+    with a mean linear-velocity tracking term (r_lv) of at least `promote_tracking` goes one
+    up, and from the top level to a random level (legged_gym's rule against forgetting the
+    easy ones). Every robot starts at level 0.
+    legged_gym promotes on distance walked; here commands turn and resample within an episode,
+    so the term that scores the command (r_lv) judges instead: a robot standing still is
+    promoted only if standing was its command (tests/env/test_terrain_levels.py)."""
+
+    terrains: tuple[str, ...] = ("slopes", "steps")
+    levels: PositiveInt = 4
+    promote_tracking: Annotated[float, Field(gt=0.0, le=1.0)] = 0.5
+
+    @field_validator("terrains")
+    @classmethod
+    def _graded_terrains(cls, terrains: tuple[str, ...]) -> tuple[str, ...]:
+        if not terrains:
+            raise ValueError("needs at least one terrain")
+        for name in terrains:
+            if name not in GRADED_TERRAINS:
+                raise ValueError(f"terrain {name!r} has no levels; choose from {', '.join(GRADED_TERRAINS)}")
+        return terrains
+
+
 class EnvConfig(Strict):
     num_envs: PositiveInt = 256
     terrain: str = "flat"
     terrain_seed: int = 0
+    # None: every robot on `terrain`; else mixed terrains with a level per robot (then
+    # `terrain` only names the batch in logs)
+    terrain_levels: TerrainLevels | None = None
     episode_length_s: PositiveFloat = 15.0
     # Start the first episodes at random points of their time budget (rsl_rl's
     # init_at_random_ep_len) so time-outs are spread over epochs instead of arriving together.
@@ -228,10 +262,12 @@ class EnvConfig(Strict):
 
     def nominal(self, num_envs: int, terrain: str = "flat", duration_s: float = 10.0) -> "EnvConfig":
         """This config as every evaluation runs it: the nominal model (randomization off), no
-        command resampling, `num_envs` robots on `terrain`, one episode longer than `duration_s`."""
+        command resampling, `num_envs` robots on `terrain` (no terrain levels), one episode
+        longer than `duration_s`."""
         cfg = self.model_copy(deep=True)
         cfg.num_envs = num_envs
         cfg.terrain = terrain
+        cfg.terrain_levels = None  # one ground: an experiment names its terrain
         cfg.episode_length_s = duration_s + 1.0
         cfg.randomization.enabled = False
         cfg.random_initial_episode_step = False

@@ -202,6 +202,14 @@ def parse_terrain(name: str) -> tuple[str, float | None]:
     return base, value
 
 
+def level_terrain(name: str, level: int, levels: int, params: TerrainParams = TerrainParams()) -> str:
+    """The graded ground of level `level` (0-based) of `levels` of terrain `name`: its full
+    difficulty (the paper's 15 deg, 5 cm) times (level + 1) / levels, e.g. ("steps", 1, 4)
+    -> "steps:0.025" (see `env.config.TerrainLevels`)."""
+    top = {"slopes": params.max_slope_deg, "steps": params.step_height}[name]
+    return f"{name}:{top * (level + 1) / levels:g}"
+
+
 def make_ground(name: str, seed: int, params: TerrainParams = TerrainParams()) -> Ground:
     """The ground called `name` (optionally with its difficulty, see `parse_terrain`),
     generated deterministically from `seed`."""

@@ -138,6 +138,9 @@ class AgileEnv(EnvBase):
     def command_scale(self, value: float) -> None:
         self.sim.command_scale = value
 
+    def terrain_levels(self) -> dict[str, float]:
+        return self.sim.terrain_levels()
+
     def update_command_curriculum(self, lin_vel_tracking: float) -> float:
         return self.sim.update_command_curriculum(lin_vel_tracking)
 

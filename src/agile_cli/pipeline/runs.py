@@ -17,7 +17,7 @@ import torch
 
 from agile_cli.rl.checkpoint import load_checkpoint, save_checkpoint
 from agile_cli.rl.config import TrainConfig
-from agile_cli.rl.curriculum import curriculum_epochs, curriculum_terrains, relative_threshold
+from agile_cli.rl.curriculum import curriculum_epochs, curriculum_schedule, relative_threshold
 from agile_cli.rl.runner import Reporter, Trainer
 from agile_cli.run.compare import config_differences
 from agile_cli.run.layout import CONFIG_FILE, LOCK_FILE, MANIFEST_FILE
@@ -200,9 +200,8 @@ def _run_curriculum(run_dir: Path, *, force: bool, reporter: Reporter | None, ep
     require_complete(run_dir, "train")
     cfg = read_run_config(run_dir)
     policy_file = stage_dir(run_dir, "train") / POLICY_FILE
-    terrains = curriculum_terrains(cfg)
     total = curriculum_epochs(cfg, epochs)
-    stage_cfg = cfg.model_copy(update={"epochs": total})
+    stage_cfg, terrains = curriculum_schedule(cfg.model_copy(update={"epochs": total}))
     h = inputs_hash(resolved_dict(stage_cfg), policy_file, code_version(), list(terrains))
     if stage_status(run_dir, "curriculum", h) == "complete" and not force:
         return {"skipped": True, "status": "complete"}
@@ -232,6 +231,8 @@ def _run_curriculum(run_dir: Path, *, force: bool, reporter: Reporter | None, ep
                        for r in MetricsLog.read(out / "metrics.jsonl") if r.get("curriculum_transition")]
         summary = {"terrains": list(terrains), "terrain_reached": reached, "transitions": transitions,
                    "epochs": total, "reward_threshold": threshold}
+        if stage_cfg.env.terrain_levels is not None:  # mean level per terrain, 1 = all on the paper's
+            summary["levels_reached"] = trainer.env.terrain_levels()
         if not budget_spent:
             status = "interrupted"
         elif reached == terrains[-1]:

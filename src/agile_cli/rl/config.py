@@ -19,7 +19,7 @@ from pydantic import Field, PositiveFloat, PositiveInt, ValidationError, field_v
 from agile_cli.choices import PRESETS as PRESET_NAMES
 from agile_cli.choices import SYMMETRY_MODES
 from agile_cli.env.config import EnvConfig, Strict
-from agile_cli.env.terrain import TRAINING_TERRAINS, parse_terrain
+from agile_cli.env.terrain import GRADED_TERRAINS, TRAINING_TERRAINS, parse_terrain
 from agile_cli.errors import AgileError
 
 
@@ -68,6 +68,11 @@ class CurriculumConfig(Strict):
     reward"; an absolute number would depend on the reward scale of each preset)."""
 
     terrains: tuple[str, ...] = TRAINING_TERRAINS  # graded steps allowed: "slopes:5", "steps:0.02"
+    # "sequential": the batch moves terrain by terrain (Fig. 5C, the paper's protocol);
+    # "levels": every curriculum terrain at once, a difficulty level per robot
+    # (`env.config.TerrainLevels`, legged_gym's terrain levels) for the stage's whole budget
+    mode: Literal["sequential", "levels"] = "sequential"
+    levels: PositiveInt = 4  # with mode "levels": levels per terrain, the top one the paper's
     reward_threshold: float | None = None
     relative_threshold: float = Field(0.8, gt=0)
     patience_epochs: PositiveInt = 20
@@ -79,6 +84,13 @@ class CurriculumConfig(Strict):
         for name in terrains:
             parse_terrain(name)  # ValueError naming the problem
         return terrains
+
+    @model_validator(mode="after")
+    def _levels_of_graded_terrains(self) -> "CurriculumConfig":
+        ungraded = [t for t in self.terrains if t != "flat" and t not in GRADED_TERRAINS]
+        if self.mode == "levels" and ungraded:
+            raise ValueError(f"mode \"levels\" grades {' and '.join(GRADED_TERRAINS)} only, not {', '.join(ungraded)}")
+        return self
 
 
 class LogConfig(Strict):

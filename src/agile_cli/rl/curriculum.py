@@ -6,12 +6,15 @@ step has stayed at or above a threshold for `patience_epochs` consecutive epochs
 (`CurriculumState`). The threshold is `reward_threshold` if set, else `relative_threshold` x
 the mean reward of the train stage's last `THRESHOLD_EPOCHS` epochs (`relative_threshold`).
 The stage's budget is `epochs_per_terrain` per terrain unless given (`curriculum_epochs`).
+With `mode = "levels"` the stage mixes its terrains in one batch instead, every robot with
+its own difficulty level (`curriculum_schedule`, `env.config.TerrainLevels`).
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
 
+from agile_cli.env.config import TerrainLevels
 from agile_cli.rl.config import CurriculumConfig, TrainConfig
 
 THRESHOLD_EPOCHS = 10  # the train stage's last epochs whose mean reward a relative threshold scales
@@ -21,6 +24,18 @@ def curriculum_terrains(cfg: TrainConfig) -> tuple[str, ...]:
     """The curriculum stage's terrains, in order: the configured ones without "flat" (the
     train stage's ground), or all of them if that leaves none."""
     return tuple(t for t in cfg.curriculum.terrains if t != "flat") or cfg.curriculum.terrains
+
+
+def curriculum_schedule(cfg: TrainConfig) -> tuple[TrainConfig, tuple[str, ...]]:
+    """The curriculum stage's config and terrain schedule. Sequential: `cfg` and its terrains.
+    Levels: the terrains mixed in one batch (`EnvConfig.terrain_levels`), a schedule of one
+    entry named after them ("slopes+steps"), so there is nothing to move on to."""
+    terrains = curriculum_terrains(cfg)
+    if cfg.curriculum.mode == "sequential":
+        return cfg, terrains
+    levels = TerrainLevels(terrains=terrains, levels=cfg.curriculum.levels)
+    env = cfg.env.model_copy(update={"terrain": terrains[-1], "terrain_levels": levels})
+    return cfg.model_copy(update={"env": env}), ("+".join(terrains),)
 
 
 def curriculum_epochs(cfg: TrainConfig, epochs: int | None = None) -> int:

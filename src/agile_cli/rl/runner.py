@@ -143,7 +143,9 @@ class Trainer:
     def _make_env(self, index: int, sim_state: dict | None = None, seed: int | None = None) -> AgileEnv:
         """The env of terrain `index` of the schedule, seeded for (run seed, stage, index)
         unless `seed` (a resumed checkpoint's) is given."""
-        env_cfg = self.cfg.env.model_copy(update={"terrain": self.curriculum.terrains[index]})
+        env_cfg = self.cfg.env  # with terrain levels the env mixes its grounds itself
+        if env_cfg.terrain_levels is None:
+            env_cfg = env_cfg.model_copy(update={"terrain": self.curriculum.terrains[index]})
         self.env_seed = stage_seed(self.cfg.seed, self.stage, index) if seed is None else int(seed)
         env = AgileEnv(env_cfg, seed=self.env_seed)
         if sim_state is not None:
@@ -249,6 +251,7 @@ class Trainer:
                     diverged_before=self.diverged_total, t_collect=t1 - t0, t_update=t2 - t1)
                 self.diverged_total = record["diverged_total"]
                 record["command_scale"] = self.env.command_scale
+                record.update({f"level_{name}": v for name, v in self.env.terrain_levels().items()})
                 self.env.update_command_curriculum(record["term_lin_vel"])
                 next_terrain = self.curriculum.observe(record["mean_reward"])
                 if next_terrain is not None:
