@@ -145,3 +145,11 @@ def test_the_curriculum_stage_in_levels_mode_mixes_its_terrains(tmp_path):
 def test_an_evaluation_of_a_levels_config_runs_one_ground():
     cfg = levels_cfg().nominal(4, terrain="rough")
     assert cfg.terrain_levels is None and cfg.terrain == "rough"
+
+
+def test_the_levels_are_tensorboard_scalars_of_their_own_and_plotted_with_titles():
+    from agile_cli.tracking.curves import TITLES
+    from agile_cli.tracking.tensorboard import scalars
+
+    assert scalars({"level_slopes": 0.5, "terrain": "slopes+steps"}) == {"curriculum/level_slopes": 0.5}
+    assert "level_steps" in TITLES

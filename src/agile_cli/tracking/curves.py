@@ -26,6 +26,7 @@ TITLES = {
     "mean_reward": "reward per step", "err_vx": "|vx - cmd| (m/s)", "err_vy": "|vy - cmd| (m/s)",
     "err_wz": "|wz - cmd| (rad/s)", "fall_rate": "share of episodes that fell", "left_right_ratio": "L/R samples",
     "lr": "learning rate", "noise_std": "policy noise std", "kl": "KL", "command_scale": "command curriculum scale",
+    "level_slopes": "mean slopes level (1 = 15 deg)", "level_steps": "mean steps level (1 = 5 cm)",
 }
 LOG_SCALE = {"lr"}
 MARKER_GID = "marker"  # gid of the vertical marker lines, to tell them from the curves

@@ -33,6 +33,8 @@ def scalar_name(key: str) -> str:
         return f"symmetry/{key}"
     if key in TRAIN:
         return f"train/{key}"
+    if key.startswith("level_"):  # terrain levels: each terrain's mean level
+        return f"curriculum/{key}"
     return f"env/{key}"  # err_*, fall_rate, falls, episodes, pushes, term_*, diverged_total
 
 
