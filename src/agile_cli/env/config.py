@@ -199,7 +199,7 @@ class TerrainLevels(Strict):
     promoted only if standing was its command (tests/env/test_terrain_levels.py)."""
 
     terrains: tuple[str, ...] = ("slopes", "steps")
-    levels: PositiveInt = 4
+    levels: Annotated[int, Field(ge=1, le=10)] = 4  # see CurriculumConfig.levels
     promote_tracking: Annotated[float, Field(gt=0.0, le=1.0)] = 0.5
 
     @field_validator("terrains")

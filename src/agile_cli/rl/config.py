@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import tomllib
 from pathlib import Path
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
 from pydantic import Field, PositiveFloat, PositiveInt, ValidationError, field_validator, model_validator
 
@@ -72,7 +72,9 @@ class CurriculumConfig(Strict):
     # "levels": every curriculum terrain at once, a difficulty level per robot
     # (`env.config.TerrainLevels`, legged_gym's terrain levels) for the stage's whole budget
     mode: Literal["sequential", "levels"] = "sequential"
-    levels: PositiveInt = 4  # with mode "levels": levels per terrain, the top one the paper's
+    # with mode "levels": levels per terrain, the top one the paper's; at most 10 (legged_gym's
+    # count), as each level of each terrain is a model of its own and a rollout call per step
+    levels: Annotated[int, Field(ge=1, le=10)] = 4
     reward_threshold: float | None = None
     relative_threshold: float = Field(0.8, gt=0)
     patience_epochs: PositiveInt = 20
