@@ -209,7 +209,8 @@ def bench_pipeline(file: Path, run_dir: Path | None = None, log=print, seed: int
     result = {
         "file": str(file), "file_sha256": file_digest(file), "seed": data.get("seed"), "run_dir": str(run_dir), "stage_seconds": timings, "total_seconds": round(total, 1),
         "budget_seconds": PIPELINE_BUDGET_S, "within_budget": total <= PIPELINE_BUDGET_S,
-        "curriculum": {k: curriculum.get(k) for k in ("status", "terrain_reached", "transitions")},
+        "curriculum": {**{k: curriculum.get(k) for k in ("status", "terrain_reached", "transitions")},
+                       **({"levels_reached": curriculum["levels_reached"]} if "levels_reached" in curriculum else {})},
         "targets": targets, "targets_met": sum(r["met"] for r in targets), "code": run_code(run_dir), "machine": bench_machine(),
     }
     write_json_atomic(run_dir / BENCH_FILE, result)
