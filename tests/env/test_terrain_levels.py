@@ -38,6 +38,18 @@ def test_envs_alternate_terrains_and_each_has_its_grounds_model():
     sim.close()
 
 
+def test_the_mean_level_is_a_share_of_the_top_level():
+    sim = A1Batch(levels_cfg(), seed=1)
+    sim.env_level[:] = [0, 3, 3, 3, 0, 0, 3, 0]  # slopes on even envs: 0, 3, 0, 3; steps: 3, 3, 0, 0
+    assert sim.terrain_levels() == {"slopes": 0.5, "steps": 0.5}
+    sim.env_level[::2] = 3
+    assert sim.terrain_levels()["slopes"] == 1.0
+    sim.close()
+    one = A1Batch(EnvConfig(num_envs=2, threads=1, terrain="steps", terrain_levels=TerrainLevels(levels=1)), seed=1)
+    assert one.terrain_levels() == {"slopes": 1.0, "steps": 1.0} and one.grounds[1].heights is not None
+    one.close()
+
+
 def test_a_fall_demotes_a_tracked_time_out_promotes_and_the_top_level_starts_over():
     sim = A1Batch(levels_cfg(), seed=2)
     start = np.array([2, 0, 1, 1, 3, 3, 2, 2])

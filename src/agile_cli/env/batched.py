@@ -350,9 +350,10 @@ class A1Batch:
         levels = self.cfg.terrain_levels
         if levels is None:
             return {}
-        top = max(levels.levels - 1, 1)
-        return {name: float(self.env_level[self.env_terrain == t].mean() / top) if (self.env_terrain == t).any() else 0.0
-                for t, name in enumerate(levels.terrains)}
+        if levels.levels == 1:  # the one level is the paper's terrain
+            return {name: 1.0 for name in levels.terrains}
+        return {name: float(self.env_level[self.env_terrain == t].mean() / (levels.levels - 1))
+                if (self.env_terrain == t).any() else 0.0 for t, name in enumerate(levels.terrains)}
 
     def set_command(self, command: np.ndarray, mask: np.ndarray | None = None) -> np.ndarray:
         """Override the commands (evaluation, impact tests); returns the updated observations."""
