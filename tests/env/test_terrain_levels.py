@@ -136,6 +136,8 @@ def test_levels_and_their_grounds_resume_exactly():
 def test_levels_grade_slopes_and_steps_only():
     with pytest.raises(ConfigError, match="curriculum"):
         resolve_config("smoke", overrides=["curriculum.mode=levels", "curriculum.terrains=[\"flat\", \"slopes:5\"]"])
+    with pytest.raises(ConfigError, match="not flat"):
+        resolve_config("smoke", overrides=["curriculum.mode=levels", "curriculum.terrains=[\"flat\"]"])
     with pytest.raises(ValueError, match="has no levels"):
         TerrainLevels(terrains=("rough",))
 

@@ -90,8 +90,10 @@ class CurriculumConfig(Strict):
     @model_validator(mode="after")
     def _levels_of_graded_terrains(self) -> "CurriculumConfig":
         ungraded = [t for t in self.terrains if t != "flat" and t not in GRADED_TERRAINS]
-        if self.mode == "levels" and ungraded:
-            raise ValueError(f"mode \"levels\" grades {' and '.join(GRADED_TERRAINS)} only, not {', '.join(ungraded)}")
+        graded = [t for t in self.terrains if t in GRADED_TERRAINS]
+        if self.mode == "levels" and (ungraded or not graded):
+            raise ValueError(f"mode \"levels\" grades {' and '.join(GRADED_TERRAINS)} only, not "
+                             f"{', '.join(ungraded or self.terrains)}")
         return self
 
 
