@@ -190,7 +190,7 @@ class A1Batch:
         names = [cfg.terrain] if levels is None else \
             [level_terrain(t, k, levels.levels) for t in levels.terrains for k in range(levels.levels)]
         self.grounds = [make_ground(name, cfg.terrain_seed) for name in names]
-        self.ground = self.grounds[0]
+        self.ground = self.grounds[0]  # the ground, without terrain levels (which evaluations never use)
         self.ground_models = [build_robot_model(cfg, g, leg_distances) for g in self.grounds]
         self.model = self.ground_models[0]  # every ground's model has the same robot, sensors and state layout
         available = _available_memory_bytes()
@@ -203,6 +203,8 @@ class A1Batch:
         if cfg.randomization.enabled:
             check_model_copies_fit(max(self.ground_models, key=lambda m: m.nbuffer), cfg, available)
             self.randomization = Randomization(cfg, seeded_rng(seed, "randomization"))
+        self._ground_model_array = np.empty(len(self.ground_models), dtype=object)  # to index by ground
+        self._ground_model_array[:] = self.ground_models
         self._models = np.empty(n, dtype=object)  # rollout takes one model per env (see `models`)
         self._set_grounds(np.arange(n))
         self.threads = min(cfg.threads, n)
@@ -322,7 +324,7 @@ class A1Batch:
         """Give the envs `idx` the model of their current ground (with their own randomization)."""
         grounds = self.env_ground[idx]
         if self.randomization is None:
-            self._models[idx] = np.array(self.ground_models, dtype=object)[grounds]
+            self._models[idx] = self._ground_model_array[grounds]
         else:  # a model copy per env: built once, then only for the envs that change ground
             for i, g in zip(idx.tolist(), grounds.tolist()):
                 self._models[i] = self.randomization.model_for(self.ground_models[g], i)

@@ -182,6 +182,11 @@ class TerminationConfig(Strict):
     max_tilt_deg: Annotated[float, Field(gt=0, le=180)] = 90.0
 
 
+# Levels per terrain: at most 10 (legged_gym's count), as each level of each terrain is a model
+# of its own and a rollout call per control step
+LevelCount = Annotated[int, Field(ge=1, le=10)]
+
+
 class TerrainLevels(Strict):
     """Mixed terrains in one batch, with a difficulty level per robot (legged_gym's terrain
     levels), instead of the whole batch moving from one terrain to the next (Fig. 5C).
@@ -199,7 +204,7 @@ class TerrainLevels(Strict):
     promoted only if standing was its command (tests/env/test_terrain_levels.py)."""
 
     terrains: tuple[str, ...] = ("slopes", "steps")
-    levels: Annotated[int, Field(ge=1, le=10)] = 4  # see CurriculumConfig.levels
+    levels: LevelCount = 4
     promote_tracking: Annotated[float, Field(gt=0.0, le=1.0)] = 0.5
 
     @field_validator("terrains")

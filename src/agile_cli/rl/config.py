@@ -12,13 +12,13 @@ from __future__ import annotations
 
 import tomllib
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import Any, Literal
 
 from pydantic import Field, PositiveFloat, PositiveInt, ValidationError, field_validator, model_validator
 
 from agile_cli.choices import PRESETS as PRESET_NAMES
 from agile_cli.choices import SYMMETRY_MODES
-from agile_cli.env.config import EnvConfig, Strict
+from agile_cli.env.config import EnvConfig, LevelCount, Strict
 from agile_cli.env.terrain import GRADED_TERRAINS, TRAINING_TERRAINS, parse_terrain
 from agile_cli.errors import AgileError
 
@@ -72,9 +72,7 @@ class CurriculumConfig(Strict):
     # "levels": every curriculum terrain at once, a difficulty level per robot
     # (`env.config.TerrainLevels`, legged_gym's terrain levels) for the stage's whole budget
     mode: Literal["sequential", "levels"] = "sequential"
-    # with mode "levels": levels per terrain, the top one the paper's; at most 10 (legged_gym's
-    # count), as each level of each terrain is a model of its own and a rollout call per step
-    levels: Annotated[int, Field(ge=1, le=10)] = 4
+    levels: LevelCount = 4  # with mode "levels": levels per terrain, the top one the paper's
     reward_threshold: float | None = None
     relative_threshold: float = Field(0.8, gt=0)
     patience_epochs: PositiveInt = 20
@@ -87,13 +85,17 @@ class CurriculumConfig(Strict):
             parse_terrain(name)  # ValueError naming the problem
         return terrains
 
+    @property
+    def stage_terrains(self) -> tuple[str, ...]:
+        """The curriculum stage's terrains, in order: `terrains` without "flat" (the train
+        stage's ground), or all of them if that leaves none."""
+        return tuple(t for t in self.terrains if t != "flat") or self.terrains
+
     @model_validator(mode="after")
     def _levels_of_graded_terrains(self) -> "CurriculumConfig":
-        ungraded = [t for t in self.terrains if t != "flat" and t not in GRADED_TERRAINS]
-        graded = [t for t in self.terrains if t in GRADED_TERRAINS]
-        if self.mode == "levels" and (ungraded or not graded):
-            raise ValueError(f"mode \"levels\" grades {' and '.join(GRADED_TERRAINS)} only, not "
-                             f"{', '.join(ungraded or self.terrains)}")
+        ungraded = [t for t in self.stage_terrains if t not in GRADED_TERRAINS]
+        if self.mode == "levels" and ungraded:
+            raise ValueError(f"mode \"levels\" grades {' and '.join(GRADED_TERRAINS)} only, not {', '.join(ungraded)}")
         return self
 
 

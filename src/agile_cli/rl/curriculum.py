@@ -21,9 +21,8 @@ THRESHOLD_EPOCHS = 10  # the train stage's last epochs whose mean reward a relat
 
 
 def curriculum_terrains(cfg: TrainConfig) -> tuple[str, ...]:
-    """The curriculum stage's terrains, in order: the configured ones without "flat" (the
-    train stage's ground), or all of them if that leaves none."""
-    return tuple(t for t in cfg.curriculum.terrains if t != "flat") or cfg.curriculum.terrains
+    """The curriculum stage's terrains, in order (`CurriculumConfig.stage_terrains`)."""
+    return cfg.curriculum.stage_terrains
 
 
 def curriculum_schedule(cfg: TrainConfig) -> tuple[TrainConfig, tuple[str, ...]]:
