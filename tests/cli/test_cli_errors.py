@@ -429,6 +429,11 @@ def test_quick_evaluation_on_other_motors_names_them(bad):
     assert json.loads(result.output)["actuator"] == "a1-20ms"
     refused = CliRunner().invoke(app, ["evaluate", str(bad / "run"), "--quick", "--latency-ms", "25"])
     assert refused.exit_code == 2 and "--latency-ms" in refused.output
+    # a latency the 5 ms physics steps cannot make is refused, not rounded (issue 31: 2 ms ran as 0)
+    refused = CliRunner().invoke(app, ["evaluate", str(bad / "run"), "--quick", "--latency-ms", "2"])
+    errors = [line for line in refused.output.splitlines() if line.startswith("error:")]
+    assert refused.exit_code == 2 and "Traceback" not in refused.output, refused.output
+    assert len(errors) == 1 and "control.latency_s: 2 ms is not a whole number of physics steps of 5 ms" in errors[0]
 
 
 def test_quick_evaluation_on_another_robot_description_names_it(bad):

@@ -1,8 +1,12 @@
 """The ideal motor (the default) and the fixed latency of whole physics steps drive exactly as
 before issue 31's motor and latency changes: same seed, same numbers, bit for bit.
 
-`data/ideal_reference.npz` was written by `ideal_rollout` on the code of 4547e7c (mujoco 4.0.1);
-a MuJoCo upgrade that changes the last bits of its arithmetic means recording it again there."""
+`data/ideal_reference.npz` was written by `ideal_rollout` on the code of 4547e7c (mujoco 4.0.1)
+on a 2-core AMD EPYC (Zen 3), where the comparison is exact. On another CPU numpy's SIMD
+kernels (exp, sin: AVX-512 against AVX2) may differ in the last bit, so the check allows
+1e-9 relative; the A1 motor's change of braking, or a latency rounded to another step,
+differs by orders of magnitude more. A MuJoCo upgrade that changes its arithmetic means
+recording the file again on 4547e7c."""
 
 from pathlib import Path
 
@@ -41,4 +45,4 @@ def test_the_ideal_motor_drives_bit_for_bit_as_before():
     assert set(now) == set(reference.files)
     assert np.abs(reference["randomized_torque"]).max() > 5.0  # the random actions load the motors
     for key, value in now.items():
-        np.testing.assert_array_equal(value, reference[key], err_msg=key)
+        np.testing.assert_allclose(value, reference[key], rtol=1e-9, atol=1e-12, err_msg=key)

@@ -118,12 +118,13 @@ def test_pushes_go_in_the_8_directions_of_the_heading_at_random_moments():
 
 
 def test_a_stiff_robot_fails_the_trot_push_target():
-    """Negative control of `trot_push_survival_upto_2mps` (target >= 0.9): with zero actions
+    """Negative control of `trot_push_passed_upto_2mps` (target >= 0.9): with zero actions
     the robot does not trot, and pushes of 1.5-2 m/s topple it."""
     r = d.anti_disturbance(StandStill(), _cfg(), envs_per_case=1, push_speeds=(0.5, 1.0, 1.5, 2.0), gaits=("trot",),
                            force_n=0.0, roll_rates=(), observe_s=2.0, **SHORT)
     s = r.summary
     assert s["trot_push_survival_upto_2mps"] < d.TROT_PUSH_TARGET
+    assert s["trot_push_passed_upto_2mps"] == 0.0  # it never trotted: no push is passed
     assert s["trot_push_survival_upto_2mps_low"] < s["trot_push_survival_upto_2mps"]
     assert abs(s["trot_speed_before_push_mps"]) < 0.1  # it stood: zero actions do not follow the command
     assert np.isnan(s["push_survival"])  # no standing robots in this batch
@@ -143,7 +144,8 @@ def test_the_disturbance_summary_keeps_the_bench_keys_and_adds_the_new_ones():
     r = d.anti_disturbance(StandStill(), _cfg(), envs_per_case=1, push_speeds=(0.5, 2.5), force_s=0.2, observe_s=0.5,
                            **SHORT)
     new = {"trot_push_survival_upto_2mps", "trot_push_survival_upto_2mps_low", "run_push_survival_upto_2mps",
-           "run_push_survival_upto_2mps_low", "push_survival_left", "push_survival_right", "roll_impulse_survival",
+           "run_push_survival_upto_2mps_low", "trot_push_passed_upto_2mps", "trot_push_passed_upto_2mps_low",
+           "run_push_passed_upto_2mps", "trotting_before_push", "trotting_after_push", "push_survival_left", "push_survival_right", "roll_impulse_survival",
            "roll_impulse_survival_low", "push_survival_above_2mps"}
     assert {"push_survival", "push_recovery_time_median_s", "force_survival"} | new <= set(r.summary)
     assert [g["case"] for g in r.groups] == ["push 0.5 m/s", "push 2.5 m/s", "force 40 N for 0.2 s"]

@@ -67,7 +67,8 @@ def test_a_standing_robot_has_no_top_speed_and_the_v1_keys_stay(cfg):
     s = r.summary
     assert s["top_speed_median_best_1s_mps"] < 0.1 and s["top_speed_max_best_1s_mps"] < 0.1  # target >= 4.7: fails
     assert s["top_speed_robots"] == 2 and r.series["best_window_mps"].shape == (2,)
-    for key in ("fastest_measured_speed_mps", "highest_tracked_command_median_mps", "knee_contact_step_share_up_to_2_mps"):
+    for key in ("fastest_measured_speed_median_mps", "fastest_measured_speed_max_mps", "highest_tracked_command_median_mps",
+                "knee_contact_step_share_up_to_2_mps", "fallen"):
         assert key in s  # read by bench/pipeline_bench.py (the v1 targets)
     assert s["highest_tracked_command_median_mps"] == 0.0
     assert inspect.signature(speed.linear_speed_tracking).parameters["envs"].default >= 32

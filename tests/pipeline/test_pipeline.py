@@ -74,7 +74,7 @@ def test_bench_pipeline_times_every_stage_and_reads_the_targets(tmp_path, monkey
     assert (tmp_path / "bench-run" / "bench-pipeline.json").exists() and not (tmp_path / "run").exists()
 
     # a robot that stands still (the suite's negative control) meets none of the targets
-    standing = {"linear_speed": {"fastest_measured_speed_mps": 0.02, "highest_tracked_command_median_mps": 0.0,
+    standing = {"linear_speed": {"fastest_measured_speed_median_mps": 0.02, "highest_tracked_command_median_mps": 0.0,
                                  "knee_contact_step_share_up_to_2_mps": 0.0},
                 "disturbance": {"push_survival": 0.5}, "omnidirectional": {"xy_error_mps": 1.5, "fall_rate": 0.0},
                 "terrains": {"slopes_survived": 1.0, "steps_survived": 1.0, "survival_unseen_terrains": 1.0,
@@ -85,7 +85,7 @@ def test_bench_pipeline_times_every_stage_and_reads_the_targets(tmp_path, monkey
     rows = {r["target"]: r for r in read_targets(metrics)}
     assert len(rows) == len(TARGETS)
     failed = {name for name, r in rows.items() if not r["met"]}
-    assert {"linear_speed.fastest_measured_speed_mps", "omnidirectional.xy_error_mps", "disturbance.push_survival",
+    assert {"linear_speed.fastest_measured_speed_median_mps", "omnidirectional.xy_error_mps", "disturbance.push_survival",
             "angular_speed.ratio_to_command_median", "terrains.flat_tracking_error_mps"} <= failed
     assert rows["linear_speed.knee_contact_step_share_up_to_2_mps"]["met"]  # standing never touches a knee
 

@@ -178,3 +178,60 @@ def test_a_description_with_mesh_files_in_its_own_folder_loads_from_anywhere(tmp
     (folder / "a1_meshes.xml").write_text(text)
     model = build_description_model(folder / "a1_meshes.xml", gains=GAINS)
     assert model.nmesh == 1 and model.nq == 19
+
+
+# ------------------------------------------------------------------ the ground's friction survives --robot (issue 31)
+def _foot_contacts(model: mujoco.MjModel) -> list:
+    """MuJoCo's own contacts of the feet with the ground, with the robot lowered until its
+    lowest foot is 1 mm deep (zero pose, trunk level)."""
+    data = mujoco.MjData(model)
+    mujoco.mj_kinematics(model, data)
+    feet = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, f"{leg}_foot") for leg in LEGS]
+    lowest = min(data.geom_xpos[g, 2] - model.geom_size[g, 0] for g in feet)
+    data.qpos[2] -= lowest + 0.001
+    mujoco.mj_forward(model, data)
+    return [c for c in data.contact[:data.ncon] if {int(c.geom1), int(c.geom2)} & set(feet)]
+
+
+@pytest.mark.parametrize("terrain, friction", [("slippery", 0.2), ("tiles", None)])
+@pytest.mark.parametrize("foot_priority", [None, 2], ids=["as-written", "foot-priority-2"])
+def test_the_ground_decides_the_friction_on_another_description_as_in_training(tmp_path, terrain, friction,
+                                                                                foot_priority):
+    """A foot of friction 0.8 (the second description) must not make the slippery floor
+    (0.2) or the tiles (0.15-0.35) grippy, even when the file gives its feet a priority;
+    the file's condim 6 stays. Read off MuJoCo's contacts, not our mixing rule."""
+    from agile_cli.env.terrain import make_ground
+    path = SECOND_DESCRIPTION if foot_priority is None else _edited(
+        tmp_path, 'condim="6" friction="0.8 0.02 0.01"', f'condim="6" priority="{foot_priority}" friction="0.8 0.02 0.01"')
+    ground = make_ground(terrain, 101)
+    model = build_description_model(path, ground, gains=GAINS)
+    contacts = _foot_contacts(model)
+    assert len(contacts) == 4
+    ground_geoms = [c.geom1 if model.geom_bodyid[c.geom1] == 0 else c.geom2 for c in contacts]
+    expected = model.geom_friction[ground_geoms, 0] if friction is None else np.full(4, friction)
+    if friction is None:
+        assert (expected < 0.4).all()  # the tiles' own frictions, 0.15-0.35
+    np.testing.assert_allclose([c.friction[0] for c in contacts], expected)
+    assert all(c.dim == 6 for c in contacts)
+    training = _foot_contacts(a1.build_model(ground, gains=GAINS))  # condim 3, the ground's friction
+    assert all(c.dim == 3 for c in training)
+    if friction is not None:
+        np.testing.assert_allclose([c.friction[0] for c in training], friction)
+
+
+def test_contact_friction_follows_mujocos_rule_and_fills_the_differences_table(tmp_path):
+    from agile_cli.env.terrain import make_ground
+    from agile_cli.robot.description import contact_friction, describe_ground_friction
+    ground = make_ground("slippery", 0)
+    model = build_description_model(SECOND_DESCRIPTION, ground, gains=GAINS)
+    assert contact_friction(model) == (pytest.approx(0.2), pytest.approx(0.2))
+    # the rule on equal priorities (the larger friction wins), checked against MuJoCo itself
+    model.geom_priority[:] = 0
+    assert contact_friction(model) == (pytest.approx(0.8), pytest.approx(0.8))
+    assert all(c.friction[0] == pytest.approx(0.8) for c in _foot_contacts(model))
+    tiles = make_ground("tiles", 101)
+    rows = describe_ground_friction({"tiles": (build_description_model(SECOND_DESCRIPTION, tiles, gains=GAINS),
+                                               a1.build_model(tiles, gains=GAINS))})
+    assert rows[0]["this description"] == rows[0]["training model"] and rows[0]["differs"] == ""
+    lo, hi = map(float, rows[0]["this description"].split("-"))
+    assert 0.15 <= lo < hi <= 0.35

@@ -63,7 +63,9 @@ class Target:
 
 
 TARGETS_V1: tuple[Target, ...] = (
-    Target("linear_speed", "fastest_measured_speed_mps", low=4.7),
+    # the median robot's fastest stage, a robot that fell anywhere in the ramp scoring 0 (issue 31;
+    # was the best of 32 robots, falls ignored)
+    Target("linear_speed", "fastest_measured_speed_median_mps", low=4.7),
     Target("linear_speed", "highest_tracked_command_median_mps", low=4.0),
     Target("linear_speed", "knee_contact_step_share_up_to_2_mps", high=0.02),
     Target("disturbance", "push_survival", low=0.9),
@@ -81,14 +83,17 @@ TARGETS_V1: tuple[Target, ...] = (
 TERRAIN_SKILLS = ("flat", "slopes", "steps", "rough", "tiles", "soft", "slopes20", "slippery")
 TARGETS_V2: tuple[Target, ...] = (
     *(Target("terrains", f"{terrain}_skill_met", version="v2") for terrain in TERRAIN_SKILLS),
-    Target("disturbance", "trot_push_survival_upto_2mps", low=0.9, version="v2"),
+    # trotting before the push, no fall, trotting again at the end (issue 31; was survival only)
+    Target("disturbance", "trot_push_passed_upto_2mps", low=0.9, version="v2"),
     Target("roll_recovery", "roll_recovery", low=0.9, version="v2"),
     Target("linear_speed", "top_speed_median_best_1s_mps", low=4.7, version="v2"),
+    Target("linear_speed", "fallen", high=0.05, version="v2"),  # issue 31: the ramp's falls are read
     Target("angular_speed", "yaw_completed_share_min", low=0.9, version="v2"),
     Target("angular_speed", "yaw_ratio_group_median_min", low=0.8, version="v2"),
     Target("angular_speed", "yaw_ratio_group_median_max", high=1.2, version="v2"),
     Target("command_grid", "grid_worst_fall_rate", high=0.05, version="v2"),
     Target("command_grid", "grid_worst_tracking_error_mps", high=0.5, version="v2"),
+    Target("command_grid", "grid_worst_wz_error_radps", high=0.5, version="v2"),  # issue 31: yaw gated too
 )
 TARGETS = ALL_TARGETS = TARGETS_V1 + TARGETS_V2  # every target, v1 then v2
 

@@ -147,6 +147,7 @@ class Randomization:
         self.joint_friction = draw("joint_friction", (NUM_JOINTS,))
         self.joint_damping = draw("joint_damping", (NUM_JOINTS,))
         self.back_emf = a1.DriveGains(motor=cfg.control.motor).back_emf
+        self.drives = slice(0, NUM_JOINTS)  # the drive actuators (the A1 motor's back-EMF ones follow)
 
     def model_for(self, base: mujoco.MjModel, i: int) -> mujoco.MjModel:
         """A copy of `base` with environment i's parameters."""
@@ -159,13 +160,15 @@ class Randomization:
         if self.com is not None:
             m.body_ipos[trunk, :2] = base.body_ipos[trunk, :2] + self.com[i]
         if self.strength is not None:  # kp and kd scale; the motor's back-EMF (if any) does not
-            m.actuator_gainprm[:, 0] = base.actuator_gainprm[:, 0] * self.strength[i]
-            m.actuator_biasprm[:, 1] = base.actuator_biasprm[:, 1] * self.strength[i]
-            m.actuator_biasprm[:, 2] = (base.actuator_biasprm[:, 2] - self.back_emf) * self.strength[i] + self.back_emf
+            d = self.drives
+            m.actuator_gainprm[d, 0] = base.actuator_gainprm[d, 0] * self.strength[i]
+            m.actuator_biasprm[d, 1] = base.actuator_biasprm[d, 1] * self.strength[i]
+            m.actuator_biasprm[d, 2] = (base.actuator_biasprm[d, 2] - self.back_emf) * self.strength[i] + self.back_emf
         if self.joint_friction is not None:
             m.dof_frictionloss[6:] = self.joint_friction[i]
         if self.joint_damping is not None:
-            m.dof_damping[6:] = self.joint_damping[i] + self.back_emf
+            # the joint's losses beyond the motor's back-EMF (an actuator of its own, robot/a1.py)
+            m.dof_damping[6:] = self.joint_damping[i]
         return m
 
 
@@ -250,6 +253,7 @@ class A1Batch:
         trunk = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, "trunk")
         self._trunk_xfrc = slice(self.model.nu + 6 * trunk, self.model.nu + 6 * trunk + 3)  # the trunk's force part
         self._out_state = np.zeros((n, self.substeps, STATE_SIZE))
+        self._state_before = np.zeros((n, STATE_SIZE))
         self._out_sensor = np.zeros((n, self.substeps, self.model.nsensordata))
         self._warmstart = np.zeros((n, self.model.nv))
         self.reset(np.ones(n, dtype=bool))
@@ -257,11 +261,11 @@ class A1Batch:
     def _latency_substeps(self, seed: int) -> np.ndarray:
         """Each env's control latency in physics steps: randomized (own stream) or the fixed one."""
         cfg = self.cfg
-        latency = np.full(self.num_envs, cfg.control.latency_s)
+        steps = lambda seconds: int(round(seconds / cfg.control.physics_dt))  # noqa: E731  (whole: EnvConfig checks)
         if cfg.randomization.active("latency"):
             lo, hi = cfg.randomization.latency.range
-            latency = seeded_rng(seed, "latency").uniform(lo, hi, size=self.num_envs)
-        return np.clip(np.rint(latency / cfg.control.physics_dt).astype(np.int64), 0, self.substeps)
+            return seeded_rng(seed, "latency").integers(steps(lo), steps(hi) + 1, size=self.num_envs)
+        return np.full(self.num_envs, steps(cfg.control.latency_s), dtype=np.int64)
 
     # ------------------------------------------------------------------ reset
     def reset(self, mask: np.ndarray) -> np.ndarray:
@@ -396,16 +400,16 @@ class A1Batch:
         applied = action
         if cfg.randomization.enabled and cfg.randomization.action_noise > 0:
             applied = action + self.rng.normal(0.0, cfg.randomization.action_noise, size=action.shape)
-        nu = self.model.nu
         targets = self.default_joint_pos + cfg.control.action_scale * applied
         # control latency: the previous targets act for the first `latency_substeps` physics steps
         late = self._substep_index < self.latency_substeps[:, None]
-        self._ctrl[:, :, :nu] = np.where(late[:, :, None], self.joint_targets[:, None, :], targets[:, None, :])
+        self._ctrl[:, :, :NUM_JOINTS] = np.where(late[:, :, None], self.joint_targets[:, None, :], targets[:, None, :])
         self.joint_targets = targets
         if self._control_spec & mujoco.mjtState.mjSTATE_XFRC_APPLIED.value:
             self._ctrl[:, :, self._trunk_xfrc] = self.trunk_force[:, None, :]
         self._apply_pushes()
-        t_before = self.state[:, 0].copy()
+        self._state_before = self.state.copy()  # the control step's first physics state
+        t_before = self._state_before[:, 0]
 
         self._rollout()
         final = self._out_state[:, -1]
@@ -569,6 +573,12 @@ class A1Batch:
         """(N, substeps, nsensordata): every physics step's sensor readings of the last
         control step (slices: `robot.a1.SENSOR_SLICES`). A view: copy it to keep it."""
         return self._out_sensor
+
+    def physics_joint_vel(self) -> np.ndarray:
+        """(N, substeps, 12) joint velocities at the start of every physics step of the last
+        control step: the ones its torques (`sensors`, read at the start of each step) were computed at."""
+        states = np.concatenate([self._state_before[:, None], self._out_state[:, :-1]], axis=1)
+        return states[:, :, STATE_QVEL][:, :, 6:18]
 
     def leg_distances(self) -> np.ndarray:
         """(N, substeps, pairs) distances between the front and rear leg capsules of each

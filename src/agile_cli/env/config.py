@@ -71,7 +71,8 @@ class ControlConfig(Strict):
     # any speed) or "a1" (the A1 motor's torque-speed envelope, 33.5 N*m at rest to 0 at 21 rad/s).
     motor: Literal[MOTORS] = "ideal"
     # Control latency: the new joint targets reach the motors this long after the step starts
-    # (the previous targets act until then), in physics steps of 5 ms, at most one control step.
+    # (the previous targets act until then): a whole number of physics steps (5 ms: 0, 5, .. 20 ms;
+    # anything else is refused, not rounded), at most one control step.
     # Randomized per environment by `randomization.latency` when that is on.
     latency_s: Annotated[float, Field(ge=0.0)] = 0.0
     # What the "last action" observation (Table S1) and the smoothness penalty r_ar see.
@@ -163,7 +164,9 @@ class RandomizationConfig(Strict):
     motor_strength: RandomItem = _item(0.9, 1.1)  # scale of kp and kd
     joint_friction: RandomItem = _item(0.0, 0.05)  # N*m friction loss per joint
     joint_damping: RandomItem = _item(0.05, 0.2)  # N*m*s/rad passive damping per joint
-    # s of control latency per environment (replaces control.latency_s). Off by default: the
+    # s of control latency per environment (replaces control.latency_s), drawn as a whole number
+    # of physics steps, uniformly among those in the range (bounds: whole steps too; 0-20 ms at
+    # 5 ms: 0, 5, 10, 15 or 20 ms, each 1/5). Off by default: the
     # default preset's protocol is unchanged until a training with it is measured (issue 21).
     latency: RandomItem = _item(0.0, 0.02, enabled=False)
     action_noise: Annotated[float, Field(ge=0)] = 0.02  # std of Gaussian noise on the action output
@@ -255,7 +258,24 @@ class EnvConfig(Strict):
         if longest > self.control_dt + 1e-9:
             raise ValueError(f"control.latency_s / randomization.latency: {longest:g} s is longer than one control step "
                              f"({self.control_dt:g} s)")
+        latency = self.randomization.latency
+        for field, value in (("control.latency_s", self.control.latency_s),
+                             *(("randomization.latency.range", bound) for bound in latency.range if latency.enabled)):
+            self._check_whole_physics_steps(field, value)
+        if latency.enabled and latency.distribution != "uniform":
+            raise ValueError("randomization.latency.distribution: latency is drawn uniformly over whole physics steps; "
+                             "use \"uniform\"")
         return self
+
+    def _check_whole_physics_steps(self, field: str, seconds: float) -> None:
+        """A latency acts in whole physics steps: one that is not is refused, never rounded
+        (2 ms used to run as 0 ms and 12 ms as 10 ms under the name the user gave)."""
+        dt = self.control.physics_dt
+        steps = seconds / dt
+        if abs(steps - round(steps)) > 1e-6:
+            choices = ", ".join(f"{k * dt * 1000:g}" for k in range(self.control.substeps + 1))
+            raise ValueError(f"{field}: {seconds * 1000:g} ms is not a whole number of physics steps of "
+                             f"{dt * 1000:g} ms (at this control rate: {choices} ms)")
 
     @property
     def control_dt(self) -> float:

@@ -10,7 +10,8 @@ static boxes, never a MuJoCo height field (see `robot.a1.Ground`).
 Training terrains (paper Fig. 5C): flat, slopes (ramps with inclinations spread evenly over
 0-15 deg), steps (every rise 5 cm).
 Evaluation-only terrains, never used in training: rough (gravel-like: 10 cm stones, tops
-+-2 cm), tiles (low friction), soft, slopes20, slippery.
++-2 cm), tiles (low friction), soft, slopes20 (every ramp 15-20 deg: steeper than training's
+steepest), slippery.
 
 Training builds its maps from `EnvConfig.terrain_seed` (0 by default); the evaluation's
 terrain experiments build theirs from `EVALUATION_TERRAIN_SEEDS`, disjoint from it, so no
@@ -46,6 +47,7 @@ EVALUATION_TERRAIN_SEEDS: tuple[int, ...] = (101, 102, 103)
 # with the slopes generator's own stream its map was the slopes map of that seed (the training
 # map at seed 0) with every angle scaled by 20/15.
 SLOPES20_STREAM = 20
+SLOPES20_MAX_DEG = 20.0  # slopes20's ramps: from the training slopes' steepest to this
 
 
 @dataclass(frozen=True)
@@ -68,13 +70,14 @@ def _grid(resolution: float) -> np.ndarray:
     return np.linspace(-half, half, n)
 
 
-def _ramp_profile(rng: np.random.Generator, max_slope_deg: float, ramp_length: float) -> np.ndarray:
+def _ramp_profile(rng: np.random.Generator, max_slope_deg: float, ramp_length: float,
+                  min_slope_deg: float = 0.0) -> np.ndarray:
     """Heights at the ends of the ramps of one period (n_ramps + 1 values, the first at
     the start of the period), lowest 0; see `_slopes`."""
     n_ramps = int(round(PERIOD / ramp_length))
     pairs = n_ramps // 2
-    strata = max_slope_deg / pairs
-    angles = (np.arange(pairs) + rng.uniform(0.0, 1.0, size=pairs)) * strata
+    strata = (max_slope_deg - min_slope_deg) / pairs
+    angles = min_slope_deg + (np.arange(pairs) + rng.uniform(0.0, 1.0, size=pairs)) * strata
     grades = np.tan(np.radians(np.concatenate([angles, rng.permutation(angles)])))
     signs = np.concatenate([np.ones(pairs), -np.ones(n_ramps - pairs)])
     order = rng.permutation(n_ramps)
@@ -83,9 +86,9 @@ def _ramp_profile(rng: np.random.Generator, max_slope_deg: float, ramp_length: f
 
 
 def _slopes(rng: np.random.Generator, max_slope_deg: float, ramp_length: float = 0.5,
-            resolution: float = SAMPLE_RESOLUTION) -> tuple[np.ndarray, np.ndarray]:
+            resolution: float = SAMPLE_RESOLUTION, min_slope_deg: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     """Continuous slopes (Fig. 5C): ramps `ramp_length` long across x, one plane each, whose
-    inclinations are spread evenly over [0, max_slope_deg].
+    inclinations are spread evenly over [min_slope_deg, max_slope_deg].
 
     Half the ramps go up and half go down, with the same set of angles, so the profile
     closes over the period. The angles are stratified (one uniform draw in each of
@@ -94,7 +97,7 @@ def _slopes(rng: np.random.Generator, max_slope_deg: float, ramp_length: float =
     Robots spawn with random headings, so they climb these ramps at every angle.
     Returns the surface sampled on the grid (rows along y) and one tilted box per ramp.
     """
-    corners = _ramp_profile(rng, max_slope_deg, ramp_length)
+    corners = _ramp_profile(rng, max_slope_deg, ramp_length, min_slope_deg)
     ends = np.arange(len(corners)) * ramp_length  # along the period, [0, PERIOD]
     xs = _grid(resolution)
     profile = np.interp(np.mod(xs + PERIOD / 2, PERIOD), ends, corners)
@@ -232,7 +235,10 @@ def make_ground(name: str, seed: int, params: TerrainParams = TerrainParams()) -
         heights, boxes = _slopes(rng, params.max_slope_deg)
         return Ground(kind="boxes", heights=heights, boxes=boxes, half_x=half, half_y=half)
     if name == "slopes20":  # its own draw (see SLOPES20_STREAM)
-        heights, boxes = _slopes(np.random.default_rng(np.random.SeedSequence([seed, SLOPES20_STREAM])), 20.0)
+        # every ramp steeper than training's steepest (15-20 deg, not 0-20: 12 of 16 ramps of
+        # a 0-20 spread were training ground), so the terrain tests what its name says
+        heights, boxes = _slopes(np.random.default_rng(np.random.SeedSequence([seed, SLOPES20_STREAM])),
+                                 SLOPES20_MAX_DEG, min_slope_deg=params.max_slope_deg)
         return Ground(kind="boxes", heights=heights, boxes=boxes, half_x=half, half_y=half)
     if name == "steps":
         heights, boxes = _periodic_blocks(rng, params.step_size, params.step_height, SAMPLE_RESOLUTION)

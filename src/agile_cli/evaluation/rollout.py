@@ -136,6 +136,14 @@ class Trace:
 TORQUE_AT_LIMIT = 0.999  # of the clamp: a motor this close to it is at its limit
 
 
+def _at_torque_limit(torque: np.ndarray, joint_vel: np.ndarray, motor: str) -> np.ndarray:
+    """Where a motor's net torque is at its envelope (`robot.a1.torque_bounds` at that speed),
+    within (1 - TORQUE_AT_LIMIT) of the peak torque."""
+    low, high = a1.torque_bounds(joint_vel, motor)
+    margin = (1.0 - TORQUE_AT_LIMIT) * a1.TORQUE_LIMIT
+    return (torque >= high - margin) | (torque <= low + margin)
+
+
 class Rollout:
     """A batch of `num_envs` robots on one terrain, driven by `controller`. See the module docstring."""
 
@@ -182,7 +190,8 @@ class Rollout:
             "joint_torque": sensors[:, :, S["torque"]].mean(axis=1), "torque_sum": -result.terms["torque"],
             "action": action,
             # the drive's clamp acts (ideal motor: the torque limit; A1 motor: its envelope)
-            "torque_at_limit": (np.abs(sensors[:, :, S["torque"]]) >= TORQUE_AT_LIMIT * a1.TORQUE_LIMIT).any(axis=(1, 2)),
+            "torque_at_limit": _at_torque_limit(sensors[:, :, S["torque"]], sim.physics_joint_vel(),
+                                                sim.cfg.control.motor).any(axis=(1, 2)),
             "knee_contact": result.info["knee_contact"], "alive": self.alive, "xy_offset": sim.xy_offset,
             "foot_contact": per_physics_step("foot_contact", 1)[..., 0] > 0,
             "foot_pos": per_physics_step("foot_pos", 3),

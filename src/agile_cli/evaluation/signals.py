@@ -16,7 +16,9 @@ Definitions used throughout the suite:
   touchdown speed     the foot's downward vertical speed at the last airborne sample
                       before a touchdown: the normal impact velocity, a proxy for the
                       ground-contact noise of Movie S6;
-  slip speed          the foot's horizontal speed while it is in contact.
+  slip speed          the foot's horizontal speed while it is in contact;
+  tracking error      mean |v_xy - c_xy| (and |w_z - c_wz|) over a window, body frame, every
+                      robot counted: after a fall its samples count as standing still.
 """
 
 from __future__ import annotations
@@ -111,6 +113,17 @@ def net_yaw_change(yaw: np.ndarray, alive: np.ndarray) -> np.ndarray:
     last = np.maximum(alive.shape[0] - 1 - alive[::-1].argmax(axis=0), 0)
     last = np.where(alive.any(axis=0), last, 0)
     return unwrapped[last, np.arange(yaw.shape[1])]
+
+
+def tracking_errors(lin_vel: np.ndarray, ang_vel: np.ndarray, alive: np.ndarray,
+                    command: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(N,) each robot's mean |v_xy - c_xy| and mean |w_z - c_wz| over a window: body-frame
+    `lin_vel`, `ang_vel` (T, N, 3), `alive` (T, N), `command` (N, 3) or (T, N, 3). A fallen
+    robot does not track: its samples after the fall count as standing still (error |c|), so
+    it stays in the mean instead of leaving it with only its samples from before the fall."""
+    v = np.where(alive[..., None], lin_vel[..., :2], 0.0)
+    w = np.where(alive, ang_vel[..., 2], 0.0)
+    return np.linalg.norm(v - command[..., :2], axis=-1).mean(axis=0), np.abs(w - command[..., 2]).mean(axis=0)
 
 
 def tilt_deg(gravity_body: np.ndarray) -> np.ndarray:

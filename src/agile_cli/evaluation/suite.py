@@ -20,6 +20,8 @@ from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
+from pydantic import ValidationError
+
 from agile_cli.env.config import EnvConfig
 from agile_cli.errors import AgileError
 from agile_cli.evaluation.controllers import Controller, ControllerKind, make_controller
@@ -144,7 +146,10 @@ def run_suite(run_dir: Path, controller_kind: ControllerKind = "policy", only: S
         preamble, robot_context = (robot_section(controller, training_env, env_cfg, log,
                                                  **dict((overrides or {}).get("flat_check", {})))
                                    if robot else ([], None))
-        results, seconds = run_experiments(controller, env_cfg, names, seed=seed, overrides=overrides, log=log)
+        # the terrains experiment judges "unseen" by what this run trained on, not by a fixed list
+        knobs = {**(overrides or {}), "terrains": {"trained_on": controller.trained_on,
+                                                   **dict((overrides or {}).get("terrains", {}))}}
+        results, seconds = run_experiments(controller, env_cfg, names, seed=seed, overrides=knobs, log=log)
         videos = None
         if video:
             log("evaluate: rendering clips (software OpenGL: about a minute)")
@@ -175,7 +180,12 @@ def with_actuator(env_cfg: EnvConfig, actuator: Mapping[str, Any]) -> EnvConfig:
     """The env config with other motors: `motor` and/or `latency_s` of its control settings."""
     cfg = env_cfg.model_copy(deep=True)
     control = cfg.control.model_copy(update=dict(actuator))
-    return EnvConfig.model_validate({**cfg.model_dump(), "control": control.model_dump()})
+    try:
+        return EnvConfig.model_validate({**cfg.model_dump(), "control": control.model_dump()})
+    except ValidationError as err:  # e.g. a latency that is not whole physics steps: one line
+        first = err.errors()[0]
+        where, message = ".".join(str(p) for p in first["loc"]), first["msg"].removeprefix("Value error, ")
+        raise SuiteError(f"{where}: {message}" if where else message) from None
 
 
 def with_robot(env_cfg: EnvConfig, robot: Path) -> EnvConfig:
@@ -195,8 +205,9 @@ def with_robot(env_cfg: EnvConfig, robot: Path) -> EnvConfig:
 
 def with_variant(env_cfg: EnvConfig, actuator: Mapping[str, Any] | None = None, robot: Path | None = None) -> EnvConfig:
     """The env config with other motors (`with_actuator`) and/or on another robot description (`with_robot`)."""
-    cfg = with_actuator(env_cfg, actuator) if actuator else env_cfg
-    return with_robot(cfg, robot) if robot else cfg
+    # the robot first: its time step decides which latencies are whole physics steps
+    cfg = with_robot(env_cfg, robot) if robot else env_cfg
+    return with_actuator(cfg, actuator) if actuator else cfg
 
 
 def variant_label(env_cfg: EnvConfig) -> str:
@@ -211,13 +222,18 @@ def robot_section(controller: Controller, training_env: EnvConfig, env_cfg: EnvC
     and the flat check (`evaluation.quick`, its knobs `flat_check`) on it; and the same as data
     for metrics.json."""
     from agile_cli.env.batched import build_robot_model
-    from agile_cli.env.terrain import make_ground
+    from agile_cli.env.terrain import EVALUATION_TERRAIN_SEEDS, make_ground
     from agile_cli.evaluation.quick import quick_evaluate
     from agile_cli.evaluation.report import markdown_table
-    from agile_cli.robot.description import describe_differences
+    from agile_cli.evaluation.experiments.terrain import TERRAIN_SET
+    from agile_cli.robot.description import describe_differences, describe_ground_friction
 
     ground = make_ground("flat", 0)
     differences = describe_differences(build_robot_model(env_cfg, ground), build_robot_model(training_env, ground))
+    # the friction a foot meets on each terrain: the ground's own, on this description as in training
+    grounds = {terrain: make_ground(terrain, EVALUATION_TERRAIN_SEEDS[0]) for terrain in TERRAIN_SET}
+    differences += describe_ground_friction({terrain: (build_robot_model(env_cfg, g), build_robot_model(training_env, g))
+                                             for terrain, g in grounds.items()})
     log("evaluate: flat check on the robot description")
     flat = quick_evaluate(controller, env_cfg, **flat_check)
     robots = flat_check.get("envs_per_command", 32)

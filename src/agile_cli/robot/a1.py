@@ -23,7 +23,7 @@ import mujoco
 import numpy as np
 
 from agile_cli.choices import MOTORS
-from agile_cli.robot.layout import JOINT_NAMES, LEG_END, LEG_SIDE, LEGS
+from agile_cli.robot.layout import JOINT_NAMES, LEG_END, LEG_SIDE, LEGS, NUM_JOINTS
 
 # ---------------------------------------------------------------------------------------
 # Parameter table (kg, m, kg*m^2, rad). Signs of per-leg offsets come from LEG_SIDE/LEG_END.
@@ -60,8 +60,10 @@ JOINT_RANGE = {"hip": (-0.802851, 0.802851), "thigh": (-1.0472, 4.18879), "calf"
 TORQUE_LIMIT = 33.5  # N*m, every joint: the motor's peak (stall) torque
 JOINT_SPEED_LIMIT = 21.0  # rad/s, every joint: the motor's top (no-load) speed; used by the "a1" motor
 # The A1 motor model (`DriveGains.motor = "a1"`): a DC motor at its voltage limit, whose torque
-# falls linearly from the peak at rest to zero at the top speed (both figures from Unitree's URDF,
-# ../shared/reference/a1_facts.md). Its back-EMF acts as a damping of TORQUE_LIMIT / JOINT_SPEED_LIMIT.
+# in the direction of motion falls linearly from the peak at rest to zero at the top speed (both
+# figures from Unitree's URDF, ../shared/reference/a1_facts.md), and whose braking torque
+# (against the motion) is capped at the peak: the driver limits the current, and the torque with
+# it, both ways. Its back-EMF acts as a damping of TORQUE_LIMIT / JOINT_SPEED_LIMIT.
 BACK_EMF_DAMPING = TORQUE_LIMIT / JOINT_SPEED_LIMIT  # N*m*s/rad (1.595)
 ARMATURE = 0.01
 JOINT_DAMPING = 0.1  # passive, on top of the drive's kd; randomized by domain randomization
@@ -88,11 +90,11 @@ class DriveGains:
     kp: float = 20.0
     kd: float = 0.5
     # "ideal": the full torque limit at any joint speed. "a1": the torque-speed envelope of the
-    # A1 motor, tau in [-TORQUE_LIMIT - b*qdot, TORQUE_LIMIT - b*qdot] (b = BACK_EMF_DAMPING):
-    # evaluated inside MuJoCo at every physics step as the drive's own clamp of
-    # kp*(ctrl - q) - kd*qdot + b*qdot to +-TORQUE_LIMIT, plus a joint damping b (the back-EMF).
-    # Inside the envelope the torque is the ideal drive's. Not modelled: the driver's current
-    # limit, so braking against the motion can reach up to twice the peak near top speed.
+    # A1 motor (`torque_bounds`), evaluated inside MuJoCo at every physics step with two
+    # actuators per joint: the drive, kp*(ctrl - q) - kd*qdot + b*qdot clamped to +-TORQUE_LIMIT,
+    # and the back-EMF, -b*qdot (b = BACK_EMF_DAMPING); the joint's actuatorfrcrange clamps their
+    # sum, the net motor torque, to +-TORQUE_LIMIT, which caps braking at the peak. Inside the
+    # envelope the torque is the ideal drive's. The torque sensors read the net motor torque.
     motor: str = "ideal"
 
     @property
@@ -101,6 +103,15 @@ class DriveGains:
         if self.motor not in MOTORS:
             raise ValueError(f"motor: unknown motor {self.motor!r}; choose one of {', '.join(MOTORS)}")
         return BACK_EMF_DAMPING if self.motor == "a1" else 0.0
+
+
+def torque_bounds(joint_vel: np.ndarray, motor: str) -> tuple[np.ndarray, np.ndarray]:
+    """(lowest, highest) net motor torque at joint speed `joint_vel` (rad/s, any shape): +-TORQUE_LIMIT
+    for the ideal motor; for the A1 motor the torque along the motion falls to zero at
+    JOINT_SPEED_LIMIT, the braking torque against it stays within the peak."""
+    v = np.asarray(joint_vel, dtype=float)
+    b = DriveGains(motor=motor).back_emf
+    return -TORQUE_LIMIT + b * np.maximum(-v, 0.0), TORQUE_LIMIT - b * np.maximum(v, 0.0)
 
 
 @dataclass(frozen=True)
@@ -234,12 +245,15 @@ def build_a1_xml(
     fullinertia = _vec((it["ixx"], it["iyy"], it["izz"], it["ixy"], it["ixz"], it["iyz"]))
     ground_geoms = ground_xml(ground)
     legs = "".join(_leg_xml(leg, symmetric) for leg in LEGS)
-    kp, kd, back_emf = gains.kp, gains.kd, gains.back_emf
+    kp, kd = gains.kp, gains.kd
     actuators = "\n    ".join(
         f'<general name="{n}" joint="{n}" gainprm="{kp}" biastype="affine" biasprm="0 {-kp} {-kd}"/>'
         for n in JOINT_NAMES
     )
+    if gains.back_emf:
+        actuators += "\n    " + back_emf_actuators_xml(gains.back_emf)
     sensors = sensors_xml(leg_distance_sensors)
+    net_limit = f' actuatorfrcrange="{-TORQUE_LIMIT} {TORQUE_LIMIT}"' if gains.back_emf else ""
     flags = '<flag warmstart="disable"/>' if solver.disable_warmstart else ""
     return f"""<mujoco model="agile_a1">
   <compiler angle="radian" autolimits="true"/>
@@ -249,7 +263,7 @@ def build_a1_xml(
   </option>
   <size memory="2M"/>
   <default>
-    <joint type="hinge" armature="{ARMATURE}" damping="{JOINT_DAMPING + back_emf}" frictionloss="{JOINT_FRICTIONLOSS}"/>
+    <joint type="hinge" armature="{ARMATURE}" damping="{JOINT_DAMPING}" frictionloss="{JOINT_FRICTIONLOSS}"{net_limit}/>
     <default class="abduction"><joint axis="1 0 0"/></default>
     <default class="pitch"><joint axis="0 1 0"/></default>
     <default class="collision"><geom contype="1" conaffinity="0" condim="{solver.condim}" group="3"/></default>
@@ -275,6 +289,13 @@ def build_a1_xml(
 """
 
 
+def back_emf_actuators_xml(back_emf: float) -> str:
+    """The A1 motor's back-EMF, one actuator per joint after the 12 drives: -back_emf*qdot, not
+    clamped itself (the joint's actuatorfrcrange clamps the drive and it together)."""
+    return "\n    ".join(f'<general name="{n}_back_emf" joint="{n}" gainprm="0" biastype="affine" '
+                         f'biasprm="0 0 {-back_emf}" forcelimited="false"/>' for n in JOINT_NAMES)
+
+
 # Sensor block layout, in this order; SENSOR_SLICES gives the slices of each group.
 CONTACT_LINKS = ("hip", "thigh", "calf", "foot")  # one "found" contact sensor per leg link
 
@@ -288,7 +309,9 @@ def _sensor_rows() -> list[tuple[str, str, int]]:
     rows = [("trunk_contact", _contact("trunk_contact", "trunk"), 1)]
     rows += [(f"{leg}_{link}_contact", _contact(f"{leg}_{link}_contact", f"{leg}_{link}"), 1)
              for link in CONTACT_LINKS for leg in LEGS]
-    rows += [(f"{n}_torque", f'<actuatorfrc name="{n}_torque" actuator="{n}"/>', 1) for n in JOINT_NAMES]
+    # the net motor torque on the joint (all its actuators, after the joint's clamp); with the
+    # ideal motor, the drive's force itself
+    rows += [(f"{n}_torque", f'<jointactuatorfrc name="{n}_torque" joint="{n}"/>', 1) for n in JOINT_NAMES]
     rows += [(f"{leg}_foot_pos", f'<framepos name="{leg}_foot_pos" objtype="site" objname="{leg}_foot" '
               f'reftype="xbody" refname="trunk"/>', 3) for leg in LEGS]
     rows += [(f"{leg}_foot_vel", f'<framelinvel name="{leg}_foot_vel" objtype="site" objname="{leg}_foot"/>', 3)
@@ -352,7 +375,7 @@ def build_model(
                                                         leg_distance_sensors=leg_distance_sensors, timestep=timestep))
     # The motor's back-EMF compensation inside the clamp (see DriveGains.motor), set after
     # compiling: MJCF reads a positive velocity bias as a damping ratio, not as a gain.
-    model.actuator_biasprm[:, 2] = -gains.kd + gains.back_emf
+    model.actuator_biasprm[:NUM_JOINTS, 2] = -gains.kd + gains.back_emf
     return model
 
 

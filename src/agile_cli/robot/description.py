@@ -11,15 +11,22 @@ else (e.g. one derived from Unitree's URDF) into a model the project's env can d
 - kept from the file: its timestep, solver and contact settings, joint damping, friction
   loss, armature, ranges, masses, inertias and collision shapes;
 - replaced: its actuators by the drive a deployment sets on the motors (the controller's
-  kp / kd / torque limit, `robot.a1.DriveGains`), its sensors by the project's
+  kp / kd / torque limit, `robot.a1.DriveGains`, with the A1 motor's back-EMF actuators and
+  net-torque clamp when `motor = "a1"`; the file's joint damping stays the file's), its sensors by the project's
   (`robot.a1.SENSOR_SLICES`), its floor by the project's ground; its keyframes go.
   The foot sphere of each calf (the lowest collision sphere under it) moves into a welded
   child body `<leg>_foot` (same place, same mass) so that foot contacts and knee contacts
   are told apart, as in the project's model.
 
-The ground takes the file's contact settings: its geoms have priority 0 and condim 1, so a
-contact uses the file's condim (MuJoCo takes the larger) and friction max(ground, foot).
-`describe_differences` lists what differs from the training model.
+The ground decides friction and softness, as in training (`robot.a1.ground_xml`): its geoms get
+a priority above every geom of the file, so MuJoCo takes the ground's friction, solref and
+solimp on every contact (with equal priorities it would take the larger friction, and a foot of
+friction 0.8 would turn the slippery floor's 0.2 and the tiles' 0.15-0.35 into 0.8; a file
+whose feet have priority >= 1 would decide them alone). Its condim is the largest of the file's
+geoms that touch the ground, so the file's contact dimensionality is kept (with unequal
+priorities MuJoCo takes the higher geom's condim).
+`describe_differences` lists what differs from the training model, and `contact_friction` the
+friction a foot meets on each ground.
 """
 
 from __future__ import annotations
@@ -33,7 +40,7 @@ import numpy as np
 
 from agile_cli.errors import AgileError
 from agile_cli.robot import a1
-from agile_cli.robot.layout import JOINT_NAMES, LEG_JOINTS, LEGS
+from agile_cli.robot.layout import JOINT_NAMES, LEG_JOINTS, LEGS, NUM_JOINTS
 
 # the project's joint axes in the trunk frame at the zero pose (legs straight down)
 PROJECT_AXES = {"hip": (1.0, 0.0, 0.0), "thigh": (0.0, 1.0, 0.0), "calf": (0.0, 1.0, 0.0)}
@@ -73,8 +80,7 @@ def build_description_model(path: Path, ground: a1.Ground | None = None, *, gain
     except ValueError as e:
         raise RobotFileError(f"{path}: does not compile with the project's drive and sensors: "
                              f"{str(e).strip().splitlines()[0]}") from None
-    model.actuator_biasprm[:, 2] = -gains.kd + gains.back_emf  # as a1.build_model: a velocity gain, not a ratio
-    model.dof_damping[6:] += gains.back_emf  # the motor's back-EMF, on top of the file's damping
+    model.actuator_biasprm[:NUM_JOINTS, 2] = -gains.kd + gains.back_emf  # as a1.build_model: a velocity gain
     return model
 
 
@@ -91,13 +97,23 @@ def description_xml(path: Path, ground: a1.Ground, gains: a1.DriveGains, leg_dis
     _separate_feet(spec, path)
     for geom in list(spec.worldbody.geoms):  # the file's floor: the project's ground replaces it
         spec.delete(geom)
+    ground_contact = _ground_contact(spec)
     base = Path(spec.modelfiledir or path.parent)
     for attr in ("meshdir", "texturedir"):  # assets keep working from the rewritten text
         setattr(spec, attr, str((base / (getattr(spec, attr) or "")).resolve()) + os.sep)
     root = ET.fromstring(spec.to_xml())
     _order_legs(root)
-    _append_project_parts(root, ground, gains, leg_distance_sensors)
+    _append_project_parts(root, ground, gains, leg_distance_sensors, *ground_contact)
     return ET.tostring(root, encoding="unicode")
+
+
+def _ground_contact(spec: mujoco.MjSpec) -> tuple[int, int]:
+    """(priority, condim) of the project's ground in this file (module docstring): above every
+    geom's priority, and the largest condim among the geoms that collide with it (contype bit 1)."""
+    geoms = list(spec.geoms)
+    priority = max((int(g.priority) for g in geoms), default=0) + 1
+    condim = max((int(g.condim) for g in geoms if int(g.contype) & 1), default=a1.SolverSettings().condim)
+    return priority, condim
 
 
 # ------------------------------------------------------------------ checks and edits
@@ -260,7 +276,8 @@ def _order_legs(root: ET.Element) -> None:
 GROUND_CLASS = "agile_ground"  # a default class of our own: the file may have one called "ground"
 
 
-def _append_project_parts(root: ET.Element, ground: a1.Ground, gains: a1.DriveGains, leg_distance_sensors: bool) -> None:
+def _append_project_parts(root: ET.Element, ground: a1.Ground, gains: a1.DriveGains, leg_distance_sensors: bool,
+                          ground_priority: int, ground_condim: int) -> None:
     """The project's ground (a default class and geoms), drive and sensors."""
     default = root.find("default")
     if default is None:
@@ -268,7 +285,8 @@ def _append_project_parts(root: ET.Element, ground: a1.Ground, gains: a1.DriveGa
         root.remove(default)
         root.insert(0, default)
     ET.SubElement(ET.SubElement(default, "default", {"class": GROUND_CLASS}), "geom",
-                  {"contype": "0", "conaffinity": "1", "condim": "1", "priority": "0"})
+                  {"contype": "0", "conaffinity": "1", "condim": str(ground_condim),
+                   "priority": str(ground_priority)})
     worldbody = root.find("worldbody")
     for i, geom in enumerate(ET.fromstring(f"<w>{a1.ground_xml(ground)}</w>")):
         geom.set("class", GROUND_CLASS)
@@ -282,6 +300,14 @@ def _append_project_parts(root: ET.Element, ground: a1.Ground, gains: a1.DriveGa
             "name": name, "joint": name, "gaintype": "fixed", "gainprm": f"{gains.kp}", "biastype": "affine",
             "biasprm": f"0 {-gains.kp} {-gains.kd}", "forcelimited": "true",
             "forcerange": f"{-a1.TORQUE_LIMIT} {a1.TORQUE_LIMIT}", "ctrllimited": "false"})
+    if gains.back_emf:  # the A1 motor, as in robot.a1: back-EMF actuators, the net torque clamped per joint
+        for element in ET.fromstring(f"<a>{a1.back_emf_actuators_xml(gains.back_emf)}</a>"):
+            element.set("ctrllimited", "false")
+            actuator.append(element)
+        for joint in root.iter("joint"):
+            if joint.get("name") in JOINT_NAMES:
+                joint.set("actuatorfrclimited", "true")
+                joint.set("actuatorfrcrange", f"{-a1.TORQUE_LIMIT} {a1.TORQUE_LIMIT}")
     root.append(ET.fromstring(f"<sensor>{a1.sensors_xml(leg_distance_sensors)}</sensor>"))
 
 
@@ -314,6 +340,31 @@ def describe_differences(model: mujoco.MjModel, reference: mujoco.MjModel) -> li
         add(f"{part} collision geoms", _geoms(reference, part), _geoms(model, part))
     add("foot contact condim", _foot(reference, "geom_condim"), _foot(model, "geom_condim"))
     add("foot friction", _foot(reference, "geom_friction"), _foot(model, "geom_friction"))
+    return rows
+
+
+def contact_friction(model: mujoco.MjModel, foot: str = "FR_foot") -> tuple[float, float]:
+    """(lowest, highest) sliding friction of a contact between `foot` and the ground's geoms
+    (the world body's), by MuJoCo's rule: the geom of higher priority decides, equal priorities
+    take the larger (`tests/robot/test_description.py` checks the rule against MuJoCo's contacts)."""
+    f = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, foot)
+    ground = np.flatnonzero((model.geom_bodyid == 0) & ((model.geom_conaffinity & model.geom_contype[f]) != 0))
+    foot_priority, foot_friction = model.geom_priority[f], model.geom_friction[f, 0]
+    g_priority, g_friction = model.geom_priority[ground], model.geom_friction[ground, 0]
+    mixed = np.where(g_priority > foot_priority, g_friction,
+                     np.where(g_priority < foot_priority, foot_friction, np.maximum(g_friction, foot_friction)))
+    return float(mixed.min()), float(mixed.max())
+
+
+def describe_ground_friction(models: dict[str, tuple[mujoco.MjModel, mujoco.MjModel]]) -> list[dict[str, str]]:
+    """Rows like `describe_differences`'s: per terrain (name -> (this model, training model) on
+    that ground), the friction a foot meets there, lowest-highest over the ground's geoms."""
+    rows = []
+    for terrain, (model, reference) in models.items():
+        text = ["{:.3g}".format(lo) if abs(hi - lo) < 1e-9 else f"{lo:.3g}-{hi:.3g}"
+                for lo, hi in (contact_friction(reference), contact_friction(model))]
+        rows.append({"quantity": f"foot-ground friction on {terrain}", "training model": text[0],
+                     "this description": text[1], "differs": "yes" if text[0] != text[1] else ""})
     return rows
 
 

@@ -53,6 +53,16 @@ class RunController:
         """The file the controller came from (the composite's, or the policy's)."""
         return str(self.composite_source or self.policy_source)
 
+    @property
+    def trained_on(self) -> tuple[str, ...]:
+        """The terrains the served policy trained on: the train stage's ground, and the
+        curriculum's terrains when it is the curriculum's policy (all the stage planned,
+        reached or not: a terrain it may have seen is not judged as unseen)."""
+        terrains = [self.cfg.env.terrain]
+        if self.policy_source.parent.name == "curriculum":
+            terrains += [t for t in self.cfg.curriculum.stage_terrains if t not in terrains]
+        return tuple(terrains)
+
     def act(self, obs: np.ndarray) -> np.ndarray:
         return self._batch.act(obs)
 

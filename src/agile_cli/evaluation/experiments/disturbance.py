@@ -59,6 +59,29 @@ RECOVERY_SPEED = 0.3  # m/s: horizontal and vertical trunk speed below this ...
 RECOVERY_TILT_DEG = 10.0  # ... and tilt below this ...
 RECOVERY_MIN_CONTACTS = 2  # ... with at least this many feet on the ground ...
 RECOVERY_HOLD_S = 0.5  # ... for this long without a break
+# A push or roll at a gait is passed only if the robot was at that gait before it and is at it
+# again at the end: a robot that stands when told to trot survives most pushes, and must fail.
+GAIT_TOLERANCE = 0.25  # at a gait: mean forward speed within this share of the gait's command ...
+RESUME_S = 1.0  # ... over BEFORE_PUSH_S before the disturbance, and over the last RESUME_S watched
+
+
+def at_gait(forward_mps: np.ndarray, command_mps: np.ndarray) -> np.ndarray:
+    """(N,) bool: a mean forward speed within GAIT_TOLERANCE of a moving gait's command
+    (NaN, e.g. a robot already fallen, is not at its gait)."""
+    with np.errstate(invalid="ignore"):
+        return np.abs(forward_mps - command_mps) <= GAIT_TOLERANCE * command_mps
+
+
+def resumed(trace: Trace, command_mps: np.ndarray, resume_s: float = RESUME_S) -> np.ndarray:
+    """(N,) bool: standing over the last `resume_s` of the trace and, at a moving gait
+    (command > 0), at it again (`at_gait` on the mean forward speed there); at zero command,
+    balanced there (horizontal trunk speed below RECOVERY_SPEED, tilt below RECOVERY_TILT_DEG)."""
+    last = slice(trace.steps - max(1, int(round(resume_s / trace.dt))), trace.steps)
+    alive = trace.alive[last].all(axis=0)
+    forward = trace.lin_vel[last, :, 0].mean(axis=0)
+    still = ((np.linalg.norm(trace.velocity[last, :, :2], axis=-1) < RECOVERY_SPEED).all(axis=0)
+             & (trace.tilt_deg[last] < RECOVERY_TILT_DEG).all(axis=0))
+    return alive & np.where(command_mps > 0, at_gait(forward, command_mps), still)
 
 
 def _share(mask: np.ndarray) -> tuple[float, float, float]:
@@ -202,6 +225,8 @@ def anti_disturbance(controller: Controller, env_cfg: EnvConfig, seed: int = 0, 
     forward_before = _aligned(trace.lin_vel[..., 0], start - before, before).mean(axis=0)
     forward_before = np.where(_aligned(trace.alive, start - 1, 1)[0], forward_before, np.nan)
     pushed = _aligned(trace.lin_vel[..., :2], start, 1)[0] - _aligned(trace.lin_vel[..., :2], start - 1, 1)[0]
+    # passed at a moving gait: at it before the push, never fell, at it again at the end
+    passed = survived & at_gait(forward_before, target_vx) & resumed(trace, target_vx)
     upto = is_push & (magnitude <= PUSH_TARGET_UPTO_MPS + 1e-9)
     left, right = (direction == PUSH_DIRECTIONS.index(side) for side in ("left", "right"))
 
@@ -229,6 +254,7 @@ def anti_disturbance(controller: Controller, env_cfg: EnvConfig, seed: int = 0, 
                     "max_tilt_deg": _median(max_tilt[here])})
         for g in ("trot", "run"):
             row.update(zip((f"{g}_survived", f"{g}_low", f"{g}_high"), _share(survived[size & (gait == g)])))
+            row[f"{g}_passed"] = _fraction(passed[size & (gait == g)])
         row["left_survived"] = _fraction(survived[size & left])
         row["right_survived"] = _fraction(survived[size & right])
         per_direction = [_fraction(survived[size & (direction == d)]) for d in range(directions)]
@@ -256,8 +282,12 @@ def anti_disturbance(controller: Controller, env_cfg: EnvConfig, seed: int = 0, 
         "push_recovery_time_median_s": _median(recovery_s[upto & standing]),
         "force_survival": _fraction(survived[is_force]),
         **_share_keys("trot_push_survival_upto_2mps", survived[trot_upto]),
+        **_share_keys("trot_push_passed_upto_2mps", passed[trot_upto]),
         "trot_push_weakest_direction_survival": float(np.nanmin(trot_by_direction)) if trot_upto.any() else math.nan,
         **_share_keys("run_push_survival_upto_2mps", survived[upto & (gait == "run")]),
+        **_share_keys("run_push_passed_upto_2mps", passed[upto & (gait == "run")]),
+        "trotting_before_push": _fraction(at_gait(forward_before, target_vx)[is_push & (gait == "trot")]),
+        "trotting_after_push": _fraction(resumed(trace, target_vx)[is_push & (gait == "trot")]),
         **_share_keys("push_survival_left", survived[upto & left]),
         **_share_keys("push_survival_right", survived[upto & right]),
         "push_survival_above_2mps": _fraction(survived[is_push & ~upto]),
@@ -308,8 +338,13 @@ def anti_disturbance(controller: Controller, env_cfg: EnvConfig, seed: int = 0, 
                      "before the push counts as a failure); shares come with 95% Wilson intervals (low, high). "
                      f"Headline push shares count the sizes up to {PUSH_TARGET_UPTO_MPS:g} m/s in all 8 directions: "
                      "push_survival standing, trot_/run_push_survival_upto_2mps at the trot and the run, "
-                     "push_survival_left/right the pushes to the robot's left / right over all gaits; target "
-                     f"trot_push_survival_upto_2mps >= {TROT_PUSH_TARGET:g}. Speed before push: mean body-frame forward "
+                     "push_survival_left/right the pushes to the robot's left / right over all gaits. *Passed* at "
+                     "the trot or the run (trot_/run_push_passed_upto_2mps): the robot was at its gait before the push "
+                     f"(mean forward speed over the {BEFORE_PUSH_S:g} s before it within {GAIT_TOLERANCE:.0%} of the "
+                     f"command), never fell, and is at it again over the last {RESUME_S:g} s watched (the same band): a "
+                     "robot that stands when told to trot survives pushes but passes none; target "
+                     f"trot_push_passed_upto_2mps >= {TROT_PUSH_TARGET:g} (trotting_before_push / trotting_after_push: "
+                     "the shares at the trot, before and at the end). Speed before push: mean body-frame forward "
                      f"velocity over the {BEFORE_PUSH_S:g} s before it (shows whether the robot was trotting). Recovered "
                      f"(standing robots): after the disturbance ends the trunk's horizontal and vertical speeds stay "
                      f"below {RECOVERY_SPEED:g} m/s, its tilt below {RECOVERY_TILT_DEG:g} deg and at least "
@@ -552,8 +587,8 @@ ROLL_START_DEG = (45.0, 50.0)  # roll at the start, uniform in this range, half 
 ROLL_PITCH_DEG = 10.0  # ... pitched this much toward one low-side foot, so that it alone touches the ground
 ROLL_TOUCH_DEPTH = 0.001  # m: that foot starts this deep in the ground (a MuJoCo contact from the first step)
 ROLL_GAITS = ("stand", "trot")  # set from standing at zero command (the paper's case) and mid-trot
-ROLL_RECOVERED_DEG = RECOVERY_TILT_DEG  # recovered: tilt below this ...
-ROLL_WITHIN_S = 1.5  # ... within this long of the start, and no fall while watched
+ROLL_RECOVERED_DEG = RECOVERY_TILT_DEG  # recovered: tilt below this for RECOVERY_HOLD_S, from a moment ...
+ROLL_WITHIN_S = 1.5  # ... within this long of the start; no fall while watched; and `resumed` at the end
 ROLL_OBSERVE_S = 3.0  # s watched after the start
 ROLL_RECOVERY_TARGET = 0.9  # target: roll_recovery >= this
 
@@ -683,9 +718,12 @@ def roll_recovery(controller: Controller, env_cfg: EnvConfig, seed: int = 0, *, 
     dt = trace.dt
     start = settle + begin  # trace index of the first state after the set
     within = max(1, rollout.steps_for(within_s))
-    upright = _aligned(trace.tilt_deg < ROLL_RECOVERED_DEG, start, within) & _aligned(trace.alive, start, within)
-    recovered = upright.any(axis=0) & trace.survived
-    recovery_s = np.where(recovered, (upright.argmax(axis=0) + 1) * dt, np.nan)
+    hold = max(1, int(round(RECOVERY_HOLD_S / dt)))
+    index = np.arange(trace.steps)[:, None]
+    first = first_sustained((trace.tilt_deg < ROLL_RECOVERED_DEG) & trace.alive & (index >= start), hold)
+    upright_in_time = (first >= 0) & (first < start + within)  # upright for `hold` from a moment within `within`
+    recovered = upright_in_time & trace.survived & resumed(trace, target_vx)
+    recovery_s = np.where(recovered, (first - start + 1) * dt, np.nan)
     length = observe + 1
     tilt = _aligned(trace.tilt_deg, start - 1, length)
     alive = _aligned(trace.alive, start - 1, length)
@@ -698,7 +736,8 @@ def roll_recovery(controller: Controller, env_cfg: EnvConfig, seed: int = 0, *, 
                "start_roll_deg": _median(np.degrees(np.abs(roll[m]))), "start_tilt_deg": _median(start_tilt[m]),
                "second_foot_height_min_m": float(gap[m].min()), "forward_speed_before_mps": _median(speed_before[m])}
         row.update(zip(("recovered", "recovered_low", "recovered_high"), _share(recovered[m])))
-        row.update({"recovery_time_s": _median(recovery_s[m]), "survived": _fraction(trace.survived[m])})
+        row.update({"recovery_time_s": _median(recovery_s[m]), "survived": _fraction(trace.survived[m]),
+                    "upright_in_time": _fraction(upright_in_time[m]), "resumed": _fraction(resumed(trace, target_vx)[m])})
         groups.append(row)
     summary = {**_share_keys("roll_recovery", recovered),
                **{k: v for g in gaits for k, v in _share_keys(f"roll_recovery_{g}", recovered[gait == g]).items()},
@@ -712,9 +751,13 @@ def roll_recovery(controller: Controller, env_cfg: EnvConfig, seed: int = 0, *, 
                      f"each side), pitched {pitch_deg:g} deg toward one low-side foot and moved vertically so that only "
                      f"that foot touches the ground ({ROLL_TOUCH_DEPTH * 1000:g} mm deep; checked with MuJoCo's "
                      "contacts: one_foot_down_at_start), heading, joint angles and velocities, and the horizontal "
-                     "trunk velocity kept, vertical and angular trunk velocity zero. Recovered: the tilt falls below "
-                     f"{ROLL_RECOVERED_DEG:g} deg within {within_s:g} s of the start and the robot does not fall in the "
-                     f"{observe_s:g} s watched; recovery time: until that tilt. Shares with 95% Wilson intervals "
+                     "trunk velocity kept, vertical and angular trunk velocity zero. Recovered: from a moment within "
+                     f"{within_s:g} s of the start the tilt stays below {ROLL_RECOVERED_DEG:g} deg for {RECOVERY_HOLD_S:g} s "
+                     f"(upright_in_time), the robot does not fall in the {observe_s:g} s watched, and over the last "
+                     f"{RESUME_S:g} s it is back at its gait (resumed: trotting robots' mean forward speed within "
+                     f"{GAIT_TOLERANCE:.0%} of the command; standing robots balanced, horizontal speed below "
+                     f"{RECOVERY_SPEED:g} m/s and tilt below {RECOVERY_TILT_DEG:g} deg); recovery time: until the tilt "
+                     "stays below the bound. Shares with 95% Wilson intervals "
                      f"(low, high); target roll_recovery >= {ROLL_RECOVERY_TARGET:g}. Second foot height: how far the "
                      "second lowest foot is above the touching one at the start (smallest over the robots)."),
         summary=summary,

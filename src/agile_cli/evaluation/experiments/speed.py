@@ -21,7 +21,7 @@ from agile_cli.evaluation.experiments.result import (
 )
 from agile_cli.evaluation.plots import _figure, _identity, _note_if_empty, _save
 from agile_cli.evaluation.rollout import Rollout, Trace
-from agile_cli.evaluation.signals import net_yaw_change, turn_time
+from agile_cli.evaluation.signals import net_yaw_change, tracking_errors, turn_time
 from agile_cli.robot.layout import LEGS
 
 
@@ -34,6 +34,7 @@ FOOT_CLEARANCE = 0.05  # m; front and rear feet of one side closer than this = f
 KNEE_SHARE_UP_TO_MPS = 2.0  # the knee-contact share counts the stages up to this speed
 TOP_SPEED_ROBOTS = 32  # the top speed is a median over robots: one robot cannot carry it
 TOP_SPEED_WINDOW_S = 1.0  # top speed of a robot: its best window of this length (mean forward speed)
+LINEAR_FALL_TARGET = 0.05  # target: at most this share of the ramp's robots fall (32 robots: at most 1)
 _FRONT_REAR_PAIRS = ((LEGS.index("FR"), LEGS.index("RR")), (LEGS.index("FL"), LEGS.index("RL")))
 
 
@@ -101,11 +102,15 @@ def linear_speed_tracking(controller: Controller, env_cfg: EnvConfig, seed: int 
     command = np.asarray(speeds)[:, None]
     tracked = valid & (np.abs(stage_mean - command) <= TRACKED_TOLERANCE * command)
     streak = np.cumprod(tracked, axis=0).sum(axis=0)  # stages tracked in a row from the first
-    highest = np.where(streak > 0, np.asarray(speeds)[np.maximum(streak - 1, 0)], 0.0)
+    # A robot that falls anywhere in the ramp scores 0 on every speed figure: a sprint that
+    # ends in a fall is not a top speed (a controller must slow down rather than fall when
+    # the command exceeds what it can do). No robot drops out: the medians are over all.
+    survived = trace.survived
+    highest = np.where(survived & (streak > 0), np.asarray(speeds)[np.maximum(streak - 1, 0)], 0.0)
     fastest = np.where(valid, stage_mean, -np.inf).max(axis=0)
-    fastest = np.where(np.isfinite(fastest), fastest, np.nan)
+    fastest = np.where(survived & np.isfinite(fastest), fastest, 0.0)
     window = rollout.steps_for(window_s)
-    best = best_window_speed(vx[settle:], trace.alive[settle:] & ~collide[settle:], window)
+    best = np.where(survived, best_window_speed(vx[settle:], trace.alive[settle:] & ~collide[settle:], window), 0.0)
 
     alive = trace.alive
     groups = [
@@ -126,19 +131,21 @@ def linear_speed_tracking(controller: Controller, env_cfg: EnvConfig, seed: int 
                      "sensors between the capsules; the simulated legs would pass through each other), and the mean "
                      "speed over the stage's second half is within "
                      f"{TRACKED_TOLERANCE:.0%} of the command. Highest tracked speed: the last stage of an unbroken run "
-                     "of tracked stages from the first (0 if the first fails). Fastest: the highest stage-mean speed "
-                     "before any fall or leg collision. Knee contact share: control steps with a thigh or calf on "
+                     "of tracked stages from the first (0 if the first fails). Fastest: a robot's highest stage-mean "
+                     "speed before any leg collision; fastest_measured_speed_median_mps is the median over all robots, "
+                     "_max the best robot. Falls: a robot that falls at any time of the ramp scores 0 on the highest "
+                     "tracked, fastest and top speed figures (a sprint that ends in a fall is no top speed); fallen is "
+                     f"the share of robots that fell (target <= {LINEAR_FALL_TARGET:g}). Knee contact share: control steps with a thigh or calf on "
                      f"the ground / control steps alive, over the stages up to {KNEE_SHARE_UP_TO_MPS:g} m/s. Feet too "
                      f"close: a front foot within {FOOT_CLEARANCE * 100:g} cm of the rear foot on its side (a second, "
                      f"geometric indicator). Top speed of a robot: its highest mean forward speed over {window_s:g} s "
-                     f"({window} control steps) of the ramp, counting only windows that end before its first fall or leg "
-                     "collision (0 if there is none: a robot that falls at once counts, it does not drop out); "
+                     f"({window} control steps) of the ramp, counting only windows that end before its first leg "
+                     "collision (0 if there is none, or if the robot fell: it counts, it does not drop out); "
                      f"top_speed_median_best_{window_s:g}s_mps is the median over all {envs} robots, _max the best "
-                     "robot. The highest tracked and fastest figures above are the earlier (v1) ones: fastest is one "
-                     "robot's best stage."),
+                     "robot."),
         summary={
             "highest_tracked_command_median_mps": _median(highest), "highest_tracked_command_max_mps": float(highest.max()),
-            "fastest_measured_speed_mps": float(np.nanmax(fastest)) if np.isfinite(fastest).any() else math.nan,
+            "fastest_measured_speed_median_mps": _median(fastest), "fastest_measured_speed_max_mps": float(fastest.max()),
             "fallen": _fraction(~trace.survived), "leg_collision": _fraction(collide[settle:].any(axis=0)),
             "feet_too_close": _fraction(feet_close[settle:].any(axis=0)),
             "knee_contact_step_share_up_to_2_mps": knee_share,
@@ -205,7 +212,7 @@ WRONG_TURN_MIN_RAD = 0.5  # a net heading change against the command beyond this
 
 def analyse_turns(yaw: np.ndarray, alive: np.ndarray, rate: np.ndarray, dt: float) -> dict[str, np.ndarray]:
     """Fig. 1B per robot, from its heading (T, N) since the first turning command:
-    completed (a full turn in the commanded direction, before any fall), turn_time_s (NaN
+    completed (a full turn in the commanded direction, and no fall in the whole record), turn_time_s (NaN
     unless completed), wrong_direction (the net heading change opposes the command by
     more than WRONG_TURN_MIN_RAD: heading drift of a robot that does not turn is not a turn)
     and achieved_rate_radps for every robot: 2*pi/t if completed, else its net heading change
@@ -213,8 +220,7 @@ def analyse_turns(yaw: np.ndarray, alive: np.ndarray, rate: np.ndarray, dt: floa
     robot that stalls or falls gets a low rate instead of dropping out."""
     t = turn_time(yaw, dt, np.sign(rate))
     turned = np.isfinite(t)
-    done_index = np.round(np.where(turned, t, 0.0) / dt).astype(int)
-    completed = turned & alive[done_index, np.arange(yaw.shape[1])]
+    completed = turned & alive[-1]  # a full turn that ends in a fall is not a completed turn
     net = np.sign(rate) * net_yaw_change(yaw, alive)
     wrong = net < -WRONG_TURN_MIN_RAD
     turn_s = np.where(completed, t, np.nan)
@@ -277,8 +283,8 @@ def angular_speed_tracking(controller: Controller, env_cfg: EnvConfig, seed: int
                      f"({', '.join(f'{r:+g}' for r in rates_arr)} rad/s; + is a left turn), forward command "
                      f"{forward_speed:g} m/s, {max_turn_s:.1f} s for every group. t: first time the heading (unwrapped "
                      "yaw of the trunk) has changed by 2*pi in the commanded direction from the heading at the first "
-                     "turning command; the turn is *completed* only if the robot has not fallen by then. A robot that "
-                     "completes turns at 2*pi/t; one that stalls, falls or turns the wrong way turns at its net heading "
+                     "turning command; the turn is *completed* only if the robot never falls in the whole record (a turn "
+                     "that ends in a fall is not completed). A robot that completes turns at 2*pi/t; one that stalls, falls or turns the wrong way turns at its net heading "
                      f"change in the commanded direction (0 if negative, up to its fall) / {max_turn_s:.1f} s, which is "
                      "below 2*pi over that time: every robot counts, none drops out. Ratio: that rate / |command|. A group "
                      f"meets the target with a completed share >= {YAW_COMPLETED_TARGET:g} and a median ratio within "
@@ -359,10 +365,7 @@ def omnidirectional_tracking(controller: Controller, env_cfg: EnvConfig, seed: i
     command = rng.uniform(lo, hi, size=(envs, 3))
     trace, settle = _constant_command_trace(controller, env_cfg, seed, command, duration_s=duration_s, settle_s=settle_s)
     measured = slice(settle + int(round(accelerate_s / trace.dt)), trace.steps)
-    alive = trace.alive[measured]
-    v, w = trace.lin_vel[measured], trace.ang_vel[measured, :, 2]
-    xy_error = _masked_mean(np.linalg.norm(v[..., :2] - command[:, :2], axis=-1), alive, axis=0)
-    wz_error = _masked_mean(np.abs(w - command[:, 2]), alive, axis=0)
+    xy_error, wz_error = tracking_errors(trace.lin_vel[measured], trace.ang_vel[measured], trace.alive[measured], command)
     speed = np.linalg.norm(command[:, :2], axis=1)
     bands = ((0.0, 1.0), (1.0, 2.0), (2.0, np.inf))
     groups = []
@@ -375,8 +378,9 @@ def omnidirectional_tracking(controller: Controller, env_cfg: EnvConfig, seed: i
         paper=OMNIDIRECTIONAL.paper.format(c=c),
         definitions=(f"{envs} robots, each with one command drawn uniformly from the training ranges, held for "
                      f"{duration_s:g} s; the first {accelerate_s:g} s are excluded. xy error: mean |v_xy - c_xy| of the "
-                     "body-frame velocity over samples before any fall, averaged over robots; wz error likewise. Fall "
-                     "rate: share of robots that fell."),
+                     "body-frame velocity over the measured samples, a fallen robot's samples after its fall counting "
+                     "as standing still (error |c_xy|: a robot that falls early does not drop out of the error), "
+                     "averaged over robots; wz error likewise. Fall rate: share of robots that fell."),
         summary={"xy_error_mps": _mean(xy_error), "wz_error_radps": _mean(wz_error),
                  "fall_rate": _fraction(~trace.survived)},
         groups=groups,
@@ -417,6 +421,9 @@ GRID_HOLD_S = 4.0  # s at the cell's command
 GRID_ACCELERATE_S = 1.0  # after the switch, excluded from the tracking error
 GRID_FALL_TARGET = 0.05  # no cell with more falls than this
 GRID_ERROR_TARGET = 0.5  # m/s; no cell with a larger mean |v_xy - c_xy| (proposed: 2x the omnidirectional mean)
+# rad/s; no cell with a larger mean |w_z - c_wz|: the yaw half of the command is gated too (a robot that
+# ignores yaw errs by |c_wz|, up to 3.14 in the grid's outer cells); the xy bound's number, in rad/s
+GRID_WZ_ERROR_TARGET = 0.5
 
 
 def _cell_name(start: str, command: np.ndarray) -> str:
@@ -448,12 +455,8 @@ def command_grid(controller: Controller, env_cfg: EnvConfig, seed: int = 0, *,
     trace, switch = _switch_command_trace(controller, env_cfg, seed, before, command, before_s=walk_s,
                                           duration_s=hold_s, settle_s=settle_s)
     measured = slice(switch + int(round(accelerate_s / trace.dt)), trace.steps)
-    alive = trace.alive[measured]
-    # a fallen robot does not track: its samples after the fall count as standing still (error |c|)
-    v = np.where(alive[..., None], trace.lin_vel[measured, :, :2], 0.0)
-    w = np.where(alive, trace.ang_vel[measured, :, 2], 0.0)
-    xy_error = np.linalg.norm(v - command[:, :2], axis=-1).mean(axis=0)  # (N,)
-    wz_error = np.abs(w - command[:, 2]).mean(axis=0)
+    xy_error, wz_error = tracking_errors(trace.lin_vel[measured], trace.ang_vel[measured], trace.alive[measured],
+                                         command)  # (N,) each
     fell = ~trace.survived  # falls from the first step on: a walking start that falls before the switch counts
 
     shape = (num_starts, num_cells, envs_per_cell)
@@ -484,7 +487,8 @@ def command_grid(controller: Controller, env_cfg: EnvConfig, seed: int = 0, *,
         "grid_tracking_error_mean_mps": float(cell_xy.mean()),
         **{f"grid_worst_fall_rate_{start}": float(fall_rate[s].max()) for s, start in enumerate(starts)},
         "grid_robots_per_cell": envs_per_cell,
-        "grid_targets_met": bool(fall_rate.max() <= GRID_FALL_TARGET and cell_xy.max() <= GRID_ERROR_TARGET),
+        "grid_targets_met": bool(fall_rate.max() <= GRID_FALL_TARGET and cell_xy.max() <= GRID_ERROR_TARGET
+                                 and cell_wz.max() <= GRID_WZ_ERROR_TARGET),
     }
     zero_of_n = wilson_interval(0, envs_per_cell)[1]
     detect = lambda p: 1 - (1 - p) ** envs_per_cell  # noqa: E731  (chance that a cell at fall rate p shows a fall)
@@ -501,8 +505,8 @@ def command_grid(controller: Controller, env_cfg: EnvConfig, seed: int = 0, *,
                      f"Tracking error: mean |v_xy - c_xy| (body frame) over the last {hold_s - accelerate_s:g} s, a "
                      "fallen robot's samples after its fall counting as standing still (error |c_xy|), averaged over "
                      "the cell's robots; wz error likewise. The worst cell has the most falls, then the largest error. "
-                     f"Targets: no cell above {GRID_FALL_TARGET:.0%} falls and no cell above {GRID_ERROR_TARGET:g} m/s "
-                     f"(grid_targets_met). Resolution: with {envs_per_cell} robots a cell reads in steps of "
+                     f"Targets: no cell above {GRID_FALL_TARGET:.0%} falls, no cell above {GRID_ERROR_TARGET:g} m/s "
+                     f"and no cell above {GRID_WZ_ERROR_TARGET:g} rad/s (grid_targets_met). Resolution: with {envs_per_cell} robots a cell reads in steps of "
                      f"1/{envs_per_cell}, so above {GRID_FALL_TARGET:.0%} means any fall in the cell; a cell that truly "
                      f"falls 5% / 10% / 25% of the time shows a fall with probability {detect(0.05):.0%} / "
                      f"{detect(0.1):.0%} / {detect(0.25):.0%}, no fall in {envs_per_cell} bounds a cell below "

@@ -35,7 +35,7 @@ from agile_cli.evaluation.experiments.result import (
 )
 from agile_cli.evaluation.plots import _figure, _save
 from agile_cli.evaluation.rollout import Rollout, Trace
-from agile_cli.evaluation.signals import slip_speed, stepping_frequency
+from agile_cli.evaluation.signals import slip_speed, stepping_frequency, tracking_errors
 from agile_cli.robot.a1 import Ground
 
 
@@ -82,12 +82,19 @@ def skill_met(target: SkillTarget, survival_low: float, progress_low: float, tra
                 and np.isfinite(tracking_error_mps) and tracking_error_mps <= target.tracking_error_mps)
 
 
-def _skill_target(terrain: str) -> SkillTarget:
-    return TRAINING_SKILL if parse_terrain(terrain)[0] in TRAINING_TERRAINS else UNSEEN_SKILL
+def seen_in_training(terrain: str, trained_on: Sequence[str]) -> bool:
+    """Whether the run trained on this terrain's kind (`trained_on`: the run's training
+    terrains, e.g. "steps:0.03" counts for "steps")."""
+    return parse_terrain(terrain)[0] in {parse_terrain(t)[0] for t in trained_on}
 
 
-def _default_robots(terrain: str) -> int:
-    return TRAINING_TERRAIN_ROBOTS if parse_terrain(terrain)[0] in TRAINING_TERRAINS else TERRAIN_ROBOTS
+def skill_target(terrain: str, trained_on: Sequence[str]) -> SkillTarget:
+    """The training bar on a terrain the run trained on, the unseen bar elsewhere."""
+    return TRAINING_SKILL if seen_in_training(terrain, trained_on) else UNSEEN_SKILL
+
+
+def _default_robots(terrain: str, trained_on: Sequence[str]) -> int:
+    return TRAINING_TERRAIN_ROBOTS if seen_in_training(terrain, trained_on) else TERRAIN_ROBOTS
 
 
 def _features(terrain: str) -> str | None:
@@ -188,6 +195,7 @@ def _per_robot(trace: Trace, settle: int, accelerate_s: float, ground: Ground, f
     measured = slice(settle + int(round(accelerate_s / trace.dt)), trace.steps)
     alive = trace.alive[measured]
     v, c = trace.lin_vel[measured], trace.command[measured]
+    error_xy, _ = tracking_errors(v, trace.ang_vel[measured], alive, c)  # a fallen robot: standing still
     window = trace.physics_window(measured.start, trace.steps)
     contact, survived = trace.foot_contact[window], trace.survived
     start = settle - 1  # the state at the command's start
@@ -199,8 +207,7 @@ def _per_robot(trace: Trace, settle: int, accelerate_s: float, ground: Ground, f
         "speed_mps": trace.command[-1, :, 0], "survived": survived,
         "progressed": survived & (distance >= PROGRESS_SHARE * commanded),
         "distance_m": distance, "features_crossed": crossed,
-        "error_xy": _masked_mean(np.linalg.norm(v[..., :2] - c[..., :2], axis=-1), alive, axis=0),
-        "error_vx": _masked_mean(np.abs(v[..., 0] - c[..., 0]), alive, axis=0),
+        "error_xy": error_xy, "error_vx": np.abs(np.where(alive, v[..., 0], 0.0) - c[..., 0]).mean(axis=0),
         "yaw_rate": _masked_mean(np.abs(trace.ang_vel[measured, :, 2]), alive, axis=0),
         "frequency": np.where(survived, stepping_frequency(contact, trace.physics_dt), np.nan),
         "slip": np.where(survived, slip_speed(contact, trace.foot_vel[window][..., :2]), np.nan),
@@ -243,14 +250,18 @@ def terrain_traversal(controller: Controller, env_cfg: EnvConfig, seed: int = 0,
                       terrains: Sequence[str] = TERRAIN_SET, speed: float = TERRAIN_SPEED,
                       duration_s: float = TERRAIN_DURATION_S, accelerate_s: float = TERRAIN_ACCELERATE_S,
                       settle_s: float = SETTLE_S,
-                      terrain_seeds: Sequence[int] = EVALUATION_TERRAIN_SEEDS) -> ExperimentResult:
+                      terrain_seeds: Sequence[int] = EVALUATION_TERRAIN_SEEDS,
+                      trained_on: Sequence[str] = TRAINING_TERRAINS) -> ExperimentResult:
     """Movie S5 and unseen terrains: survival, progress and tracking at a fixed forward
-    command, per terrain, on the evaluation maps. envs_per_terrain None: TRAINING_TERRAIN_ROBOTS
-    on a training terrain, TERRAIN_ROBOTS on an unseen one; a number: that many on every terrain."""
+    command, per terrain, on the evaluation maps. `trained_on`: the run's training terrains
+    (the suite passes the run's own; the default pipeline's by default): those get the
+    training bar and TRAINING_TERRAIN_ROBOTS, the others the unseen bar and TERRAIN_ROBOTS
+    (envs_per_terrain, if given: that many on every terrain)."""
+    trained_on = tuple(trained_on)
     groups, episodes, series = [], [], {}
     mean_vx, time = [], None
     for terrain in terrains:  # one batch per terrain and map: the ground is part of the model
-        robots = _default_robots(terrain) if envs_per_terrain is None else envs_per_terrain
+        robots = _default_robots(terrain, trained_on) if envs_per_terrain is None else envs_per_terrain
         features = _features(terrain)
         batches = []
         for terrain_seed, n in _maps(terrain, robots, terrain_seeds):
@@ -262,15 +273,20 @@ def terrain_traversal(controller: Controller, env_cfg: EnvConfig, seed: int = 0,
                 episodes.append(trace.episode(0, f"terrains/{terrain}"))
             time = trace.time[settle - 1:] - trace.time[settle - 1]
         r = _pool(batches)
-        target = _skill_target(terrain)
+        seen = seen_in_training(terrain, trained_on)
+        target = skill_target(terrain, trained_on)
         survival, survival_low, survival_high = _share(r["survived"])
         progress, progress_low, progress_high = _share(r["progressed"])
         error = _mean(r["error_xy"])
         met = skill_met(target, survival_low, progress_low, error)
         seeds = sorted(set(int(v) for v in r["terrain_seed"]))
         per_map = ", ".join(f"{s}: {_fraction(r['survived'][r['terrain_seed'] == s]):.3g}" for s in seeds)
+        plane = _is_plane(terrain)
         groups.append({
-            "terrain": terrain, "maps": "plane" if _is_plane(terrain) else ", ".join(map(str, seeds)),
+            "terrain": terrain, "seen_in_training": seen, "maps": "plane" if plane else ", ".join(map(str, seeds)),
+            # provenance: the maps evaluated, and those the run also trained on (in sample)
+            "map_seeds": [] if plane else seeds,
+            "in_sample_maps": [s for s in seeds if seen and not plane and s == env_cfg.terrain_seed],
             "robots": robots, "headings": "+x / -x" if features else "random",
             "survived": survival, "survival_low": survival_low, "survival_high": survival_high,
             "progress": progress, "progress_low": progress_low, "progress_high": progress_high,
@@ -285,10 +301,14 @@ def terrain_traversal(controller: Controller, env_cfg: EnvConfig, seed: int = 0,
         for key in ("features_crossed", "terrain_seed", "heading_rad", "distance_m", "survived", "progressed"):
             series[f"{terrain}/{key}"] = r[key]  # per robot
     by_name = {row["terrain"]: row for row in groups}
-    unseen = [row for row in groups if parse_terrain(row["terrain"])[0] in EVALUATION_TERRAINS]
+    unseen = [row for row in groups if not row["seen_in_training"]]
     summary = {  # v1 (bench/pipeline_bench.py reads them)
         "survival_unseen_terrains": _mean([row["survived"] for row in unseen]),
         "tracking_error_unseen_mps": _mean([row["tracking_error_mps"] for row in unseen]),
+        # provenance: what the run trained on, on which map, and which maps were evaluated
+        "trained_on": list(trained_on), "training_terrain_seed": env_cfg.terrain_seed,
+        "evaluation_terrain_seeds": [int(v) for v in terrain_seeds],
+        "unseen_terrains": [row["terrain"] for row in unseen],
     }
     for name in ("flat", "slopes", "steps", "slippery"):
         if name in by_name:
@@ -302,7 +322,8 @@ def terrain_traversal(controller: Controller, env_cfg: EnvConfig, seed: int = 0,
     summary["terrain_skills_met"] = sum(row["skill_met"] for row in groups)
     summary["terrain_skills_tested"] = len(groups)
     return TERRAINS.result(
-        definitions=_terrain_definitions(env_cfg, envs_per_terrain, terrain_seeds, speed, duration_s, accelerate_s),
+        definitions=_terrain_definitions(env_cfg, envs_per_terrain, terrain_seeds, speed, duration_s, accelerate_s,
+                                         trained_on, [row["terrain"] for row in unseen]),
         summary=summary, groups=groups,
         series={"time_s": time if time is not None else np.zeros(0), "terrains": np.array(list(terrains)),
                 "mean_vx_mps": np.stack(mean_vx, axis=1) if mean_vx else np.zeros((0, 0)), "command_mps": np.array(speed),
@@ -327,8 +348,8 @@ def _seeds_text(env_cfg: EnvConfig, terrain_seeds: Sequence[int]) -> str:
     return text + ", so every map here is out of sample; slopes20 has its own draw, not the slopes map scaled. "
 
 
-def _terrain_definitions(env_cfg: EnvConfig, envs_per_terrain: int | None,
-                         terrain_seeds: Sequence[int], speed: float, duration_s: float, accelerate_s: float) -> str:
+def _terrain_definitions(env_cfg: EnvConfig, envs_per_terrain: int | None, terrain_seeds: Sequence[int], speed: float,
+                         duration_s: float, accelerate_s: float, trained_on: Sequence[str], unseen: Sequence[str]) -> str:
     targets = "; ".join(f"{label}: survival_low >= {t.survival:g}, progress_low >= {t.progress:g}, tracking error "
                         f"<= {t.tracking_error_mps:g} m/s" for label, t in (("training terrains", TRAINING_SKILL),
                                                                             ("unseen terrains", UNSEEN_SKILL)))
@@ -342,14 +363,17 @@ def _terrain_definitions(env_cfg: EnvConfig, envs_per_terrain: int | None,
             "plane or the tiles, 9 cm above the stones under the trunk on rough. Survival: no trunk or hip contact "
             f"and no tip-over for the whole rollout. Progress: survived and covered at least {PROGRESS_SHARE:g} of the commanded distance ({speed * duration_s:g} m) along the "
             "starting heading. Shares come with their Wilson 95% interval (low, high). Tracking error: mean "
-            "|v_xy - c_xy| of the body-frame velocity over samples before any fall; vx error: mean |v_x - c_x|. "
+            "|v_xy - c_xy| of the body-frame velocity over the measured samples, a fallen robot's samples after its "
+            "fall counting as standing still (error |c_xy|), so it stays in the mean; vx error: mean |v_x - c_x| "
+            "likewise. "
             "Distance: median progress along the starting heading (survivors). Features crossed: median over robots "
             f"of the ramp joints or step edges (up or down, rise >= {STEP_EDGE_RISE * 100:g} cm) the trunk crossed along "
             f"x before any fall (each once, however often the robot went back and forth over it; per robot in the "
             f"series). Skill met ({targets}) is decided by the lower bounds, so a lucky draw cannot pass. Foot slip: "
-            "mean horizontal speed of the feet while in contact. flat, slopes and steps are the training terrains "
-            f"(a curriculum policy has seen them, on other maps); {', '.join(EVALUATION_TERRAINS)} were never seen in "
-            "training. v1 keys (survival_unseen_terrains: the mean survival of the unseen terrains, ..._survived, "
+            f"mean horizontal speed of the feet while in contact. This run trained on {', '.join(trained_on)} (its "
+            f"own config: these get the training bar, on other maps); {', '.join(unseen) or 'none'} were never seen "
+            "in training (the unseen bar; survival_unseen_terrains averages them). Provenance per terrain: map_seeds "
+            "(the maps evaluated) and in_sample_maps (those the run also trained on). v1 keys (survival_unseen_terrains: the mean survival of the unseen terrains, ..._survived, "
             "..._tracking_error_mps) come from the same rollouts.")
 
 
@@ -364,8 +388,8 @@ def plot_terrains(r: ExperimentResult, out_dir: Path) -> Path:
         high = np.array([row[f"{label}_high"] for row in r.groups], dtype=float)
         a.bar(x + offset, value, width=0.4, label=f"{label} (Wilson 95%)",
               yerr=np.maximum(np.stack([value - low, high - value]), 0.0), capsize=2)
-    for k, name in enumerate(names):
-        target = _skill_target(name)
+    targets = [TRAINING_SKILL if row["seen_in_training"] else UNSEEN_SKILL for row in r.groups]
+    for k, target in enumerate(targets):
         a.plot([k - 0.4, k], [target.survival] * 2, color="k", lw=1)
         a.plot([k, k + 0.4], [target.progress] * 2, color="k", lw=1)
     a.set_xticks(x, names, rotation=30)
@@ -373,8 +397,8 @@ def plot_terrains(r: ExperimentResult, out_dir: Path) -> Path:
     a.legend(fontsize=7)
     error = [np.nan if row["tracking_error_mps"] is None else row["tracking_error_mps"] for row in r.groups]
     b.bar(x, error, width=0.6, color=["tab:green" if row["skill_met"] else "tab:red" for row in r.groups])
-    for k, name in enumerate(names):
-        b.plot([k - 0.3, k + 0.3], [_skill_target(name).tracking_error_mps] * 2, color="k", lw=1)
+    for k, target in enumerate(targets):
+        b.plot([k - 0.3, k + 0.3], [target.tracking_error_mps] * 2, color="k", lw=1)
     b.set_xticks(x, names, rotation=30)
     b.set(ylabel="tracking error (m/s)", title="tracking error (green: skill met; black: target)")
     for k, name in enumerate(s["terrains"]):
