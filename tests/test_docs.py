@@ -38,7 +38,7 @@ OUTPUT_SUFFIXES = {"json", "jsonl", "md", "mcap", "pt", "pt2", "onnx", "toml", "
                    "txt", "xml", "lock", "py"}
 
 FENCE = re.compile(r"^```[^\n]*\n(.*?)^```[ \t]*$", re.M | re.S)
-INLINE = re.compile(r"`([^`\n]+)`")
+INLINE = re.compile(r"`([^`]+)`")  # a span may wrap onto the next line
 LINK = re.compile(r"\[[^\]\n]*\]\(([^)\s]+)\)")
 SYMBOL = re.compile(r"^([\w./-]+\.py):([A-Za-z_]\w*(?:\.[A-Za-z_]\w*)*)")
 DOTTED = re.compile(r"^[A-Za-z_]\w*(?:\.[A-Za-z_]\w*)+$")
@@ -69,7 +69,8 @@ def snippets(doc: Path) -> list[Snippet]:
         prose[block.start():block.end()] = re.sub(r"[^\n]", " ", block.group(0))  # keep line numbers
     prose_text = "".join(prose)
     for span in INLINE.finditer(prose_text):
-        out.append(Snippet(doc, prose_text.count("\n", 0, span.start()) + 1, span.group(1).replace("\\|", "|"), False))
+        text = span.group(1).replace("\n", " ").replace("\\|", "|")
+        out.append(Snippet(doc, prose_text.count("\n", 0, span.start()) + 1, text, False))
     return out
 
 
