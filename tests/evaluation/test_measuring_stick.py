@@ -79,9 +79,9 @@ def test_a_sprint_that_ends_in_a_fall_has_no_top_speed(cfg, monkeypatch):
     used to be its top speed (~3 m/s) and the ramp's falls were read by no target."""
     scripted(monkeypatch, speed, chain(track_xy, fall_from(0.9)))
     s = speed.linear_speed_tracking(StandStill(), cfg, **LINEAR).summary
-    assert s["fallen"] == 1.0 and s["fallen"] > speed.LINEAR_FALL_TARGET
     assert s["top_speed_median_best_0.5s_mps"] == 0.0 and s["top_speed_max_best_0.5s_mps"] == 0.0
-    assert s["fastest_measured_speed_median_mps"] == 0.0 and s["highest_tracked_command_median_mps"] == 0.0
+    assert s["highest_tracked_command_median_mps"] == 0.0 and s["fastest_measured_speed_median_mps"] == 0.0
+    assert s["fallen"] == 1.0 > speed.LINEAR_FALL_TARGET
 
 
 def test_the_same_sprint_without_the_fall_keeps_its_top_speed(cfg, monkeypatch):
@@ -155,6 +155,9 @@ def test_a_robot_that_stands_when_told_to_trot_passes_no_push(cfg):
     r = d.anti_disturbance(StandStill(), cfg, envs_per_case=1, push_speeds=(0.5, 1.0), gaits=("trot",), force_n=0.0,
                            roll_rates=(), observe_s=2.0, **SETTLE)
     s = r.summary
+    from agile_cli.bench.pipeline_bench import ALL_TARGETS
+    target = next(t for t in ALL_TARGETS if t.experiment == "disturbance" and t.key.startswith("trot_push"))
+    assert not target.met(s[target.key]), target  # the pipeline's target reads the gated share
     assert s["trot_push_survival_upto_2mps"] > 0.5  # it survives most of them ...
     assert s["trot_push_passed_upto_2mps"] == 0.0 < d.TROT_PUSH_TARGET  # ... but was never trotting
     assert s["trotting_before_push"] == 0.0 and s["trotting_after_push"] == 0.0
@@ -164,10 +167,21 @@ def test_at_gait_and_resumed():
     assert d.at_gait(np.array([1.5, 1.2, 0.0, np.nan]), np.full(4, 1.5)).tolist() == [True, True, False, False]
 
 
-def test_a_robot_that_stands_when_told_to_trot_does_not_recover_from_a_roll_at_the_trot(cfg):
-    r = d.roll_recovery(StandStill(), cfg, envs_per_case=2, gaits=("trot",), observe_s=2.0, **SETTLE)
-    assert r.summary["roll_recovery_trot"] == 0.0
-    assert r.groups[0]["resumed"] == 0.0
+def upright_and_standing(trace) -> None:
+    """Back upright at once and never falls, but does not move: stands when told to trot."""
+    trace.gravity[...] = (0.0, 0.0, -1.0)
+    trace.alive[:] = True
+    trace.lin_vel[...] = 0.0
+    trace.velocity[...] = 0.0
+
+
+def test_a_robot_that_stands_when_told_to_trot_does_not_recover_from_a_roll_at_the_trot(cfg, monkeypatch):
+    """Upright and alive used to be a recovery; at the trot it must trot again at the end."""
+    scripted(monkeypatch, d, upright_and_standing)
+    r = d.roll_recovery(StandStill(), cfg, envs_per_case=2, gaits=("stand", "trot"), observe_s=2.0, **SETTLE)
+    assert r.summary["roll_recovery_trot"] == 0.0  # not trotting at the end
+    assert r.summary["roll_recovery_stand"] == 1.0  # standing was what it was asked: recovered
+    assert [g["resumed"] for g in r.groups] == [1.0, 0.0]
 
 
 def test_roll_recovery_needs_the_robot_to_stay_upright(cfg, monkeypatch):
