@@ -9,9 +9,10 @@ import pytest
 from agile_cli.env.batched import A1Batch
 from agile_cli.env.config import EnvConfig
 from agile_cli.env.observation import ACTION_SIZE
-from agile_cli.evaluation.experiments import disturbance as d
+from agile_cli.evaluation.experiments import disturbance, drop, state_edits
+from agile_cli.evaluation.experiments.roll import ROLL_RECOVERY, ROLL_RECOVERY_TARGET, roll_recovery, tilt_onto_one_foot
 from agile_cli.evaluation.signals import tilt_deg
-from agile_cli.env.core import body_frame_quantities, quat_to_rotmat
+from agile_cli.env.core import body_frame_quantities, quat_to_rotmat, yaw_of
 from agile_cli.robot import a1
 from agile_cli.robot.layout import LEGS
 
@@ -55,7 +56,7 @@ def test_the_roll_start_state_rests_on_one_foot_with_three_in_the_air():
     qpos = sim.qpos.copy()
     qpos[3:, 7:] += np.random.default_rng(1).uniform(-0.3, 0.3, (3, 12))  # mid-gait joint angles too
     roll = np.radians([45.0, -45.0, 50.0, -50.0, 47.0, -48.0])
-    start, gap = d.tilt_onto_one_foot(sim.model, qpos, roll)
+    start, gap = tilt_onto_one_foot(sim.model, qpos, roll)
     sim.close()
     np.testing.assert_allclose(start[:, 7:], qpos[:, 7:])  # joints kept
     np.testing.assert_allclose(start[:, :2], qpos[:, :2])  # horizontal position kept
@@ -68,46 +69,46 @@ def test_the_roll_start_state_rests_on_one_foot_with_three_in_the_air():
         # the low side rests: + roll lifts the left side, so a right foot touches
         assert touching[0][1] == ("R" if roll[i] > 0 else "L"), touching
     assert (gap > 0.03).all()  # the other low-side foot is clearly in the air
-    feet_down, others = d.ground_contacts(sim.model, start)
+    feet_down, others = state_edits.ground_contacts(sim.model, start)
     assert (feet_down.sum(axis=1) == 1).all() and (others == 0).all()
 
 
 def test_set_attitude_puts_the_lowest_foot_at_the_height():
     sim = A1Batch(_cfg().nominal(2), seed=0)
     yaw = np.array([0.3, -2.0])
-    out, _ = d.set_attitude(sim.model, sim.qpos, yaw, np.radians([10.0, -10.0]), np.radians([-10.0, 5.0]), 0.7)
+    out, _ = state_edits.set_attitude(sim.model, sim.qpos, yaw, np.radians([10.0, -10.0]), np.radians([-10.0, 5.0]), 0.7)
     data = mujoco.MjData(sim.model)
     for q in out:
         data.qpos[:] = q
         mujoco.mj_kinematics(sim.model, data)
         feet = [mujoco.mj_name2id(sim.model, mujoco.mjtObj.mjOBJ_GEOM, f"{leg}_foot") for leg in LEGS]
         assert data.geom_xpos[feet, 2].min() - a1.FOOT_RADIUS == pytest.approx(0.7, abs=1e-9)
-    np.testing.assert_allclose(d.yaw_of(out[:, 3:7]), yaw, atol=1e-9)
+    np.testing.assert_allclose(yaw_of(out[:, 3:7]), yaw, atol=1e-9)
     sim.close()
 
 
 def test_a_stiff_robot_does_not_recover_from_the_roll():
     """Negative control of `roll_recovery` (target >= 0.9): zero actions topple from one foot."""
-    r = d.roll_recovery(StandStill(), _cfg(), **TINY_ROLL_RECOVERY)
+    r = roll_recovery(StandStill(), _cfg(), **TINY_ROLL_RECOVERY)
     assert r.name == "roll_recovery" and [g["case"] for g in r.groups] == ["standing, zero command", "trotting 1.5 m/s"]
     assert r.summary["one_foot_down_at_start"] == 1.0
     assert 45.0 <= r.summary["start_tilt_median_deg"] <= 52.0
-    assert r.summary["roll_recovery"] < d.ROLL_RECOVERY_TARGET and r.summary["roll_recovery_low"] < d.ROLL_RECOVERY_TARGET
+    assert r.summary["roll_recovery"] < ROLL_RECOVERY_TARGET and r.summary["roll_recovery_low"] < ROLL_RECOVERY_TARGET
     assert r.summary["roll_recovery"] == 0.0
     assert r.paper and r.easier and "Wilson" in r.definitions
 
 
 def test_roll_recovery_figure(tmp_path):
-    r = d.roll_recovery(StandStill(), _cfg(), envs_per_case=1, gaits=("stand",), observe_s=0.5, **SHORT)
-    assert d.ROLL_RECOVERY.plot(r, tmp_path).stat().st_size > 1000
+    r = roll_recovery(StandStill(), _cfg(), envs_per_case=1, gaits=("stand",), observe_s=0.5, **SHORT)
+    assert ROLL_RECOVERY.plot(r, tmp_path).stat().st_size > 1000
 
 
 # ------------------------------------------------------------------ pushes
 def test_pushes_go_in_the_8_directions_of_the_heading_at_random_moments():
-    r = d.anti_disturbance(StandStill(), _cfg(), envs_per_case=2, push_speeds=(1.0,), gaits=("stand",), force_n=0.0,
+    r = disturbance.anti_disturbance(StandStill(), _cfg(), envs_per_case=2, push_speeds=(1.0,), gaits=("stand",), force_n=0.0,
                            roll_rates=(), observe_s=0.5, **SHORT)
     s = r.series
-    assert list(s["directions"]) == list(d.PUSH_DIRECTIONS) and (s["cell_tests"] == 2).all()
+    assert list(s["directions"]) == list(disturbance.PUSH_DIRECTIONS) and (s["cell_tests"] == 2).all()
     angle = 2 * np.pi * s["direction"] / 8
     expected = np.stack([np.cos(angle), np.sin(angle)], 1)  # body frame: forward, left
     np.testing.assert_allclose(s["velocity_change_body_mps"], expected, atol=0.25)  # one control step after it
@@ -120,10 +121,10 @@ def test_pushes_go_in_the_8_directions_of_the_heading_at_random_moments():
 def test_a_stiff_robot_fails_the_trot_push_target():
     """Negative control of `trot_push_passed_upto_2mps` (target >= 0.9): with zero actions
     the robot does not trot, and pushes of 1.5-2 m/s topple it."""
-    r = d.anti_disturbance(StandStill(), _cfg(), envs_per_case=1, push_speeds=(0.5, 1.0, 1.5, 2.0), gaits=("trot",),
+    r = disturbance.anti_disturbance(StandStill(), _cfg(), envs_per_case=1, push_speeds=(0.5, 1.0, 1.5, 2.0), gaits=("trot",),
                            force_n=0.0, roll_rates=(), observe_s=2.0, **SHORT)
     s = r.summary
-    assert s["trot_push_survival_upto_2mps"] < d.TROT_PUSH_TARGET
+    assert s["trot_push_survival_upto_2mps"] < disturbance.TROT_PUSH_TARGET
     assert s["trot_push_passed_upto_2mps"] == 0.0  # it never trotted: no push is passed
     assert s["trot_push_survival_upto_2mps_low"] < s["trot_push_survival_upto_2mps"]
     assert abs(s["trot_speed_before_push_mps"]) < 0.1  # it stood: zero actions do not follow the command
@@ -134,14 +135,14 @@ def test_a_stiff_robot_fails_the_trot_push_target():
 
 def test_roll_impulses_topple_a_stiff_robot_only_when_they_pivot_on_the_feet():
     kwargs = dict(envs_per_case=1, push_speeds=(), gaits=("stand",), force_n=0.0, observe_s=1.5, **SHORT)
-    feet = d.anti_disturbance(StandStill(), _cfg(), **kwargs).summary
-    trunk = d.anti_disturbance(StandStill(), _cfg(), roll_pivot="trunk", **kwargs).summary
+    feet = disturbance.anti_disturbance(StandStill(), _cfg(), **kwargs).summary
+    trunk = disturbance.anti_disturbance(StandStill(), _cfg(), roll_pivot="trunk", **kwargs).summary
     assert feet["roll_impulse_survival"] == 0.0 and feet["roll_impulse_max_tilt_median_deg"] > 45.0
     assert trunk["roll_impulse_survival"] == 1.0 and trunk["roll_impulse_max_tilt_median_deg"] < 15.0
 
 
 def test_the_disturbance_summary_keeps_the_bench_keys_and_adds_the_new_ones():
-    r = d.anti_disturbance(StandStill(), _cfg(), envs_per_case=1, push_speeds=(0.5, 2.5), force_s=0.2, observe_s=0.5,
+    r = disturbance.anti_disturbance(StandStill(), _cfg(), envs_per_case=1, push_speeds=(0.5, 2.5), force_s=0.2, observe_s=0.5,
                            **SHORT)
     new = {"trot_push_survival_upto_2mps", "trot_push_survival_upto_2mps_low", "run_push_survival_upto_2mps",
            "run_push_survival_upto_2mps_low", "trot_push_passed_upto_2mps", "trot_push_passed_upto_2mps_low",
@@ -154,7 +155,7 @@ def test_the_disturbance_summary_keeps_the_bench_keys_and_adds_the_new_ones():
 
 # ------------------------------------------------------------------ the drop
 def test_the_tilted_drop_releases_the_lowest_foot_at_0_7_m():
-    r = d.drop_test(StandStill(), _cfg(), envs_per_case=2, lift_s=0.5, walk_s=0.5, observe_s=1.0, after_s=0.5,
+    r = drop.drop_test(StandStill(), _cfg(), envs_per_case=2, lift_s=0.5, walk_s=0.5, observe_s=1.0, after_s=0.5,
                     settle_s=0.5)
     assert {"drop_feet_0.7m_survival", "drop_feet_0.7m_survival_low", "drop_feet_0.7m_walks_on",
             "drop_feet_height_survival", "drop_survival", "drop_walks_on"} <= set(r.summary)

@@ -13,8 +13,7 @@ from agile_cli.env.config import EnvConfig
 from agile_cli.env.observation import ACTION_SIZE
 from agile_cli.env.terrain import EVALUATION_TERRAIN_SEEDS, make_ground
 from agile_cli.evaluation import experiments as ex
-from agile_cli.evaluation.experiments import disturbance as d
-from agile_cli.evaluation.experiments import protocol, speed, terrain
+from agile_cli.evaluation.experiments import disturbance, protocol, recovery, roll, speed, terrain
 
 SETTLE = dict(settle_s=0.5)
 
@@ -152,20 +151,20 @@ def test_terrain_error_counts_a_fallen_robot_as_standing_still(cfg, monkeypatch)
 # ------------------------------------------------------------------ item 3: pushes and rolls at a gait check the gait
 def test_a_robot_that_stands_when_told_to_trot_passes_no_push(cfg):
     """It stands through pushes of 0.5-1 m/s and used to score them as trotting pushes survived."""
-    r = d.anti_disturbance(StandStill(), cfg, envs_per_case=1, push_speeds=(0.5, 1.0), gaits=("trot",), force_n=0.0,
+    r = disturbance.anti_disturbance(StandStill(), cfg, envs_per_case=1, push_speeds=(0.5, 1.0), gaits=("trot",), force_n=0.0,
                            roll_rates=(), observe_s=2.0, **SETTLE)
     s = r.summary
     assert s["trot_push_survival_upto_2mps"] > 0.5  # it survives most of them ...
-    assert s["trot_push_passed_upto_2mps"] == 0.0 < d.TROT_PUSH_TARGET  # ... but was never trotting
+    assert s["trot_push_passed_upto_2mps"] == 0.0 < disturbance.TROT_PUSH_TARGET  # ... but was never trotting
     assert s["trotting_before_push"] == 0.0 and s["trotting_after_push"] == 0.0
 
 
 def test_at_gait_and_resumed():
-    assert d.at_gait(np.array([1.5, 1.2, 0.0, np.nan]), np.full(4, 1.5)).tolist() == [True, True, False, False]
+    assert recovery.at_gait(np.array([1.5, 1.2, 0.0, np.nan]), np.full(4, 1.5)).tolist() == [True, True, False, False]
 
 
 def test_a_robot_that_stands_when_told_to_trot_does_not_recover_from_a_roll_at_the_trot(cfg):
-    r = d.roll_recovery(StandStill(), cfg, envs_per_case=2, gaits=("trot",), observe_s=2.0, **SETTLE)
+    r = roll.roll_recovery(StandStill(), cfg, envs_per_case=2, gaits=("trot",), observe_s=2.0, **SETTLE)
     assert r.summary["roll_recovery_trot"] == 0.0
     assert r.groups[0]["resumed"] == 0.0
 
@@ -179,8 +178,8 @@ def test_roll_recovery_needs_the_robot_to_stay_upright(cfg, monkeypatch):
         trace.gravity[..., 1] = 0.0
         trace.gravity[..., 2] = -np.cos(tilt)
         trace.alive[:] = True  # and it never falls
-    scripted(monkeypatch, d, bounce)
-    r = d.roll_recovery(StandStill(), cfg, envs_per_case=2, gaits=("stand",), observe_s=2.0, **SETTLE)
+    scripted(monkeypatch, roll, bounce)
+    r = roll.roll_recovery(StandStill(), cfg, envs_per_case=2, gaits=("stand",), observe_s=2.0, **SETTLE)
     assert r.summary["roll_recovery"] == 0.0 and r.groups[0]["upright_in_time"] == 0.0
 
 

@@ -50,6 +50,25 @@ def quat_to_rotmat(q: np.ndarray) -> np.ndarray:
     )
 
 
+def quat_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Hamilton products of quaternions (..., 4), w first."""
+    aw, ax, ay, az = np.moveaxis(a, -1, 0)
+    bw, bx, by, bz = np.moveaxis(b, -1, 0)
+    return np.stack([aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
+                     aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw], axis=-1)
+
+
+def attitude_quat(yaw: np.ndarray, pitch: np.ndarray, roll: np.ndarray) -> np.ndarray:
+    """(N, 4) trunk orientations: heading `yaw`, then `pitch` about the trunk's y axis (+ nose
+    down), then `roll` about its forward axis (+ left side up)."""
+    def about(axis: int, angle: np.ndarray) -> np.ndarray:
+        q = np.zeros((len(angle), 4))
+        q[:, 0], q[:, 1 + axis] = np.cos(angle / 2), np.sin(angle / 2)
+        return q
+    yaw, pitch, roll = (np.asarray(v, dtype=float) for v in (yaw, pitch, roll))
+    return quat_multiply(quat_multiply(about(2, yaw), about(1, pitch)), about(0, roll))
+
+
 def body_frame_quantities(qpos: np.ndarray, qvel: np.ndarray) -> dict[str, np.ndarray]:
     """Body-frame linear velocity, angular velocity and gravity direction.
 

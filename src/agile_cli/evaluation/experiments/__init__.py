@@ -4,22 +4,27 @@ Each experiment is one `Experiment` (result.py): its run function, its figure an
 report text, next to each other in the module of its family:
   speed.py        Fig. 1A linear speed, Fig. 1B angular speed, omnidirectional tracking
   gait.py         Fig. 2 foot trajectories and stepping frequency, Movie S6 energy
-  disturbance.py  Movie S4: pushes, and the drop of a walking robot
+  disturbance.py  Movie S4: pushes, roll impulses and a steady force (standing, trotting, running)
+  drop.py         Movie S4: the drop of a walking robot
+  roll.py         Movie S4, Fig. 4A: the recovery from 45-50 degrees of roll on one foot
   terrain.py      Movie S5 and unseen terrains
   rope.py         Movie S3: the rope-guided entertainment mode
 `EXPERIMENTS` lists them once, in the suite's order; the suite, the figures and the report
 all read it. protocol.py holds the protocol every experiment follows (settling, commands),
-result.py what an experiment returns and the statistics helpers.
+result.py what an experiment returns and the statistics helpers; recovery.py what the
+disturbance experiments share (gaits, when a robot has recovered), state_edits.py the
+simulator-state edits they make.
 """
 
 from __future__ import annotations
 
 from agile_cli.choices import EXPERIMENTS as EXPERIMENT_NAMES
-from agile_cli.evaluation.experiments.disturbance import (
-    DISTURBANCE, DROP, ROLL_RECOVERY, anti_disturbance, drop_test, recovery_ok, roll_recovery,
-)
+from agile_cli.evaluation.experiments.disturbance import DISTURBANCE, anti_disturbance
+from agile_cli.evaluation.experiments.drop import DROP, drop_test
 from agile_cli.evaluation.experiments.gait import ENERGY, FOOT_TRAJECTORIES, energy_and_impacts, foot_trajectories
+from agile_cli.evaluation.experiments.recovery import recovery_ok
 from agile_cli.evaluation.experiments.result import Experiment, ExperimentResult
+from agile_cli.evaluation.experiments.roll import ROLL_RECOVERY, roll_recovery
 from agile_cli.evaluation.experiments.rope import (
     ROPE, ROPE_DECAY, ROPE_GAIN, ROPE_MAX_FORCE, ROPE_SLACK, ROPE_STIFFNESS, rope_command, rope_force, rope_guidance,
 )

@@ -20,7 +20,7 @@ import numpy as np
 from agile_cli.env.config import EnvConfig
 from agile_cli.env.observation import OBS_LAYOUT
 from agile_cli.evaluation.controllers import Controller
-from agile_cli.evaluation.experiments.disturbance import RECOVERY_HOLD_S
+from agile_cli.evaluation.experiments.recovery import RECOVERY_HOLD_S
 from agile_cli.evaluation.experiments.protocol import SETTLE_S, _in_start_frame, _settle
 from agile_cli.evaluation.experiments.result import (
     Experiment, ExperimentResult, _fraction, _group_slices, _masked_mean, _median, _nanmedian_rows,
