@@ -2,7 +2,7 @@
 
 - Every source path they name exists: `src/...`, `tests/...`, `experiments/...`, `docs/...`,
   module paths relative to `src/agile_cli/` (`env/mirror.py`, `choices.py`), a test node
-  (`tests/env/test_mirror.py::test_...`), a symbol after a module path (`cli/main.py:train`,
+  (`tests/env/test_mirror.py::test_...`), a symbol after a module path (`cli/train_cmds.py:train`,
   `env/config.py:EnvConfig.nominal`), dotted module names (`run.controller.load_controller`) and
   config keys (`env.randomization.joint_damping.distribution`, `--set ppo.desired_kl=0.01`).
   Package folders (`env/`, `control/`) are checked where the layers are described

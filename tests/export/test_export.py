@@ -13,7 +13,7 @@ import typer
 from typer.testing import CliRunner
 
 from agile_cli.cli.export_cmds import register
-from agile_cli.cli.main import AgileGroup
+from agile_cli.cli.app import AgileGroup
 from agile_cli.env.observation import ACTION_SIZE, OBS_LAYOUT, OBS_SIZE
 from agile_cli.export.controller import (
     INPUT_NAMES,

@@ -14,7 +14,7 @@ from pydantic import ValidationError
 from typer.testing import CliRunner
 
 from agile_cli.cli import symmetry_stage_cmds
-from agile_cli.cli.main import AgileGroup
+from agile_cli.cli.app import AgileGroup
 from agile_cli.cli.symmetry_stage_cmds import register
 from agile_cli.env.batched import A1Batch
 from agile_cli.env.config import EnvConfig

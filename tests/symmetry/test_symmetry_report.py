@@ -18,7 +18,7 @@ import typer
 from typer.testing import CliRunner
 
 from agile_cli.cli.console import console, err_console
-from agile_cli.cli.main import AgileGroup
+from agile_cli.cli.app import AgileGroup
 from agile_cli.cli.symmetry_cmds import register
 from agile_cli.pipeline.sweep import (
     PlannedRun, SweepError, load_sweep, next_action, plan_sweep, run_sweep, train_command,
