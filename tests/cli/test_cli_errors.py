@@ -164,7 +164,7 @@ def test_env_copies_beyond_the_memory_are_refused_before_the_run_is_written(bad,
     have 0.1 GB: one error line, and no half-made run to trip over when retrying."""
     from agile_cli.env import batched
 
-    monkeypatch.setattr(batched, "_available_memory_bytes", lambda: 100_000_000)
+    monkeypatch.setattr(batched, "available_memory_bytes", lambda: 100_000_000)
     run_dir = bad / "too-big"
     result = CliRunner().invoke(app, ["train", "--preset", "smoke", "--set", "env.terrain=rough", "--set",
                                       "env.num_envs=100", "--run-dir", str(run_dir)])

@@ -201,7 +201,7 @@ def test_a_fall_counts_on_the_side_of_the_command_in_force():
 
 def test_model_copies_that_cannot_fit_are_refused_before_allocation():
     """Each randomized env owns a model copy; the rough terrain's stones make it ~6 MB."""
-    from agile_cli.env.batched import EnvError, check_model_copies_fit
+    from agile_cli.env.build import EnvError, check_model_copies_fit
     from agile_cli.robot.a1 import build_model
 
     model = build_model(make_ground("rough", 0))
@@ -218,7 +218,7 @@ def test_model_copies_that_cannot_fit_are_refused_before_allocation():
 
 def test_an_absurd_robot_count_is_refused_before_allocation():
     """Without randomization too: the batch's buffers alone would not fit."""
-    from agile_cli.env.batched import EnvError, check_batch_fits
+    from agile_cli.env.build import EnvError, check_batch_fits
     from agile_cli.robot.a1 import build_model
 
     model, cfg = build_model(), small_cfg(num_envs=1_000_000_000)

@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 
 from agile_cli.env.batched import A1Batch
+from agile_cli.env.randomization import latency_substeps
 from agile_cli.env.config import EnvConfig
 from agile_cli.robot import a1
 
@@ -130,9 +131,7 @@ def test_on_a_robot_with_2_ms_steps_12_ms_is_six_whole_steps():
 
 def test_randomized_latency_draws_whole_steps_uniformly_over_the_range():
     cfg = EnvConfig(num_envs=2000, threads=1, randomization={"latency": {"enabled": True, "range": (0.0, 0.02)}})
-    sim = A1Batch.__new__(A1Batch)  # only the draw: no 2000 simulations
-    sim.cfg, sim.num_envs, sim.substeps = cfg, cfg.num_envs, cfg.control.substeps
-    steps = sim._latency_substeps(seed=3)
+    steps = latency_substeps(cfg, seed=3)  # only the draw: no 2000 simulations
     counts = np.bincount(steps, minlength=5)
     assert steps.dtype.kind == "i" and len(counts) == 5  # 0, 5, 10, 15, 20 ms and nothing else
     np.testing.assert_allclose(counts / cfg.num_envs, 0.2, atol=0.03)  # each 1/5 (rounding gave the ends 1/8)

@@ -19,8 +19,6 @@ observation before the environment starts its next episode.
 
 from __future__ import annotations
 
-import copy
-from pathlib import Path
 from dataclasses import dataclass, field
 
 import mujoco
@@ -28,14 +26,16 @@ import mujoco.rollout
 import numpy as np
 
 from agile_cli.env import core
-from agile_cli.errors import AgileError
+from agile_cli.env.build import available_memory_bytes, build_robot_model, check_batch_fits, check_model_copies_fit
+from agile_cli.env.commands import curriculum_grows, draw_commands, grown_scale
 from agile_cli.env.config import EnvConfig
-from agile_cli.env.seeding import rng as seeded_rng
 from agile_cli.env.core import REWARD_TERMS, STATE_QPOS, STATE_QVEL, STATE_SIZE
 from agile_cli.env.observation import OBS_LAYOUT, OBS_SIZE
-from agile_cli.env.terrain import ground_height, level_terrain, make_ground, wrap_xy
+from agile_cli.env.randomization import Randomization, latency_substeps
+from agile_cli.env.seeding import rng as seeded_rng
+from agile_cli.env.terrain import ground_height, make_ground, wrap_xy
+from agile_cli.env.terrain_levels import ground_names, level_shares, next_levels
 from agile_cli.robot import a1
-from agile_cli.robot.description import build_description_model
 from agile_cli.robot.layout import NUM_JOINTS
 
 S = a1.SENSOR_SLICES
@@ -66,118 +66,6 @@ class FinishedEpisodes:
     terms: dict[str, np.ndarray]
 
 
-class EnvError(AgileError):
-    """An env that cannot be built as configured."""
-
-
-def _available_memory_bytes() -> int | None:
-    """Memory this process may still take: MemAvailable of /proc/meminfo, capped by the
-    cgroup v2 limit (a container's memory.max - memory.current) where there is one; None
-    where unknown (not Linux)."""
-    def read(path: str) -> str | None:
-        try:
-            with open(path) as f:
-                return f.read()
-        except OSError:
-            return None
-
-    meminfo = read("/proc/meminfo")
-    if meminfo is None:
-        return None
-    available = next((int(line.split()[1]) * 1024 for line in meminfo.splitlines() if line.startswith("MemAvailable:")),
-                     None)
-    limit, current = read("/sys/fs/cgroup/memory.max"), read("/sys/fs/cgroup/memory.current")
-    if available is not None and limit and current and limit.strip().isdigit() and current.strip().isdigit():
-        available = min(available, int(limit) - int(current))
-    return available
-
-
-def check_model_copies_fit(base: mujoco.MjModel, cfg: EnvConfig, available: int | None) -> None:
-    """Refuse, before allocating them, per-environment model copies that the machine's
-    memory cannot hold: the rough terrain's 10,000 stones make a 6 MB model, so 4096
-    randomized copies need ~25 GB and the process would be killed mid-allocation."""
-    need = cfg.num_envs * base.nbuffer
-    if available is not None and need > available:
-        raise EnvError(
-            f"env.num_envs: {cfg.num_envs} randomized copies of the {cfg.terrain!r} model need {need / 1e9:.1f} GB, "
-            f"{available / 1e9:.1f} GB is available; use fewer environments or another terrain")
-
-
-def check_batch_fits(base: mujoco.MjModel, cfg: EnvConfig, available: int | None) -> None:
-    """The same for the batch's own buffers (state, sensors and controls of every physics
-    step), with or without randomization: an absurd robot count (an evaluation's
-    --envs-per-command 1e9) is one error line, not an OOM kill."""
-    per_env = 8 * (cfg.control.substeps * (base.nsensordata + STATE_SIZE + base.nu) + 4 * STATE_SIZE + 4 * OBS_SIZE)
-    need = cfg.num_envs * per_env
-    if available is not None and need > available:
-        raise EnvError(f"env.num_envs: {cfg.num_envs} simulated robots need {need / 1e9:.1f} GB of buffers, "
-                       f"{available / 1e9:.1f} GB is available; use fewer robots")
-
-
-def build_robot_model(cfg: EnvConfig, ground: a1.Ground, leg_distances: bool = False) -> mujoco.MjModel:
-    """The project's A1 model, or the description of `cfg.robot`, on `ground` with the config's drive."""
-    gains = a1.DriveGains(cfg.control.kp, cfg.control.kd, motor=cfg.control.motor)
-    if cfg.robot is None:
-        return a1.build_model(ground, gains=gains, symmetric=cfg.symmetric_model, leg_distance_sensors=leg_distances,
-                              timestep=cfg.control.physics_dt)
-    if cfg.symmetric_model:
-        raise EnvError(f"robot: {cfg.robot}: the symmetric model is a variant of the project's model only")
-    model = build_description_model(Path(cfg.robot), ground, gains=gains, leg_distance_sensors=leg_distances)
-    if abs(model.opt.timestep - cfg.control.physics_dt) > 1e-12:
-        raise EnvError(f"control.physics_dt: {cfg.control.physics_dt:g} s, but {cfg.robot} steps {model.opt.timestep:g} s")
-    return model
-
-
-class Randomization:
-    """Each environment's domain-randomized parameters, drawn once, applied to a copy of any
-    ground's model (`model_for`): with terrain levels an env changes grounds, not parameters."""
-
-    def __init__(self, cfg: EnvConfig, rng: np.random.Generator):
-        dr, n = cfg.randomization, cfg.num_envs
-
-        def draw(item: str, shape=()) -> np.ndarray | None:
-            if not dr.active(item):
-                return None
-            return getattr(dr, item).sample(rng, (n, *shape))
-
-        self.friction = draw("friction")
-        self.mass = draw("added_mass")
-        self.com = draw("com_shift", (2,))
-        self.strength = draw("motor_strength")
-        self.joint_friction = draw("joint_friction", (NUM_JOINTS,))
-        self.joint_damping = draw("joint_damping", (NUM_JOINTS,))
-        self.back_emf = a1.DriveGains(motor=cfg.control.motor).back_emf
-        self.drives = slice(0, NUM_JOINTS)  # the drive actuators (the A1 motor's back-EMF ones follow)
-
-    def model_for(self, base: mujoco.MjModel, i: int) -> mujoco.MjModel:
-        """A copy of `base` with environment i's parameters."""
-        m = copy.copy(base)
-        trunk = mujoco.mj_name2id(base, mujoco.mjtObj.mjOBJ_BODY, "trunk")
-        if self.friction is not None:
-            m.geom_friction[base.geom_bodyid == 0, 0] = self.friction[i]  # the ground's geoms belong to the world body
-        if self.mass is not None:
-            m.body_mass[trunk] = base.body_mass[trunk] + self.mass[i]
-        if self.com is not None:
-            m.body_ipos[trunk, :2] = base.body_ipos[trunk, :2] + self.com[i]
-        if self.strength is not None:  # kp and kd scale; the motor's back-EMF (if any) does not
-            d = self.drives
-            m.actuator_gainprm[d, 0] = base.actuator_gainprm[d, 0] * self.strength[i]
-            m.actuator_biasprm[d, 1] = base.actuator_biasprm[d, 1] * self.strength[i]
-            m.actuator_biasprm[d, 2] = (base.actuator_biasprm[d, 2] - self.back_emf) * self.strength[i] + self.back_emf
-        if self.joint_friction is not None:
-            m.dof_frictionloss[6:] = self.joint_friction[i]
-        if self.joint_damping is not None:
-            # the joint's losses beyond the motor's back-EMF (an actuator of its own, robot/a1.py)
-            m.dof_damping[6:] = self.joint_damping[i]
-        return m
-
-
-def randomized_models(base: mujoco.MjModel, cfg: EnvConfig, rng: np.random.Generator) -> list[mujoco.MjModel]:
-    """One model copy per environment with its domain-randomized parameters."""
-    randomization = Randomization(cfg, rng)
-    return [randomization.model_for(base, i) for i in range(cfg.num_envs)]
-
-
 class A1Batch:
     """The batched A1 environment in numpy. See the module docstring."""
 
@@ -187,16 +75,13 @@ class A1Batch:
         leg_distances=True adds the leg-leg distance sensors (`leg_distances()`), for evaluations."""
         self.cfg = cfg
         self.num_envs = n = cfg.num_envs
-        # The grounds: one, or with terrain levels one per (terrain, level), ground index
-        # terrain * levels + level. `env_ground` says which each env walks on.
+        # The grounds (`terrain_levels.ground_names`); `env_ground` says which each env walks on.
         levels = cfg.terrain_levels
-        names = [cfg.terrain] if levels is None else \
-            [level_terrain(t, k, levels.levels) for t in levels.terrains for k in range(levels.levels)]
-        self.grounds = [make_ground(name, cfg.terrain_seed) for name in names]
+        self.grounds = [make_ground(name, cfg.terrain_seed) for name in ground_names(cfg)]
         self.ground = self.grounds[0]  # the ground, without terrain levels (which evaluations never use)
         self.ground_models = [build_robot_model(cfg, g, leg_distances) for g in self.grounds]
         self.model = self.ground_models[0]  # every ground's model has the same robot, sensors and state layout
-        available = _available_memory_bytes()
+        available = available_memory_bytes()
         check_batch_fits(self.model, cfg, available)  # before anything of size num_envs is allocated
         self.rng = seeded_rng(seed, "sim")
         self.env_terrain = np.arange(n) % (1 if levels is None else len(levels.terrains))
@@ -217,7 +102,7 @@ class A1Batch:
         self.pool = mujoco.rollout.Rollout(nthread=self.threads)
         self.default_joint_pos = a1.standing_joint_positions()
         self.substeps = cfg.control.substeps
-        self.latency_substeps = self._latency_substeps(seed)  # (n,) physics steps before new targets act
+        self.latency_substeps = latency_substeps(cfg, seed)  # (n,) physics steps before new targets act
         self.max_steps = cfg.max_episode_steps
         self.push_every = int(round(cfg.randomization.push.interval_s / cfg.control_dt))
         interval = cfg.commands.resample_interval_s
@@ -257,15 +142,6 @@ class A1Batch:
         self._out_sensor = np.zeros((n, self.substeps, self.model.nsensordata))
         self._warmstart = np.zeros((n, self.model.nv))
         self.reset(np.ones(n, dtype=bool))
-
-    def _latency_substeps(self, seed: int) -> np.ndarray:
-        """Each env's control latency in physics steps: randomized (own stream) or the fixed one."""
-        cfg = self.cfg
-        steps = lambda seconds: int(round(seconds / cfg.control.physics_dt))  # noqa: E731  (whole: EnvConfig checks)
-        if cfg.randomization.active("latency"):
-            lo, hi = cfg.randomization.latency.range
-            return seeded_rng(seed, "latency").integers(steps(lo), steps(hi) + 1, size=self.num_envs)
-        return np.full(self.num_envs, steps(cfg.control.latency_s), dtype=np.int64)
 
     # ------------------------------------------------------------------ reset
     def reset(self, mask: np.ndarray) -> np.ndarray:
@@ -339,12 +215,8 @@ class A1Batch:
         ended = idx[self.episode_step[idx] > 0]
         if not len(ended):
             return
-        fell = self._terminated[ended]
         tracking = self.episode_terms[ended, LIN_VEL_TERM] / self.episode_step[ended]
-        level = self.env_level[ended] + (~fell & (tracking >= levels.promote_tracking)) - fell
-        beyond = level >= levels.levels
-        level[beyond] = self.rng.integers(0, levels.levels, size=int(beyond.sum()))
-        level = np.maximum(level, 0)
+        level = next_levels(levels, self.env_level[ended], self._terminated[ended], tracking, self.rng)
         changed = ended[level != self.env_level[ended]]
         self.env_level[ended] = level
         if len(changed):
@@ -354,12 +226,7 @@ class A1Batch:
         """Mean level of the robots on each terrain, as a share of the top level (0: all on the
         easiest, 1: all on the paper's terrain); empty without terrain levels."""
         levels = self.cfg.terrain_levels
-        if levels is None:
-            return {}
-        if levels.levels == 1:  # the one level is the paper's terrain
-            return {name: 1.0 for name in levels.terrains}
-        return {name: float(self.env_level[self.env_terrain == t].mean() / (levels.levels - 1))
-                if (self.env_terrain == t).any() else 0.0 for t, name in enumerate(levels.terrains)}
+        return {} if levels is None else level_shares(levels, self.env_level, self.env_terrain)
 
     def set_command(self, command: np.ndarray, mask: np.ndarray | None = None) -> np.ndarray:
         """Override the commands (evaluation, impact tests); returns the updated observations."""
@@ -370,18 +237,14 @@ class A1Batch:
         return self.obs
 
     def _draw_commands(self, k: int) -> np.ndarray:
-        c = self.cfg.commands
-        lo = np.array([c.vx[0], c.vy[0], c.wz[0]])
-        hi = np.array([c.vx[1], c.vy[1], c.wz[1]])
-        return self.rng.uniform(lo, hi, size=(k, 3)) * self.command_scale
+        return draw_commands(self.cfg.commands, self.rng, k, self.command_scale)
 
     def update_command_curriculum(self, lin_vel_tracking: float) -> float:
         """Grow the command ranges after a well-tracked epoch (see CommandConfig); returns the scale."""
         c = self.cfg.commands
         command_lifetime = self.resample_every or self.max_steps
-        if (c.curriculum and self.command_scale < 1.0 and lin_vel_tracking >= c.curriculum_threshold
-                and self.steps_since_scale_change >= command_lifetime):
-            self.command_scale = min(1.0, self.command_scale + c.curriculum_step)
+        if curriculum_grows(c, self.command_scale, lin_vel_tracking, self.steps_since_scale_change, command_lifetime):
+            self.command_scale = grown_scale(c, self.command_scale)
             self.steps_since_scale_change = 0
         return self.command_scale
 
