@@ -9,7 +9,8 @@ import pytest
 from agile_cli.env.batched import A1Batch
 from agile_cli.env.config import EnvConfig
 from agile_cli.env.observation import ACTION_SIZE
-from agile_cli.evaluation.experiments import disturbance, drop, state_edits
+from agile_cli.env import state_edits
+from agile_cli.evaluation.experiments import disturbance, drop
 from agile_cli.evaluation.experiments.roll import ROLL_RECOVERY, ROLL_RECOVERY_TARGET, roll_recovery, tilt_onto_one_foot
 from agile_cli.evaluation.signals import tilt_deg
 from agile_cli.env.core import body_frame_quantities, quat_to_rotmat, yaw_of

@@ -52,20 +52,6 @@ class StepResult:
     info: dict[str, np.ndarray] = field(default_factory=dict)
 
 
-@dataclass
-class FinishedEpisodes:
-    """Episodes that ended during the last steps, as parallel arrays (for the logs)."""
-
-    env: np.ndarray
-    command: np.ndarray  # (k, 3)
-    side: np.ndarray  # +1 left, -1 right, 0 none
-    length: np.ndarray
-    fell: np.ndarray
-    timed_out: np.ndarray
-    ret: np.ndarray
-    terms: dict[str, np.ndarray]
-
-
 class A1Batch:
     """The batched A1 environment in numpy. See the module docstring."""
 
@@ -393,7 +379,7 @@ class A1Batch:
         return obs
 
     # ------------------------------------------------------------------ body state (evaluations)
-    # What experiments read and edit between steps; each edit refreshes the observations.
+    # What experiments read between steps (their edits: `env.state_edits`).
     @property
     def qpos(self) -> np.ndarray:
         """(N, 19) generalized positions (a view: trunk xyz wrapped into the terrain tile, quat, joints)."""
@@ -407,30 +393,6 @@ class A1Batch:
     def trunk_yaw(self) -> np.ndarray:
         """(N,) heading of each trunk's forward axis, rad."""
         return core.yaw_of(self.qpos[:, 3:7])
-
-    def add_trunk_velocity(self, delta: np.ndarray, mask: np.ndarray) -> None:
-        """Add `delta` (k, 2 horizontal or 3) to the world-frame trunk velocity of the envs in `mask` (a push)."""
-        idx = np.flatnonzero(mask)
-        delta = np.asarray(delta, dtype=float)
-        self.state[idx, STATE_QVEL.start:STATE_QVEL.start + delta.shape[1]] += delta
-        self.refresh_observation()
-
-    def set_trunk_velocity(self, velocity: np.ndarray, mask: np.ndarray) -> None:
-        """Set the world-frame linear trunk velocity (k, 3) of the envs in `mask`."""
-        self.state[np.flatnonzero(mask), STATE_QVEL.start:STATE_QVEL.start + 3] = velocity
-        self.refresh_observation()
-
-    def hold_trunk(self, mask: np.ndarray, xy: np.ndarray, height: np.ndarray | float, yaw: np.ndarray) -> None:
-        """Hold the trunks of the envs in `mask` still at (xy, height), upright with heading
-        `yaw` (a lift: the legs move freely)."""
-        idx = np.flatnonzero(mask)
-        q0, v0 = STATE_QPOS.start, STATE_QVEL.start
-        self.state[idx, q0:q0 + 2] = xy
-        self.state[idx, q0 + 2] = height
-        half = np.asarray(yaw) / 2
-        self.state[idx, q0 + 3:q0 + 7] = np.stack([np.cos(half), np.zeros_like(half), np.zeros_like(half), np.sin(half)], 1)
-        self.state[idx, v0:v0 + 6] = 0.0
-        self.refresh_observation()
 
     def sensors(self) -> np.ndarray:
         """(N, substeps, nsensordata): every physics step's sensor readings of the last

@@ -15,13 +15,15 @@ into the simulator.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 import torch
 from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Bounded, Composite, Unbounded, Categorical
 from torchrl.envs import EnvBase
 
-from agile_cli.env.batched import A1Batch, FinishedEpisodes
+from agile_cli.env.batched import A1Batch
 from agile_cli.env.config import EnvConfig
 from agile_cli.env.core import REWARD_TERMS
 from agile_cli.env.seeding import rng as seeded_rng
@@ -162,6 +164,20 @@ class AgileEnv(EnvBase):
     def close(self, **kwargs) -> None:
         self.sim.close()
         super().close(**kwargs)
+
+
+@dataclass
+class FinishedEpisodes:
+    """Episodes that ended during the last steps, as parallel arrays (for the logs)."""
+
+    env: np.ndarray
+    command: np.ndarray  # (k, 3)
+    side: np.ndarray  # +1 left, -1 right, 0 none
+    length: np.ndarray
+    fell: np.ndarray
+    timed_out: np.ndarray
+    ret: np.ndarray
+    terms: dict[str, np.ndarray]
 
 
 def finished_episodes(batch: TensorDictBase) -> FinishedEpisodes:

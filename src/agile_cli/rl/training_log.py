@@ -16,9 +16,8 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from agile_cli.env.batched import FinishedEpisodes
 from agile_cli.env.core import REWARD_TERMS, SIDE_NAMES
-from agile_cli.env.torchrl_env import finished_episodes, step_statistics
+from agile_cli.env.torchrl_env import FinishedEpisodes, finished_episodes, step_statistics
 from agile_cli.rl.config import TrainConfig
 from agile_cli.tracking.manifest import MetricsLog
 from agile_cli.tracking.mcap_log import ROLLOUT_LOG_NAME, McapLogWriter, next_segment_path

@@ -52,6 +52,7 @@ from pydantic import BaseModel, ConfigDict, NonNegativeFloat, NonNegativeInt, Po
 from agile_cli.env.batched import A1Batch
 from agile_cli.env.config import EnvConfig
 from agile_cli.env.seeding import rng as seeded_rng
+from agile_cli.env.state_edits import set_trunk_velocity
 from agile_cli.run.controller import load_controller
 from agile_cli.run.stages import inputs_hash, require_complete, run_checkpointed, stage_dir
 from agile_cli.tracking.manifest import code_version, config_hash, write_json_atomic
@@ -158,7 +159,7 @@ def set_lateral_velocity(sim: A1Batch, vy: np.ndarray, mask: np.ndarray) -> None
     lateral = np.stack([-np.sin(yaw), np.cos(yaw), np.zeros_like(yaw)], axis=1)
     v = sim.qvel[idx, :3]  # world-frame trunk velocity
     current = np.einsum("ni,ni->n", v, lateral)
-    sim.set_trunk_velocity(v + (vy[idx] - current)[:, None] * lateral, mask)
+    set_trunk_velocity(sim, v + (vy[idx] - current)[:, None] * lateral, mask)
 
 
 def push_test_env_config(base: EnvConfig, cfg: ImpactTestConfig, num_envs: int) -> EnvConfig:

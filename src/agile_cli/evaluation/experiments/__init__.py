@@ -12,8 +12,8 @@ report text, next to each other in the module of its family:
 `EXPERIMENTS` lists them once, in the suite's order; the suite, the figures and the report
 all read it. protocol.py holds the protocol every experiment follows (settling, commands),
 result.py what an experiment returns and the statistics helpers; recovery.py what the
-disturbance experiments share (gaits, when a robot has recovered), state_edits.py the
-simulator-state edits they make.
+disturbance experiments share (gaits, when a robot has recovered); the simulator-state edits
+they make are `env.state_edits`.
 """
 
 from __future__ import annotations

@@ -18,6 +18,7 @@ import numpy as np
 
 from agile_cli.env.config import EnvConfig
 from agile_cli.env.seeding import rng as seeded_rng
+from agile_cli.env.state_edits import add_roll_rate, add_trunk_velocity
 from agile_cli.evaluation.controllers import Controller
 from agile_cli.evaluation.experiments.protocol import SETTLE_S, _aligned, _draw_steps, _ramped_commands, _settle
 from agile_cli.evaluation.experiments.recovery import (
@@ -28,7 +29,6 @@ from agile_cli.evaluation.experiments.recovery import (
 from agile_cli.evaluation.experiments.result import (
     Experiment, ExperimentResult, _fraction, _masked_max, _median, _nanmedian_rows,
 )
-from agile_cli.evaluation.experiments.state_edits import add_roll_rate
 from agile_cli.evaluation.plots import _figure, _save
 from agile_cli.evaluation.rollout import Rollout
 from agile_cli.evaluation.signals import first_sustained
@@ -116,7 +116,7 @@ def anti_disturbance(controller: Controller, env_cfg: EnvConfig, seed: int = 0, 
             angle = sim.trunk_yaw() + heading
             unit = np.stack([np.cos(angle), np.sin(angle), np.zeros(n)], axis=1)
             if (push := due & is_push).any():
-                sim.add_trunk_velocity(magnitude[push, None] * unit[push, :2], push)  # the env's push
+                add_trunk_velocity(sim, magnitude[push, None] * unit[push, :2], push)  # the env's push
             if (roll := due & is_roll).any():
                 add_roll_rate(sim, magnitude[roll], roll, roll_pivot)
             force_world[due & is_force] = magnitude[due & is_force, None] * unit[due & is_force]

@@ -14,6 +14,7 @@ import numpy as np
 
 from agile_cli.env.config import EnvConfig
 from agile_cli.env.seeding import rng as seeded_rng
+from agile_cli.env.state_edits import hold_trunk, set_attitude
 from agile_cli.evaluation.controllers import Controller
 from agile_cli.evaluation.experiments.protocol import SETTLE_S, _commands, _settle
 from agile_cli.evaluation.experiments.recovery import (
@@ -22,7 +23,6 @@ from agile_cli.evaluation.experiments.recovery import (
 from agile_cli.evaluation.experiments.result import (
     Experiment, ExperimentResult, _fraction, _group_slices, _mean, _median, _nanmedian_rows,
 )
-from agile_cli.evaluation.experiments.state_edits import set_attitude
 from agile_cli.evaluation.plots import _figure, _save
 from agile_cli.evaluation.rollout import Rollout
 from agile_cli.evaluation.signals import first_sustained
@@ -78,7 +78,7 @@ def drop_test(controller: Controller, env_cfg: EnvConfig, seed: int = 0, *, envs
     everyone = np.ones(n, dtype=bool)
     lift_xy, lift_yaw = sim.qpos[:, :2].copy(), sim.trunk_yaw()
     for _ in range(held):
-        sim.hold_trunk(everyone, lift_xy, height, lift_yaw)
+        hold_trunk(sim, everyone, lift_xy, height, lift_yaw)
         rollout.step()
     tilt_limit = np.array([cases[c].release_tilt_deg for c in case_of])
     tilted = np.flatnonzero(tilt_limit > 0)

@@ -14,6 +14,7 @@ import numpy as np
 
 from agile_cli.env.config import EnvConfig
 from agile_cli.env.seeding import rng as seeded_rng
+from agile_cli.env.state_edits import forward_speed, gravity_body, ground_contacts, set_attitude
 from agile_cli.evaluation.controllers import Controller
 from agile_cli.evaluation.experiments.protocol import SETTLE_S, _aligned, _draw_steps, _ramped_commands, _settle
 from agile_cli.evaluation.experiments.recovery import (
@@ -21,7 +22,6 @@ from agile_cli.evaluation.experiments.recovery import (
     RECOVERY_TILT_DEG, RESUME_S, resumed, wilson_share, wilson_share_keys,
 )
 from agile_cli.evaluation.experiments.result import Experiment, ExperimentResult, _fraction, _median, _nanmedian_rows
-from agile_cli.evaluation.experiments.state_edits import forward_speed, gravity_body, ground_contacts, set_attitude
 from agile_cli.evaluation.plots import _figure, _save
 from agile_cli.evaluation.rollout import Rollout
 from agile_cli.evaluation.signals import first_sustained, tilt_deg, yaw_of

@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from agile_cli.env.config import EnvConfig
+from agile_cli.env.state_edits import hold_trunk
 from agile_cli.env.terrain import (
     EVALUATION_TERRAIN_SEEDS, EVALUATION_TERRAINS, PERIOD, SAMPLE_RESOLUTION, TRAINING_TERRAINS, ground_height,
     make_ground, parse_terrain, wrap_xy,
@@ -127,7 +128,7 @@ def _head_across(rollout: Rollout, yaw: np.ndarray) -> None:
     clearance = sim.qpos[:, 2] - ground_height(sim.ground, xy[:, 0], xy[:, 1])
     spots, top = _level_spots(sim.ground)
     nearest = np.argmin(np.linalg.norm(wrap_xy(spots[None] - xy[:, None]), axis=-1), axis=1)
-    sim.hold_trunk(np.ones(len(xy), dtype=bool), spots[nearest], top[nearest] + clearance, np.asarray(yaw, float))
+    hold_trunk(sim, np.ones(len(xy), dtype=bool), spots[nearest], top[nearest] + clearance, np.asarray(yaw, float))
 
 
 def _feature_boundaries(ground: Ground, kind: str) -> np.ndarray:

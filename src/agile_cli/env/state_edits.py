@@ -1,6 +1,6 @@
-"""Edits of the simulator's state that the disturbance experiments make: a roll-rate impulse,
-a trunk set to an attitude above the ground, and what MuJoCo's contacts say of a set state.
-"""
+"""Edits of a batch's simulator state between steps, for evaluations: pushes, a held trunk,
+a roll-rate impulse, a trunk set to an attitude above the ground, and what MuJoCo's contacts
+say of a set state. Each edit of a live batch refreshes its observations."""
 
 from __future__ import annotations
 
@@ -8,9 +8,36 @@ import mujoco
 import numpy as np
 
 from agile_cli.env.batched import A1Batch
-from agile_cli.env.core import attitude_quat, body_frame_quantities, quat_to_rotmat, yaw_of
+from agile_cli.env.core import STATE_QPOS, STATE_QVEL, attitude_quat, body_frame_quantities, quat_to_rotmat, yaw_of
 from agile_cli.robot import a1
 from agile_cli.robot.layout import LEGS
+
+
+def add_trunk_velocity(sim: A1Batch, delta: np.ndarray, mask: np.ndarray) -> None:
+    """Add `delta` (k, 2 horizontal or 3) to the world-frame trunk velocity of the envs in `mask` (a push)."""
+    idx = np.flatnonzero(mask)
+    delta = np.asarray(delta, dtype=float)
+    sim.state[idx, STATE_QVEL.start:STATE_QVEL.start + delta.shape[1]] += delta
+    sim.refresh_observation()
+
+
+def set_trunk_velocity(sim: A1Batch, velocity: np.ndarray, mask: np.ndarray) -> None:
+    """Set the world-frame linear trunk velocity (k, 3) of the envs in `mask`."""
+    sim.state[np.flatnonzero(mask), STATE_QVEL.start:STATE_QVEL.start + 3] = velocity
+    sim.refresh_observation()
+
+
+def hold_trunk(sim: A1Batch, mask: np.ndarray, xy: np.ndarray, height: np.ndarray | float, yaw: np.ndarray) -> None:
+    """Hold the trunks of the envs in `mask` still at (xy, height), upright with heading
+    `yaw` (a lift: the legs move freely)."""
+    idx = np.flatnonzero(mask)
+    q0, v0 = STATE_QPOS.start, STATE_QVEL.start
+    sim.state[idx, q0:q0 + 2] = xy
+    sim.state[idx, q0 + 2] = height
+    half = np.asarray(yaw) / 2
+    sim.state[idx, q0 + 3:q0 + 7] = np.stack([np.cos(half), np.zeros_like(half), np.zeros_like(half), np.sin(half)], 1)
+    sim.state[idx, v0:v0 + 6] = 0.0
+    sim.refresh_observation()
 
 
 def add_roll_rate(sim: A1Batch, rate: np.ndarray, mask: np.ndarray, pivot: str = "feet") -> None:
@@ -33,7 +60,7 @@ def add_roll_rate(sim: A1Batch, rate: np.ndarray, mask: np.ndarray, pivot: str =
         omega = np.zeros((len(idx), 3))
         omega[:, 0] = rate
         delta = np.einsum("nij,nj->ni", quat_to_rotmat(sim.qpos[idx, 3:7]), np.cross(omega, -pivot_point))
-        sim.add_trunk_velocity(delta, mask)  # the env's push, world frame
+        add_trunk_velocity(sim, delta, mask)  # the env's push, world frame
     elif pivot != "trunk":
         raise ValueError(f"roll pivot must be 'feet' or 'trunk', got {pivot!r}")
     sim.qvel[idx, 3] += rate
