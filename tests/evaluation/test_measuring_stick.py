@@ -13,7 +13,7 @@ from agile_cli.env.config import EnvConfig
 from agile_cli.env.observation import ACTION_SIZE
 from agile_cli.env.terrain import EVALUATION_TERRAIN_SEEDS, make_ground
 from agile_cli.evaluation import experiments as ex
-from agile_cli.evaluation.experiments import disturbance, protocol, recovery, roll, speed, terrain
+from agile_cli.evaluation.experiments import disturbance, protocol, recovery, roll, speed, terrain, traversal
 
 SETTLE = dict(settle_s=0.5)
 
@@ -140,7 +140,7 @@ def test_omnidirectional_error_counts_a_fallen_robot_as_standing_still(cfg, monk
 
 
 def test_terrain_error_counts_a_fallen_robot_as_standing_still(cfg, monkeypatch):
-    scripted(monkeypatch, terrain, chain(track_xy, fall_from(0.6)))
+    scripted(monkeypatch, traversal, chain(track_xy, fall_from(0.6)))
     r = terrain.terrain_traversal(StandStill(), cfg, envs_per_terrain=2, terrains=("flat",), speed=1.0,
                                   duration_s=2.0, accelerate_s=0.5, **SETTLE)
     row = r.groups[0]

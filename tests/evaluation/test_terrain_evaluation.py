@@ -14,7 +14,9 @@ from agile_cli.env.observation import ACTION_SIZE
 from agile_cli.env.terrain import (
     EVALUATION_TERRAIN_SEEDS, EVALUATION_TERRAINS, PERIOD, TRAINING_TERRAINS, TerrainParams, _step_blocks, make_ground,
 )
+from agile_cli.evaluation.experiments import ladders as b
 from agile_cli.evaluation.experiments import terrain as t
+from agile_cli.evaluation.experiments.traversal import features_crossed
 from agile_cli.evaluation.experiments.result import wilson_interval
 
 SETTLE = dict(settle_s=0.5)
@@ -41,7 +43,7 @@ def terrains():
 
 @pytest.fixture(scope="module")
 def ladders():
-    return t.breaking_points(StandStill(), EnvConfig(threads=2), 0, **TINY_BREAKING)
+    return b.breaking_points(StandStill(), EnvConfig(threads=2), 0, **TINY_BREAKING)
 
 
 def _digest(ground) -> str:
@@ -105,7 +107,7 @@ def test_ramp_joints_crossed():
                   np.linspace(-3.9, 8.1, steps)], axis=1)  # falls halfway (at 2.1 m)
     alive = np.ones_like(x, dtype=bool)
     alive[301:, 3] = False
-    crossed = t._features_crossed(_walk(x, 0.37, alive), 0, ground, "ramps")
+    crossed = features_crossed(_walk(x, 0.37, alive), 0, ground, "ramps")
     assert crossed.tolist() == [24, 1, 4, 12]
 
 
@@ -118,9 +120,9 @@ def test_step_edges_crossed_match_the_generator():
     expected = int(np.sum(np.abs(row - np.roll(row, 1)) >= 0.05 - 1e-9))  # edge before each block, the first wrapping
     assert expected > 2
     x = np.linspace(-PERIOD / 2 + 0.01, PERIOD / 2 + 0.01, 801)[:, None]
-    assert t._features_crossed(_walk(x, y), 0, ground, "edges").tolist() == [expected]
+    assert features_crossed(_walk(x, y), 0, ground, "edges").tolist() == [expected]
     low = make_ground("steps:0.02", 102)  # 2 cm rises are below the counted 5 cm
-    assert t._features_crossed(_walk(x, y), 0, low, "edges").tolist() == [0]
+    assert features_crossed(_walk(x, y), 0, low, "edges").tolist() == [0]
 
 
 # ------------------------------------------------------------------ skill targets
@@ -210,9 +212,9 @@ def test_breaking_point_is_the_lowest_rung_below_half(monkeypatch):
         return {"speed_mps": np.ones(10), "survived": survived, "progressed": survived, "error_xy": np.zeros(10),
                 "features_crossed": np.zeros(10), "terrain_seed": np.full(10, 101)}
 
-    monkeypatch.setattr(t, "_traverse", fake_traverse)
-    monkeypatch.setattr(t, "_per_robot", fake_per_robot)
-    r = t.breaking_points(None, EnvConfig(), robots_per_speed=10, step_rises=(0.05, 0.1, 0.15), slope_angles=(),
+    monkeypatch.setattr(b, "traverse", fake_traverse)
+    monkeypatch.setattr(b, "per_robot", fake_per_robot)
+    r = b.breaking_points(None, EnvConfig(), robots_per_speed=10, step_rises=(0.05, 0.1, 0.15), slope_angles=(),
                           speeds=(1.0,), terrain_seeds=(101,))
     assert r.summary["steps_breaking_rise_m_1mps"] == 0.1 and r.summary["steps_held_rise_m_1mps"] == 0.05
     assert [g["breaking_point"] for g in r.groups] == [False, True, False]
@@ -227,8 +229,9 @@ def test_figures_draw(terrains, ladders, tmp_path, monkeypatch):
         figures[name] = fig
         return real_save(fig, out_dir, name)
 
-    monkeypatch.setattr(sys.modules[t.__name__], "_save", keep)
-    for r, plot in ((terrains, t.plot_terrains), (ladders, t.plot_breaking_points)):
+    for module in (t, b):
+        monkeypatch.setattr(sys.modules[module.__name__], "_save", keep)
+    for r, plot in ((terrains, t.plot_terrains), (ladders, b.plot_breaking_points)):
         path = plot(r, tmp_path)
         assert path == tmp_path / f"{r.name}.png" and path.stat().st_size > 1000
         assert all(ax.has_data() for ax in figures[r.name].axes), r.name

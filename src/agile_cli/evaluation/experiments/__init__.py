@@ -8,12 +8,14 @@ report text, next to each other in the module of its family:
   drop.py         Movie S4: the drop of a walking robot
   roll.py         Movie S4, Fig. 4A: the recovery from 45-50 degrees of roll on one foot
   terrain.py      Movie S5 and unseen terrains
+  ladders.py      Fig. 5C further: steps and slopes beyond training, up to where they break
   rope.py         Movie S3: the rope-guided entertainment mode
 `EXPERIMENTS` lists them once, in the suite's order; the suite, the figures and the report
 all read it. protocol.py holds the protocol every experiment follows (settling, commands),
 result.py what an experiment returns and the statistics helpers; recovery.py what the
 disturbance experiments share (gaits, when a robot has recovered); the simulator-state edits
-they make are `env.state_edits`.
+they make are `env.state_edits`; traversal.py how the terrain experiments walk a batch
+across a terrain's maps.
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ from agile_cli.choices import EXPERIMENTS as EXPERIMENT_NAMES
 from agile_cli.evaluation.experiments.disturbance import DISTURBANCE, anti_disturbance
 from agile_cli.evaluation.experiments.drop import DROP, drop_test
 from agile_cli.evaluation.experiments.gait import ENERGY, FOOT_TRAJECTORIES, energy_and_impacts, foot_trajectories
+from agile_cli.evaluation.experiments.ladders import BREAKING_POINTS, breaking_points
 from agile_cli.evaluation.experiments.recovery import recovery_ok
 from agile_cli.evaluation.experiments.result import Experiment, ExperimentResult
 from agile_cli.evaluation.experiments.roll import ROLL_RECOVERY, roll_recovery
@@ -32,7 +35,7 @@ from agile_cli.evaluation.experiments.speed import (
     ANGULAR_SPEED, COMMAND_GRID, LINEAR_SPEED, OMNIDIRECTIONAL, analyse_turns, angular_speed_tracking, command_grid,
     linear_speed_tracking, omnidirectional_tracking,
 )
-from agile_cli.evaluation.experiments.terrain import BREAKING_POINTS, TERRAINS, breaking_points, terrain_traversal
+from agile_cli.evaluation.experiments.terrain import TERRAINS, terrain_traversal
 
 EXPERIMENTS: dict[str, Experiment] = {experiment.name: experiment for experiment in (
     LINEAR_SPEED,  # Fig. 1A
