@@ -13,7 +13,7 @@ from agile_cli.env.config import EnvConfig
 from agile_cli.env.observation import ACTION_SIZE
 from agile_cli.env.terrain import EVALUATION_TERRAIN_SEEDS, make_ground
 from agile_cli.evaluation import experiments as ex
-from agile_cli.evaluation.experiments import disturbance, protocol, recovery, roll, speed, terrain, traversal
+from agile_cli.evaluation.experiments import disturbance, protocol, recovery, roll, speed, terrain, tracking, traversal
 
 SETTLE = dict(settle_s=0.5)
 
@@ -115,7 +115,7 @@ def test_a_full_turn_that_ends_in_a_fall_is_not_completed():
 def test_a_robot_that_ignores_yaw_fails_the_grid(cfg, monkeypatch):
     """Perfect xy tracking, no turning: the grid gated xy only and passed it."""
     scripted(monkeypatch, protocol, track_xy)  # the grid's and omnidirectional rollouts run there
-    s = speed.command_grid(StandStill(), cfg, points=2, envs_per_cell=1, walk_s=0.5, hold_s=1.0, accelerate_s=0.5,
+    s = tracking.command_grid(StandStill(), cfg, points=2, envs_per_cell=1, walk_s=0.5, hold_s=1.0, accelerate_s=0.5,
                            **SETTLE).summary
     assert s["grid_worst_fall_rate"] == 0.0 and s["grid_worst_tracking_error_mps"] < 0.05
     assert s["grid_worst_wz_error_radps"] == pytest.approx(3.14, abs=0.01)  # far above GRID_WZ_ERROR_TARGET
@@ -129,7 +129,7 @@ def test_omnidirectional_error_counts_a_fallen_robot_as_standing_still(cfg, monk
     settle_steps, measured = 25, 75  # 0.5 s settling; 1.5 s measured at 50 Hz
     scripted(monkeypatch, protocol, chain(track_all, lambda t: t.alive.__setitem__(
         slice(settle_steps + 25 + measured // 3, None), False)))
-    r = speed.omnidirectional_tracking(StandStill(), cfg, envs=4, duration_s=duration, accelerate_s=accelerate,
+    r = tracking.omnidirectional_tracking(StandStill(), cfg, envs=4, duration_s=duration, accelerate_s=accelerate,
                                        **SETTLE)
     command = r.series["command"]
     assert r.summary["fall_rate"] == 1.0

@@ -10,7 +10,7 @@ import pytest
 from agile_cli.env.config import EnvConfig
 from agile_cli.env.observation import ACTION_SIZE, OBS_LAYOUT
 from agile_cli.evaluation import experiments as ex
-from agile_cli.evaluation.experiments import speed
+from agile_cli.evaluation.experiments import speed, tracking, turning
 from agile_cli.robot.layout import joint_index
 
 SETTLE = dict(settle_s=0.5)
@@ -78,8 +78,8 @@ def test_a_standing_robot_has_no_top_speed_and_the_v1_keys_stay(cfg):
 
 # ------------------------------------------------------------------ yaw
 def test_yaw_groups_reach_the_training_range_in_both_directions():
-    assert speed.YAW_RATES == (-3.14, -2.5, -2.0, -1.5, -1.0, -0.5, 0.5, 1.0, 1.5, 2.0, 2.5, 3.14)
-    assert inspect.signature(speed.angular_speed_tracking).parameters["envs_per_rate"].default >= 10
+    assert turning.YAW_RATES == (-3.14, -2.5, -2.0, -1.5, -1.0, -0.5, 0.5, 1.0, 1.5, 2.0, 2.5, 3.14)
+    assert inspect.signature(turning.angular_speed_tracking).parameters["envs_per_rate"].default >= 10
 
 
 def test_every_robot_gets_a_turn_rate_none_drops_out():
@@ -96,7 +96,7 @@ def test_every_robot_gets_a_turn_rate_none_drops_out():
 
 
 def test_a_standing_robot_completes_no_turn_and_does_not_drop_out(cfg):
-    r = speed.angular_speed_tracking(StandStill(), cfg, **TINY_YAW)
+    r = turning.angular_speed_tracking(StandStill(), cfg, **TINY_YAW)
     s = r.summary
     assert [(g["command_radps"], g["turn"]) for g in r.groups] == [(-3.14, "right"), (-1.0, "right"), (1.0, "left"),
                                                                   (3.14, "left")]
@@ -110,7 +110,7 @@ def test_a_standing_robot_completes_no_turn_and_does_not_drop_out(cfg):
 
 
 def test_a_robot_that_falls_counts_as_not_completed(cfg):
-    r = speed.angular_speed_tracking(FallWhenTurningLeft(), cfg, **TINY_YAW)
+    r = turning.angular_speed_tracking(FallWhenTurningLeft(), cfg, **TINY_YAW)
     left = [g for g in r.groups if g["turn"] == "left"]
     right = [g for g in r.groups if g["turn"] == "right"]
     assert all(g["fallen"] == 1.0 and g["completed"] == 0.0 and g["ratio_all_robots"] < 0.1 for g in left)
@@ -122,14 +122,14 @@ def test_a_robot_that_falls_counts_as_not_completed(cfg):
 
 # ------------------------------------------------------------------ command grid
 def test_grid_default_size_resolves_its_cells():
-    params = inspect.signature(speed.command_grid).parameters
+    params = inspect.signature(tracking.command_grid).parameters
     cells = params["points"].default ** 3
     assert cells == 125 and params["envs_per_cell"].default * cells * len(params["starts"].default) == 2000
-    assert speed.COMMAND_GRID.name == "command_grid"
+    assert tracking.COMMAND_GRID.name == "command_grid"
 
 
 def test_a_standing_robot_fails_the_grid_on_tracking(cfg):
-    r = speed.command_grid(StandStill(), cfg, **TINY_GRID)
+    r = tracking.command_grid(StandStill(), cfg, **TINY_GRID)
     s = r.summary
     assert len(r.groups) == 2 * 8 and {g["start"] for g in r.groups} == {"rest", "walking"}
     assert {(g["vx_mps"], g["vy_mps"], g["wz_radps"]) for g in r.groups} == {
@@ -137,12 +137,12 @@ def test_a_standing_robot_fails_the_grid_on_tracking(cfg):
     assert s["grid_worst_fall_rate"] == 0.0 and s["grid_cells_over_5pct_falls"] == 0 and s["grid_cells"] == 16
     # it stands: every cell's error is the commanded speed itself, far above 0.5 m/s
     np.testing.assert_allclose([g["xy_error_mps"] for g in r.groups], np.hypot(2.0, 2.0), atol=0.1)
-    assert s["grid_worst_tracking_error_mps"] > speed.GRID_ERROR_TARGET and s["grid_targets_met"] is False
+    assert s["grid_worst_tracking_error_mps"] > tracking.GRID_ERROR_TARGET and s["grid_targets_met"] is False
     assert s["grid_fall_rate_upper95"] > 0.0 and all(g["fall_rate_upper95"] > 0.5 for g in r.groups)  # 0 of 1
 
 
 def test_grid_finds_the_cell_where_robots_fall(cfg):
-    r = speed.command_grid(FallWhenTurningLeft(), cfg, **TINY_GRID)
+    r = tracking.command_grid(FallWhenTurningLeft(), cfg, **TINY_GRID)
     s = r.summary
     for g in r.groups:  # falls exactly where commanded to turn left: after the switch, from either start
         assert g["fall_rate"] == (1.0 if g["wz_radps"] > 0 else 0.0), g
@@ -154,26 +154,26 @@ def test_grid_finds_the_cell_where_robots_fall(cfg):
 
 
 def test_grid_walking_start_walks_before_the_switch(cfg):
-    r = speed.command_grid(StandStill(), cfg, **{**TINY_GRID, "starts": ("walking",)})
+    r = tracking.command_grid(StandStill(), cfg, **{**TINY_GRID, "starts": ("walking",)})
     episode = r.episodes[0]
     settle, walk = 25, 25  # 0.5 s each at 50 Hz
     assert (episode.command[:settle] == 0.0).all()
     np.testing.assert_allclose(episode.command[settle:settle + walk], [[1.0, 0.0, 0.0]] * walk)
     assert (episode.command[settle + walk:] != 0.0).all()
     with pytest.raises(ValueError, match="unknown grid start"):
-        speed.command_grid(StandStill(), cfg, **{**TINY_GRID, "starts": ("running",)})
+        tracking.command_grid(StandStill(), cfg, **{**TINY_GRID, "starts": ("running",)})
 
 
 def test_grid_figure(cfg, tmp_path):
-    r = speed.command_grid(StandStill(), cfg, **TINY_GRID)
-    path = speed.COMMAND_GRID.plot(r, tmp_path)
+    r = tracking.command_grid(StandStill(), cfg, **TINY_GRID)
+    path = tracking.COMMAND_GRID.plot(r, tmp_path)
     assert path.name == "command_grid.png" and path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
 def test_the_figures_of_the_speed_experiments(cfg, tmp_path):
     linear = speed.linear_speed_tracking(StandStill(), cfg, **TINY_LINEAR)
-    yaw = speed.angular_speed_tracking(FallWhenTurningLeft(), cfg, **TINY_YAW)
-    for experiment, r in ((speed.LINEAR_SPEED, linear), (speed.ANGULAR_SPEED, yaw)):
+    yaw = turning.angular_speed_tracking(FallWhenTurningLeft(), cfg, **TINY_YAW)
+    for experiment, r in ((speed.LINEAR_SPEED, linear), (turning.ANGULAR_SPEED, yaw)):
         assert experiment.plot(r, tmp_path).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
@@ -189,7 +189,7 @@ def test_the_peer_bench_evaluates_each_learner_on_the_grid(monkeypatch):
     from agile_cli.bench import peer_bench
     from agile_cli.rl.config import resolve_config
 
-    assert peer_bench.PEER_GRID["envs_per_cell"] < speed.GRID_ROBOTS_PER_CELL  # smaller than the suite's, same grid
+    assert peer_bench.PEER_GRID["envs_per_cell"] < tracking.GRID_ROBOTS_PER_CELL  # smaller than the suite's, same grid
     monkeypatch.setattr(peer_bench, "PEER_GRID", TINY_GRID)
     monkeypatch.setattr(peer_bench, "quick_evaluate", lambda controller, env_cfg: {})
     monkeypatch.setattr(peer_bench, "omnidirectional_tracking", lambda *a: type("R", (), {"summary": {}})())

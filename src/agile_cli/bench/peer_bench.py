@@ -31,11 +31,11 @@ import numpy as np
 import torch
 
 from agile_cli.bench.machine import bench_machine
+from agile_cli.control.batched import PolicyController
 from agile_cli.env.batched import A1Batch
 from agile_cli.errors import AgileError
 from agile_cli.evaluation.experiments import omnidirectional_tracking
-from agile_cli.evaluation.experiments.speed import command_grid
-from agile_cli.control.batched import PolicyController
+from agile_cli.evaluation.experiments.tracking import command_grid
 from agile_cli.evaluation.quick import quick_evaluate
 from agile_cli.rl.config import TrainConfig, resolve_config
 

@@ -2,7 +2,9 @@
 
 Each experiment is one `Experiment` (result.py): its run function, its figure and its
 report text, next to each other in the module of its family:
-  speed.py        Fig. 1A linear speed, Fig. 1B angular speed, omnidirectional tracking
+  speed.py        Fig. 1A linear speed
+  turning.py      Fig. 1B angular speed
+  tracking.py     omnidirectional tracking and the command grid over the training ranges
   gait.py         Fig. 2 foot trajectories and stepping frequency, Movie S6 energy
   disturbance.py  Movie S4: pushes, roll impulses and a steady force (standing, trotting, running)
   drop.py         Movie S4: the drop of a walking robot
@@ -31,11 +33,12 @@ from agile_cli.evaluation.experiments.roll import ROLL_RECOVERY, roll_recovery
 from agile_cli.evaluation.experiments.rope import (
     ROPE, ROPE_DECAY, ROPE_GAIN, ROPE_MAX_FORCE, ROPE_SLACK, ROPE_STIFFNESS, rope_command, rope_force, rope_guidance,
 )
-from agile_cli.evaluation.experiments.speed import (
-    ANGULAR_SPEED, COMMAND_GRID, LINEAR_SPEED, OMNIDIRECTIONAL, analyse_turns, angular_speed_tracking, command_grid,
-    linear_speed_tracking, omnidirectional_tracking,
-)
+from agile_cli.evaluation.experiments.speed import LINEAR_SPEED, linear_speed_tracking
 from agile_cli.evaluation.experiments.terrain import TERRAINS, terrain_traversal
+from agile_cli.evaluation.experiments.tracking import (
+    COMMAND_GRID, OMNIDIRECTIONAL, command_grid, omnidirectional_tracking,
+)
+from agile_cli.evaluation.experiments.turning import ANGULAR_SPEED, analyse_turns, angular_speed_tracking
 
 EXPERIMENTS: dict[str, Experiment] = {experiment.name: experiment for experiment in (
     LINEAR_SPEED,  # Fig. 1A

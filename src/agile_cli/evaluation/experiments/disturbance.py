@@ -34,7 +34,6 @@ from agile_cli.evaluation.rollout import Rollout
 from agile_cli.evaluation.signals import first_sustained
 
 
-# ============================================================================ Movie S4: pushes
 PUSH_SPEEDS = (0.5, 1.0, 1.5, 2.0, 2.5)  # m/s, instant horizontal velocity changes. Training pushes are uniform
 # per axis in +-1 m/s (`env.config.PushConfig`), up to 1.41 m/s in magnitude: 0.5 and 1.0 m/s lie inside them
 PUSH_DIRECTIONS = ("front", "front-left", "left", "rear-left", "rear", "rear-right", "right", "front-right")
