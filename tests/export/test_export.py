@@ -22,13 +22,10 @@ from agile_cli.export.controller import (
     ONNX_OPSET,
     OUTPUT_NAMES,
     PARITY_FILE,
-    PARITY_TOLERANCE,
-    ExportedController,
     ExportError,
     export_controller,
-    load_exported,
-    verify_export,
 )
+from agile_cli.export.parity import PARITY_TOLERANCE, ExportedController, load_exported, verify_export
 from agile_cli.pipeline.runs import load_policy, read_run_config, resolved_dict, start_training
 from agile_cli.rl.config import resolve_config
 from agile_cli.robot import a1

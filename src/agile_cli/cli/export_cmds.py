@@ -38,7 +38,8 @@ def export_controller_cmd(
     """Export the deployable controller (normalizer + policy + mirror network + selector) and check it."""
     path = resolve_run(run)
     with interrupts_held():
-        from agile_cli.export.controller import PARITY_FILE, verify_export
+        from agile_cli.export.controller import PARITY_FILE
+        from agile_cli.export.parity import verify_export
         from agile_cli.pipeline.registry import StageOptions, run_stage
         from agile_cli.run.lock import run_lock
         from agile_cli.run.stages import stage_dir
