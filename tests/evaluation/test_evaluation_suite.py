@@ -17,7 +17,8 @@ from agile_cli.env.observation import ACTION_SIZE, OBS_LAYOUT, OBS_SIZE
 from agile_cli.errors import AgileError
 from agile_cli.choices import TERRAINS as TERRAIN_NAMES
 from agile_cli.evaluation import experiments as ex
-from agile_cli.evaluation.controllers import ControllerError, make_controller
+from agile_cli.evaluation.controllers import make_controller
+from agile_cli.run.controller import ControllerError
 from agile_cli.evaluation.foxglove import SCHEMAS
 from agile_cli.evaluation.report import write_report
 from agile_cli.evaluation.signals import first_sustained, slip_speed, stepping_frequency, touchdown_speeds, touchdowns, turn_time
@@ -480,14 +481,14 @@ def test_every_figure_draws_its_results_series(results, tmp_path, monkeypatch):
     from agile_cli.evaluation import plots
 
     figures = {}
-    real_save = plots._save
+    real_save = plots.save_figure
 
     def keep(fig, out_dir, name):
         figures[name] = fig
         return real_save(fig, out_dir, name)
 
     for module in {EXPERIMENTS[name].plot.__module__ for name in EXPERIMENTS}:
-        monkeypatch.setattr(sys.modules[module], "_save", keep)
+        monkeypatch.setattr(sys.modules[module], "save_figure", keep)
     for name, experiment in EXPERIMENTS.items():
         path = experiment.plot(results[name], tmp_path)
         assert path == tmp_path / f"{name}.png" and path.stat().st_size > 1000

@@ -223,14 +223,14 @@ def test_breaking_point_is_the_lowest_rung_below_half(monkeypatch):
 
 def test_figures_draw(terrains, ladders, tmp_path, monkeypatch):
     figures = {}
-    real_save = t._save
+    real_save = t.save_figure
 
     def keep(fig, out_dir, name):
         figures[name] = fig
         return real_save(fig, out_dir, name)
 
     for module in (t, b):
-        monkeypatch.setattr(sys.modules[module.__name__], "_save", keep)
+        monkeypatch.setattr(sys.modules[module.__name__], "save_figure", keep)
     for r, plot in ((terrains, t.plot_terrains), (ladders, b.plot_breaking_points)):
         path = plot(r, tmp_path)
         assert path == tmp_path / f"{r.name}.png" and path.stat().st_size > 1000

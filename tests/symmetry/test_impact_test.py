@@ -19,7 +19,7 @@ from agile_cli.cli.symmetry_stage_cmds import register
 from agile_cli.env.batched import A1Batch
 from agile_cli.env.config import EnvConfig
 from agile_cli.env.core import body_frame_quantities
-from agile_cli.evaluation.symmetry_eval import wilson_interval
+from agile_cli.evaluation.experiments.result import wilson_interval
 from agile_cli.pipeline import runs
 from agile_cli.rl.config import resolve_config
 from agile_cli.run.stages import mark_complete, stage_dir

@@ -28,7 +28,8 @@ from agile_cli.rl.config import resolve_config
 from agile_cli.run.compare import expand_run_paths
 from agile_cli.run.summary import load_run
 from agile_cli.symmetry.fig6 import plot_fig6
-from agile_cli.symmetry.report import ReportError, build_report, differing_fields, group_runs
+from agile_cli.run.layout import RunError
+from agile_cli.symmetry.report import build_report, differing_fields, group_runs
 from agile_cli.symmetry import stats
 from agile_cli.symmetry.stats import (
     binomial_sign_test, first_persistent_epoch, mean_ci, permutation_p_value, run_ratio_interval, t_quantile,
@@ -246,19 +247,19 @@ def test_metrics_only_run_and_run_without_data(tmp_path):
 
     empty = tmp_path / "empty"
     write_manifest(empty, config(), seed=1)
-    with pytest.raises(ReportError, match="neither a rollout log .* nor metrics.jsonl"):
+    with pytest.raises(RunError, match="neither a rollout log .* nor metrics.jsonl"):
         load_run(empty)
 
 
 def test_path_errors(tmp_path):
-    with pytest.raises(ReportError, match="no runs given"):
+    with pytest.raises(RunError, match="no runs given"):
         expand_run_paths([])
-    with pytest.raises(ReportError, match="no run directory matches"):
+    with pytest.raises(RunError, match="no run directory matches"):
         expand_run_paths([str(tmp_path / "nothing" / "*")])
     (tmp_path / "plain").mkdir()
-    with pytest.raises(ReportError, match="not a run directory"):
+    with pytest.raises(RunError, match="not a run directory"):
         load_run(tmp_path / "plain")
-    with pytest.raises(ReportError, match="no such run directory"):
+    with pytest.raises(RunError, match="no such run directory"):
         load_run(tmp_path / "missing")
 
 
@@ -282,9 +283,9 @@ def test_grouping_by_a_config_field_ignores_seeds_and_threads(tmp_path):
     groups = group_runs(runs)
     assert [g.label for g in groups] == ["env.randomization.enabled=false", "env.randomization.enabled=true"]
     assert [r.seed for r in groups[0].runs] == [0, 1]
-    with pytest.raises(ReportError, match="no field 'env.nope'"):
+    with pytest.raises(RunError, match="no field 'env.nope'"):
         group_runs(runs, "env.nope")
-    with pytest.raises(ReportError, match="--group-by env: a section of the config, not a field; .*env.num_envs"):
+    with pytest.raises(RunError, match="--group-by env: a section of the config, not a field; .*env.num_envs"):
         group_runs(runs, "env")
 
 
@@ -292,7 +293,7 @@ def test_mixed_configs_in_a_group_are_an_error_naming_the_fields(tmp_path):
     runs = [load_run(make_run(tmp_path / "a", 0, [1.0], config(epochs=3))),
             load_run(make_run(tmp_path / "b", 1, [1.0], config(epochs=5)))]
     assert list(differing_fields(runs)) == ["epochs"]
-    with pytest.raises(ReportError, match=r"(?s)differ in config fields.*epochs: .*a=3, .*b=5.*--allow-mixed"):
+    with pytest.raises(RunError, match=r"(?s)differ in config fields.*epochs: .*a=3, .*b=5.*--allow-mixed"):
         group_runs(runs)
     assert len(group_runs(runs, allow_mixed=True)[0].runs) == 2
     assert [g.label for g in group_runs(runs, "epochs")] == ["epochs=3", "epochs=5"]
@@ -529,7 +530,7 @@ def test_seeds_falling_more_on_the_side_they_drift_away_from(tmp_path):
 def test_a_seed_twice_in_a_group_is_an_error_naming_both_runs(tmp_path):
     make_run(tmp_path / "g-s0", 0, [1.0, 1.2])
     make_run(tmp_path / "g-s0-copy" / "g-s0", 0, [1.0, 1.2])
-    with pytest.raises(ReportError, match="group g has seed 0 twice: .*g-s0 and .*g-s0-copy/g-s0"):
+    with pytest.raises(RunError, match="group g has seed 0 twice: .*g-s0 and .*g-s0-copy/g-s0"):
         build_report([str(tmp_path / "g-s0"), str(tmp_path / "g-s0-copy" / "g-s0")], group_by="name")
 
 

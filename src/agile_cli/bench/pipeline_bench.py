@@ -95,7 +95,7 @@ TARGETS_V2: tuple[Target, ...] = (
     Target("command_grid", "grid_worst_tracking_error_mps", high=0.5, version="v2"),
     Target("command_grid", "grid_worst_wz_error_radps", high=0.5, version="v2"),  # issue 31: yaw gated too
 )
-TARGETS = ALL_TARGETS = TARGETS_V1 + TARGETS_V2  # every target, v1 then v2
+ALL_TARGETS = TARGETS_V1 + TARGETS_V2  # every target, v1 then v2
 
 
 def read_targets(metrics_file: Path, targets: tuple[Target, ...] | None = None) -> list[dict[str, Any]]:

@@ -60,12 +60,6 @@ class Randomization:
         return m
 
 
-def randomized_models(base: mujoco.MjModel, cfg: EnvConfig, rng: np.random.Generator) -> list[mujoco.MjModel]:
-    """One model copy per environment with its domain-randomized parameters."""
-    randomization = Randomization(cfg, rng)
-    return [randomization.model_for(base, i) for i in range(cfg.num_envs)]
-
-
 def latency_substeps(cfg: EnvConfig, seed: int) -> np.ndarray:
     """Each env's control latency in physics steps: randomized (own stream) or the fixed one."""
     steps = lambda seconds: int(round(seconds / cfg.control.physics_dt))  # noqa: E731  (whole: EnvConfig checks)

@@ -15,7 +15,7 @@ from typing import Literal
 from agile_cli.choices import CONTROLLERS
 from agile_cli.control.batched import Controller
 from agile_cli.env.config import EnvConfig
-from agile_cli.run.controller import ControllerError, load_controller  # noqa: F401  (ControllerError: re-exported)
+from agile_cli.run.controller import load_controller
 
 ControllerKind = Literal[CONTROLLERS]
 

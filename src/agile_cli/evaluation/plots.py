@@ -17,7 +17,7 @@ DPI = 110
 PANEL = (4.6, 3.4)  # inches per panel
 
 
-def _figure(panels: int) -> tuple[Figure, list]:
+def new_figure(panels: int) -> tuple[Figure, list]:
     fig = Figure(figsize=(PANEL[0] * panels, PANEL[1]), dpi=DPI, layout="constrained")
     axes = fig.subplots(1, panels, squeeze=False)[0]
     for ax in axes:
@@ -25,18 +25,18 @@ def _figure(panels: int) -> tuple[Figure, list]:
     return fig, list(axes)
 
 
-def _save(fig: Figure, out_dir: Path, name: str) -> Path:
+def save_figure(fig: Figure, out_dir: Path, name: str) -> Path:
     path = Path(out_dir) / f"{name}.png"
     fig.savefig(path)
     return path
 
 
-def _note_if_empty(ax, values: np.ndarray, note: str) -> None:
+def note_if_empty(ax, values: np.ndarray, note: str) -> None:
     """Say so on the panel when there is nothing to draw (e.g. no robot completed a turn)."""
     if not np.isfinite(values).any():
         ax.text(0.5, 0.5, note, transform=ax.transAxes, ha="center", va="center", color="grey")
 
 
-def _identity(ax, values: np.ndarray) -> None:
+def draw_identity(ax, values: np.ndarray) -> None:
     top = float(np.nanmax(np.abs(values))) if np.isfinite(values).any() else 1.0
     ax.plot([0, top], [0, top], color="grey", lw=1, ls="--", label="ideal")

@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from agile_cli.env.core import yaw_of  # noqa: F401  (the suite's analyses use it from here)
 
 MIN_AIR_S = 0.05  # s; a trot's swing lasts 0.1-0.3 s; a planted foot chatters or bounces for less
 

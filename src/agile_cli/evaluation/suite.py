@@ -113,7 +113,7 @@ def run_suite(run_dir: Path, controller_kind: ControllerKind = "policy", only: S
     of the training model: by default ROBOT_EXPERIMENTS and the flat check, and the report lists
     what differs from the training model; results in `RUN/evaluate/robot-<file>-<motor>-<latency>ms/`.
 
-    Raises SuiteError (unknown experiment) or controllers.ControllerError (no policy, no
+    Raises SuiteError (unknown experiment) or run.controller.ControllerError (no policy, no
     composite controller) before any simulation starts.
     """
     from agile_cli.run.stages import clear_stage, inputs_hash, run_checkpointed, stage_dir, stage_status

@@ -28,14 +28,14 @@ import numpy as np
 import torch
 from torch import nn
 
+from agile_cli.control.batched import CompositeBatchController
+from agile_cli.control.composite import CompositeController
 from agile_cli.env.batched import A1Batch
 from agile_cli.env.seeding import rng as seeded_rng
-from agile_cli.evaluation.experiments.result import wilson_interval  # noqa: F401  (re-exported)
-from agile_cli.control.batched import CompositeBatchController
+from agile_cli.evaluation.experiments.result import wilson_interval
 from agile_cli.run.controller import load_controller
 from agile_cli.run.stages import require_complete, stage_dir
 from agile_cli.symmetry.impact_test import ImpactTestConfig, Policy, push_test_env_config, read_result, run_push_tests
-from agile_cli.control.composite import CompositeController
 from agile_cli.tracking.manifest import write_json_atomic
 
 REPORT_FILE = "symmetry.json"

@@ -13,7 +13,8 @@ from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import Any
 
-from agile_cli.run.summary import RunError, RunSummary
+from agile_cli.run.layout import RunError
+from agile_cli.run.summary import RunSummary
 
 
 def discover_runs(root: Path) -> list[Path]:

@@ -13,9 +13,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from agile_cli.run.layout import INCOMPLETE_FILE, MANIFEST_FILE, RunError  # noqa: F401  (RunError: re-exported)
-from agile_cli.run.stages import MARKER_NAME, outputs_intact
-from agile_cli.run.stages import STAGES as STAGE_NAMES
+from agile_cli.run.layout import INCOMPLETE_FILE, MANIFEST_FILE, RunError
+from agile_cli.run.stages import MARKER_NAME, STAGES as STAGE_NAMES, outputs_intact
 from agile_cli.tracking.epochs import METRICS_FILE, EpochCounts, read_epoch_log
 from agile_cli.tracking.manifest import MetricsLog, RunFileError, RunManifest
 

@@ -58,7 +58,8 @@ from pathlib import Path
 from typing import Any
 
 from agile_cli.run.compare import config_differences, expand_run_paths
-from agile_cli.run.summary import RunError, RunSummary, load_run
+from agile_cli.run.layout import RunError
+from agile_cli.run.summary import RunSummary, load_run
 from agile_cli.symmetry.stats import (
     CONFIDENCE, MeanCI, binomial_sign_test, first_persistent_epoch, mean_ci, permutation_p_value, run_ratio_interval,
 )
@@ -98,11 +99,6 @@ DEFINITIONS = {
 
 # Columns of `--csv`: one row per group and epoch, what Fig. 6 plots.
 CSV_COLUMNS = ["group", "epoch", "runs", "ratio_mean", "ratio_low", "ratio_high", "reward_mean", "reward_low", "reward_high"]
-
-
-# The runs cannot be reported on as asked. One type with the run layer's: `load_run` and
-# `expand_run_paths` raise it from below this module, grouping from here.
-ReportError = RunError
 
 
 # ------------------------------------------------------------------------ grouping
@@ -147,7 +143,7 @@ def group_runs(runs: Sequence[RunSummary], field: str = DEFAULT_GROUP_BY, allow_
     """Runs grouped by the value of config `field`, groups in ascending order of it.
 
     Runs of one group must share their config apart from `RUN_SPECIFIC_FIELDS`: a mean
-    over seeds of different experiments would mean nothing. ReportError names the
+    over seeds of different experiments would mean nothing. RunError names the
     differing fields unless `allow_mixed`, and a seed that two runs of a group share.
     """
     groups: dict[str, RunGroup] = {}
@@ -158,9 +154,9 @@ def group_runs(runs: Sequence[RunSummary], field: str = DEFAULT_GROUP_BY, allow_
             try:
                 value = config_field(run.config, field)
             except KeyError:
-                raise ReportError(f"{run.path}: its config has no field {field!r} to group by") from None
+                raise RunError(f"{run.path}: its config has no field {field!r} to group by") from None
             if isinstance(value, dict):
-                raise ReportError(f"--group-by {field}: a section of the config, not a field; group by one of its "
+                raise RunError(f"--group-by {field}: a section of the config, not a field; group by one of its "
                                   f"fields ({', '.join(f'{field}.{k}' for k in list(value)[:4])}"
                                   f"{', ...' if len(value) > 4 else ''})")
         key = json.dumps(value, sort_keys=True)
@@ -177,13 +173,13 @@ def group_runs(runs: Sequence[RunSummary], field: str = DEFAULT_GROUP_BY, allow_
                 if len(diff) > 10:
                     lines.append(f"  ... and {len(diff) - 10} more fields")
                 lines.append("group by one of them (--group-by FIELD), or pass --allow-mixed to average them anyway")
-                raise ReportError("\n".join(lines))
+                raise RunError("\n".join(lines))
     for group in ordered:
         group.runs.sort(key=lambda r: (r.seed, str(r.path)))
         seen: dict[int, Path] = {}
         for run in group.runs:  # the same config and seed twice (a copy) would count one seed twice in every test
             if run.seed in seen and not allow_mixed:
-                raise ReportError(f"group {group.label} has seed {run.seed} twice: {seen[run.seed]} and {run.path}; "
+                raise RunError(f"group {group.label} has seed {run.seed} twice: {seen[run.seed]} and {run.path}; "
                                   f"name each run once")
             seen[run.seed] = run.path
     return ordered

@@ -20,16 +20,18 @@ from agile_cli.env.config import EnvConfig
 from agile_cli.env.seeding import rng as seeded_rng
 from agile_cli.env.state_edits import add_roll_rate, add_trunk_velocity
 from agile_cli.evaluation.controllers import Controller
-from agile_cli.evaluation.experiments.protocol import SETTLE_S, _aligned, _draw_steps, _ramped_commands, _settle
+from agile_cli.evaluation.experiments.protocol import (
+    SETTLE_S, aligned_windows, draw_steps, ramped_commands, settle_at_zero,
+)
 from agile_cli.evaluation.experiments.recovery import (
     ACCELERATE_S, COMMAND_RAMP_S, DISTURBANCE_WINDOW_S, GAIT_SPEEDS, GAIT_TOLERANCE, RECOVERY_HOLD_S,
     RECOVERY_MIN_CONTACTS, RECOVERY_SPEED, RECOVERY_TILT_DEG, RESUME_S, at_gait, recovery_ok, resumed, wilson_share,
     wilson_share_keys,
 )
 from agile_cli.evaluation.experiments.result import (
-    Experiment, ExperimentResult, _fraction, _masked_max, _median, _nanmedian_rows,
+    Experiment, ExperimentResult, finite_median, fraction_true, masked_max, nanmedian_rows,
 )
-from agile_cli.evaluation.plots import _figure, _save
+from agile_cli.evaluation.plots import new_figure, save_figure
 from agile_cli.evaluation.rollout import Rollout
 from agile_cli.evaluation.signals import first_sustained
 
@@ -101,15 +103,15 @@ def anti_disturbance(controller: Controller, env_cfg: EnvConfig, seed: int = 0, 
     heading = 2 * np.pi * np.maximum(direction, 0) / len(PUSH_DIRECTIONS)  # from the robot's heading
     rollout = Rollout(controller, env_cfg, n, seed, external_forces=True,
                       duration_s=settle_s + accelerate_s + window_s + force_s + observe_s)
-    settle = _settle(rollout, settle_s)
+    settle = settle_at_zero(rollout, settle_s)
     sim = rollout.sim
     ramp, accelerate, window = (rollout.steps_for(s) for s in (COMMAND_RAMP_S, accelerate_s, window_s))
     force_steps, observe = rollout.steps_for(force_s) if is_force.any() else 0, rollout.steps_for(observe_s)
-    begin = _draw_steps(draws, accelerate, window, n)  # each robot's disturbance step (after the command's start)
+    begin = draw_steps(draws, accelerate, window, n)  # each robot's disturbance step (after the command's start)
     force_world = np.zeros((n, 3))
     for k in range(accelerate + window + force_steps + observe):
         if k <= ramp:
-            rollout.set_command(_ramped_commands(target_vx, k, ramp))
+            rollout.set_command(ramped_commands(target_vx, k, ramp))
         due = begin == k
         if due.any():
             angle = sim.trunk_yaw() + heading
@@ -133,12 +135,12 @@ def anti_disturbance(controller: Controller, env_cfg: EnvConfig, seed: int = 0, 
     first = first_sustained(recovery_ok(trace) & (index >= end), hold)
     standing = gait == "stand"
     recovery_s = np.where((first >= 0) & trace.survived & standing, (first - end + 1) * dt, np.nan)
-    max_tilt = _masked_max(trace.tilt_deg, trace.alive & (index >= start))
+    max_tilt = masked_max(trace.tilt_deg, trace.alive & (index >= start))
     survived = trace.survived
     before = rollout.steps_for(BEFORE_PUSH_S)
-    forward_before = _aligned(trace.lin_vel[..., 0], start - before, before).mean(axis=0)
-    forward_before = np.where(_aligned(trace.alive, start - 1, 1)[0], forward_before, np.nan)
-    pushed = _aligned(trace.lin_vel[..., :2], start, 1)[0] - _aligned(trace.lin_vel[..., :2], start - 1, 1)[0]
+    forward_before = aligned_windows(trace.lin_vel[..., 0], start - before, before).mean(axis=0)
+    forward_before = np.where(aligned_windows(trace.alive, start - 1, 1)[0], forward_before, np.nan)
+    pushed = aligned_windows(trace.lin_vel[..., :2], start, 1)[0] - aligned_windows(trace.lin_vel[..., :2], start - 1, 1)[0]
     # passed at a moving gait: at it before the push, never fell, at it again at the end
     passed = survived & at_gait(forward_before, target_vx) & resumed(trace, target_vx)
     upto = is_push & (magnitude <= PUSH_TARGET_UPTO_MPS + 1e-9)
@@ -164,14 +166,14 @@ def anti_disturbance(controller: Controller, env_cfg: EnvConfig, seed: int = 0, 
         here = size & standing
         row = {"case": f"push {v:g} m/s"}
         row.update(zip(("survived", "survived_low", "survived_high"), wilson_share(survived[here])))
-        row.update({"recovered": _fraction(np.isfinite(recovery_s[here])), "recovery_time_s": _median(recovery_s[here]),
-                    "max_tilt_deg": _median(max_tilt[here])})
+        row.update({"recovered": fraction_true(np.isfinite(recovery_s[here])), "recovery_time_s": finite_median(recovery_s[here]),
+                    "max_tilt_deg": finite_median(max_tilt[here])})
         for g in ("trot", "run"):
             row.update(zip((f"{g}_survived", f"{g}_low", f"{g}_high"), wilson_share(survived[size & (gait == g)])))
-            row[f"{g}_passed"] = _fraction(passed[size & (gait == g)])
-        row["left_survived"] = _fraction(survived[size & left])
-        row["right_survived"] = _fraction(survived[size & right])
-        per_direction = [_fraction(survived[size & (direction == d)]) for d in range(directions)]
+            row[f"{g}_passed"] = fraction_true(passed[size & (gait == g)])
+        row["left_survived"] = fraction_true(survived[size & left])
+        row["right_survived"] = fraction_true(survived[size & right])
+        per_direction = [fraction_true(survived[size & (direction == d)]) for d in range(directions)]
         if np.isfinite(per_direction).any():
             weakest = int(np.nanargmin(per_direction))
             row.update(weakest_direction=PUSH_DIRECTIONS[weakest], weakest_direction_survived=per_direction[weakest])
@@ -182,34 +184,34 @@ def anti_disturbance(controller: Controller, env_cfg: EnvConfig, seed: int = 0, 
     if is_force.any():
         row = {"case": force_label}
         row.update(zip(("survived", "survived_low", "survived_high"), wilson_share(survived[is_force])))
-        row.update({"recovered": _fraction(np.isfinite(recovery_s[is_force])),
-                    "recovery_time_s": _median(recovery_s[is_force]), "max_tilt_deg": _median(max_tilt[is_force]),
-                    "left_survived": _fraction(survived[is_force & left]),
-                    "right_survived": _fraction(survived[is_force & right])})
+        row.update({"recovered": fraction_true(np.isfinite(recovery_s[is_force])),
+                    "recovery_time_s": finite_median(recovery_s[is_force]), "max_tilt_deg": finite_median(max_tilt[is_force]),
+                    "left_survived": fraction_true(survived[is_force & left]),
+                    "right_survived": fraction_true(survived[is_force & right])})
         groups.append(row)
 
     trot_upto = upto & (gait == "trot")
-    trot_by_direction = [_fraction(survived[trot_upto & (direction == d)]) for d in range(directions)]
+    trot_by_direction = [fraction_true(survived[trot_upto & (direction == d)]) for d in range(directions)]
     summary = {
-        "push_survival": _fraction(survived[upto & standing]),
+        "push_survival": fraction_true(survived[upto & standing]),
         "push_survival_low": wilson_share(survived[upto & standing])[1],
-        "push_recovery_time_median_s": _median(recovery_s[upto & standing]),
-        "force_survival": _fraction(survived[is_force]),
+        "push_recovery_time_median_s": finite_median(recovery_s[upto & standing]),
+        "force_survival": fraction_true(survived[is_force]),
         **wilson_share_keys("trot_push_survival_upto_2mps", survived[trot_upto]),
         **wilson_share_keys("trot_push_passed_upto_2mps", passed[trot_upto]),
         "trot_push_weakest_direction_survival": float(np.nanmin(trot_by_direction)) if trot_upto.any() else math.nan,
         **wilson_share_keys("run_push_survival_upto_2mps", survived[upto & (gait == "run")]),
         **wilson_share_keys("run_push_passed_upto_2mps", passed[upto & (gait == "run")]),
-        "trotting_before_push": _fraction(at_gait(forward_before, target_vx)[is_push & (gait == "trot")]),
-        "trotting_after_push": _fraction(resumed(trace, target_vx)[is_push & (gait == "trot")]),
+        "trotting_before_push": fraction_true(at_gait(forward_before, target_vx)[is_push & (gait == "trot")]),
+        "trotting_after_push": fraction_true(resumed(trace, target_vx)[is_push & (gait == "trot")]),
         **wilson_share_keys("push_survival_left", survived[upto & left]),
         **wilson_share_keys("push_survival_right", survived[upto & right]),
-        "push_survival_above_2mps": _fraction(survived[is_push & ~upto]),
-        "trot_speed_before_push_mps": _median(forward_before[is_push & (gait == "trot")]),
-        "run_speed_before_push_mps": _median(forward_before[is_push & (gait == "run")]),
+        "push_survival_above_2mps": fraction_true(survived[is_push & ~upto]),
+        "trot_speed_before_push_mps": finite_median(forward_before[is_push & (gait == "trot")]),
+        "run_speed_before_push_mps": finite_median(forward_before[is_push & (gait == "run")]),
         **wilson_share_keys("roll_impulse_survival", survived[is_roll]),
-        **{f"roll_impulse_survival_{g}": _fraction(survived[is_roll & (gait == g)]) for g in gaits},
-        "roll_impulse_max_tilt_median_deg": _median(max_tilt[is_roll]),
+        **{f"roll_impulse_survival_{g}": fraction_true(survived[is_roll & (gait == g)]) for g in gaits},
+        "roll_impulse_max_tilt_median_deg": finite_median(max_tilt[is_roll]),
     }
 
     # the plot's series: standing robots' tilt and speed from just before their disturbance
@@ -217,12 +219,12 @@ def anti_disturbance(controller: Controller, env_cfg: EnvConfig, seed: int = 0, 
     cases += [(force_label, is_force)] if is_force.any() else []
     cases += [("roll impulse, standing", is_roll & standing)] if (is_roll & standing).any() else []
     length = observe + 1
-    tilt = _aligned(trace.tilt_deg, start - 1, length)
-    speed = _aligned(np.linalg.norm(trace.velocity[..., :2], axis=-1), start - 1, length)
-    alive = _aligned(trace.alive, start - 1, length)
+    tilt = aligned_windows(trace.tilt_deg, start - 1, length)
+    speed = aligned_windows(np.linalg.norm(trace.velocity[..., :2], axis=-1), start - 1, length)
+    alive = aligned_windows(trace.alive, start - 1, length)
 
     def median_of(values: np.ndarray, mask: np.ndarray) -> np.ndarray:
-        return _nanmedian_rows(np.where(alive[:, mask], values[:, mask], np.nan))
+        return nanmedian_rows(np.where(alive[:, mask], values[:, mask], np.nan))
 
     logged = []  # representative robots: the strongest standing push, the strongest trot push up to 2 m/s, ...
     for mask, label in ((is_push & standing & (magnitude == max(push_speeds, default=0)), "stand_push"),
@@ -290,7 +292,7 @@ def anti_disturbance(controller: Controller, env_cfg: EnvConfig, seed: int = 0, 
 
 def plot_disturbance(r: ExperimentResult, out_dir: Path) -> Path:
     s = r.series
-    fig, (a, b, c, e) = _figure(4)
+    fig, (a, b, c, e) = new_figure(4)
     for k, label in enumerate(s["case_labels"]):
         a.plot(s["time_s"], s["tilt_median_deg"][:, k], lw=1, label=str(label))
     a.set(xlabel="time since disturbance (s)", ylabel="tilt (deg), median of standing robots", title="attitude, standing")
@@ -320,7 +322,7 @@ def plot_disturbance(r: ExperimentResult, out_dir: Path) -> Path:
     e.set_yticks(np.arange(len(cells)), [f"{g} {v:g}" for g in gaits for v in sizes], fontsize=6)
     e.set(title="survived per gait, size (m/s) and direction")
     e.grid(False)
-    return _save(fig, out_dir, r.name)
+    return save_figure(fig, out_dir, r.name)
 
 
 DISTURBANCE = Experiment(

@@ -16,14 +16,14 @@ from agile_cli.env.config import EnvConfig
 from agile_cli.env.seeding import rng as seeded_rng
 from agile_cli.env.state_edits import hold_trunk, set_attitude
 from agile_cli.evaluation.controllers import Controller
-from agile_cli.evaluation.experiments.protocol import SETTLE_S, _commands, _settle
+from agile_cli.evaluation.experiments.protocol import SETTLE_S, forward_commands, settle_at_zero
 from agile_cli.evaluation.experiments.recovery import (
     RECOVERY_HOLD_S, RECOVERY_MIN_CONTACTS, RECOVERY_SPEED, RECOVERY_TILT_DEG, wilson_share, wilson_share_keys,
 )
 from agile_cli.evaluation.experiments.result import (
-    Experiment, ExperimentResult, _fraction, _group_slices, _mean, _median, _nanmedian_rows,
+    Experiment, ExperimentResult, finite_mean, finite_median, fraction_true, group_slices, nanmedian_rows,
 )
-from agile_cli.evaluation.plots import _figure, _save
+from agile_cli.evaluation.plots import new_figure, save_figure
 from agile_cli.evaluation.rollout import Rollout
 from agile_cli.evaluation.signals import first_sustained
 from agile_cli.robot import a1
@@ -69,9 +69,9 @@ def drop_test(controller: Controller, env_cfg: EnvConfig, seed: int = 0, *, envs
     command_vx = np.array([cases[c].command_mps for c in case_of])
     height = np.array([cases[c].trunk_height_m for c in case_of])
     rollout = Rollout(controller, env_cfg, n, seed, duration_s=settle_s + walk_s + lift_s + observe_s)
-    settle = _settle(rollout, settle_s)
+    settle = settle_at_zero(rollout, settle_s)
     sim = rollout.sim
-    rollout.set_command(_commands(command_vx, n))
+    rollout.set_command(forward_commands(command_vx, n))
     walk, held = rollout.steps_for(walk_s), rollout.steps_for(lift_s)
     for _ in range(walk):
         rollout.step()
@@ -110,12 +110,12 @@ def drop_test(controller: Controller, env_cfg: EnvConfig, seed: int = 0, *, envs
         forward[i] = window.mean() if window.size else np.nan
     walks_on = np.isfinite(forward) & (forward >= DROP_WALKS_ON * command_vx) & (command_vx > 0)
     held_contacts = trace.foot_contact[trace.physics_window(settle + walk, release)].any(axis=(0, 2))
-    groups_idx = _group_slices(len(cases), envs_per_case)
-    groups = [{"case": cases[c].label, "walking_before_lift": _fraction(alive_at_lift[g]),
-               "survived": _fraction(trace.survived[g]), "recovered": _fraction(recovered[g]),
-               "recovery_time_s": _median(recovery_s[g]), "forward_speed_after_landing_mps": _mean(forward[g]),
-               "walks_on": _fraction(walks_on[g]) if cases[c].command_mps > 0 else math.nan,
-               "feet_touching_ground_while_held": _fraction(held_contacts[g]),
+    groups_idx = group_slices(len(cases), envs_per_case)
+    groups = [{"case": cases[c].label, "walking_before_lift": fraction_true(alive_at_lift[g]),
+               "survived": fraction_true(trace.survived[g]), "recovered": fraction_true(recovered[g]),
+               "recovery_time_s": finite_median(recovery_s[g]), "forward_speed_after_landing_mps": finite_mean(forward[g]),
+               "walks_on": fraction_true(walks_on[g]) if cases[c].command_mps > 0 else math.nan,
+               "feet_touching_ground_while_held": fraction_true(held_contacts[g]),
                "survived_low": wilson_share(trace.survived[g])[1], "release_tilt_deg_max": float(release_tilt[g].max())}
               for c, g in enumerate(groups_idx)]
     paper_case = groups_idx[0]
@@ -138,25 +138,25 @@ def drop_test(controller: Controller, env_cfg: EnvConfig, seed: int = 0, *, envs
                      f"foot's bottom is {lift_height:g} m above the ground ({feet}_* keys; drop_feet_height_survival is "
                      f"the same case). _low: 95% Wilson lower bound."),
         summary={
-            "drop_survival": _fraction(trace.survived[paper_case]),
+            "drop_survival": fraction_true(trace.survived[paper_case]),
             "drop_survival_low": wilson_share(trace.survived[paper_case])[1],
-            "drop_recovery_time_median_s": _median(recovery_s[paper_case]),
-            "drop_forward_speed_after_landing_mps": _mean(forward[paper_case]),
-            "drop_walks_on": _fraction(walks_on[paper_case]),
+            "drop_recovery_time_median_s": finite_median(recovery_s[paper_case]),
+            "drop_forward_speed_after_landing_mps": finite_mean(forward[paper_case]),
+            "drop_walks_on": fraction_true(walks_on[paper_case]),
             "drop_walks_on_low": wilson_share(walks_on[paper_case])[1],
-            "drop_feet_height_survival": _fraction(trace.survived[feet_case]),
+            "drop_feet_height_survival": fraction_true(trace.survived[feet_case]),
             **wilson_share_keys(f"{feet}_survival", trace.survived[feet_case]),
             **wilson_share_keys(f"{feet}_walks_on", walks_on[feet_case]),
-            f"{feet}_recovery_time_median_s": _median(recovery_s[feet_case]),
-            f"{feet}_forward_speed_after_landing_mps": _mean(forward[feet_case]),
-            "drop_zero_command_survival": _fraction(trace.survived[zero_case]),
-            "drop_zero_command_recovery_time_median_s": _median(recovery_s[zero_case]),
-            "feet_touching_ground_while_held": _fraction(held_contacts),
+            f"{feet}_recovery_time_median_s": finite_median(recovery_s[feet_case]),
+            f"{feet}_forward_speed_after_landing_mps": finite_mean(forward[feet_case]),
+            "drop_zero_command_survival": fraction_true(trace.survived[zero_case]),
+            "drop_zero_command_recovery_time_median_s": finite_median(recovery_s[zero_case]),
+            "feet_touching_ground_while_held": fraction_true(held_contacts),
         },
         groups=groups,
         series={"time_s": time, "case_labels": np.array([c.label for c in cases]),
                 "height_m": trace.position[settle - 1:, :, 2], "release_s": np.array((walk + held) * trace.dt),
-                "forward_median_mps": np.stack([_nanmedian_rows(np.where(trace.alive[settle - 1:, g], trace.lin_vel[settle - 1:, g, 0], np.nan))
+                "forward_median_mps": np.stack([nanmedian_rows(np.where(trace.alive[settle - 1:, g], trace.lin_vel[settle - 1:, g, 0], np.nan))
                                                 for g in groups_idx], 1)},
         episodes=[trace.episode(g.start, f"drop/case{c}") for c, g in enumerate(groups_idx)],
     )
@@ -164,7 +164,7 @@ def drop_test(controller: Controller, env_cfg: EnvConfig, seed: int = 0, *, envs
 
 def plot_drop(r: ExperimentResult, out_dir: Path) -> Path:
     s = r.series
-    fig, (a, b) = _figure(2)
+    fig, (a, b) = new_figure(2)
     per_case = s["height_m"].shape[1] // max(len(s["case_labels"]), 1)
     for k, label in enumerate(s["case_labels"]):
         a.plot(s["time_s"], s["height_m"][:, k * per_case], color=f"C{k}", lw=1, label=str(label))
@@ -174,7 +174,7 @@ def plot_drop(r: ExperimentResult, out_dir: Path) -> Path:
     a.set(xlabel="time since the walk began (s)", ylabel="trunk height (m), first robot", title="lift, hold, drop")
     b.set(xlabel="time since the walk began (s)", ylabel="forward speed (m/s), median", title="walking on after landing")
     a.legend(fontsize=7)
-    return _save(fig, out_dir, r.name)
+    return save_figure(fig, out_dir, r.name)
 
 
 DROP = Experiment(

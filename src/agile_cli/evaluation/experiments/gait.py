@@ -12,9 +12,11 @@ import numpy as np
 
 from agile_cli.env.config import EnvConfig
 from agile_cli.evaluation.controllers import Controller
-from agile_cli.evaluation.experiments.protocol import SETTLE_S, _commands, _settle
-from agile_cli.evaluation.experiments.result import Experiment, ExperimentResult, _fraction, _group_slices, _median
-from agile_cli.evaluation.plots import _figure, _note_if_empty, _save
+from agile_cli.evaluation.experiments.protocol import SETTLE_S, forward_commands, settle_at_zero
+from agile_cli.evaluation.experiments.result import (
+    Experiment, ExperimentResult, finite_median, fraction_true, group_slices,
+)
+from agile_cli.evaluation.plots import new_figure, note_if_empty, save_figure
 from agile_cli.evaluation.rollout import Rollout
 from agile_cli.evaluation.signals import stepping_frequency, touchdown_speeds
 from agile_cli.robot.layout import LEGS
@@ -38,8 +40,8 @@ def foot_trajectories(controller: Controller, env_cfg: EnvConfig, seed: int = 0,
         raise ValueError(f"trajectory speeds {missing} are not among the commanded speeds {speeds}")
     n = len(speeds) * envs_per_speed
     rollout = Rollout(controller, env_cfg, n, seed, duration_s=settle_s + duration_s)
-    _settle(rollout, settle_s)
-    rollout.set_command(_commands(np.repeat(speeds, envs_per_speed), n))
+    settle_at_zero(rollout, settle_s)
+    rollout.set_command(forward_commands(np.repeat(speeds, envs_per_speed), n))
     for _ in range(rollout.steps_for(duration_s)):
         rollout.step()
     trace = rollout.trace()
@@ -51,17 +53,17 @@ def foot_trajectories(controller: Controller, env_cfg: EnvConfig, seed: int = 0,
     frequency = np.where(trace.survived, stepping_frequency(contact, trace.physics_dt), np.nan)
     measured = np.where(trace.survived, trace.lin_vel[-measure:, :, 0].mean(axis=0), np.nan)
     stride = measured / np.where(frequency > 0, frequency, np.nan)  # m travelled per gait cycle
-    groups_idx = _group_slices(len(speeds), envs_per_speed)
+    groups_idx = group_slices(len(speeds), envs_per_speed)
     groups = [
-        {"command_mps": s, "measured_mps": _median(measured[g]), "stepping_frequency_hz": _median(frequency[g]),
-         "stride_length_m": _median(stride[g]), "fallen": _fraction(~trace.survived[g])}
+        {"command_mps": s, "measured_mps": finite_median(measured[g]), "stepping_frequency_hz": finite_median(frequency[g]),
+         "stride_length_m": finite_median(stride[g]), "fallen": fraction_true(~trace.survived[g])}
         for s, g in zip(speeds, groups_idx)
     ]
     series: dict[str, np.ndarray] = {
         "speeds_mps": np.asarray(speeds), "frequency_hz": frequency.reshape(len(speeds), envs_per_speed),
         "measured_mps": measured.reshape(len(speeds), envs_per_speed), "trajectory_speeds_mps": np.asarray(trajectory_speeds, float),
     }
-    summary: dict[str, Any] = {"fallen": _fraction(~trace.survived)}
+    summary: dict[str, Any] = {"fallen": fraction_true(~trace.survived)}
     episodes = []
     for label, s in zip(("low", "high"), trajectory_speeds):
         g = groups_idx[speeds.index(float(s))]
@@ -72,7 +74,7 @@ def foot_trajectories(controller: Controller, env_cfg: EnvConfig, seed: int = 0,
         summary[f"{label}_speed_mps"] = float(s)
         summary[f"{label}_step_length_m"] = float(np.ptp(feet[..., 0], axis=0).mean())
         summary[f"{label}_step_height_m"] = float(np.ptp(feet[..., 2], axis=0).mean())
-        summary[f"{label}_stepping_frequency_hz"] = _median(frequency[g])
+        summary[f"{label}_stepping_frequency_hz"] = finite_median(frequency[g])
         episodes.append(trace.episode(robot, f"foot_trajectories/{label}_speed"))
     return FOOT_TRAJECTORIES.result(
         definitions=(f"{envs_per_speed} robots per forward command, {duration_s:g} s each, measured over the last "
@@ -86,7 +88,7 @@ def foot_trajectories(controller: Controller, env_cfg: EnvConfig, seed: int = 0,
 
 def plot_foot_trajectories(r: ExperimentResult, out_dir: Path) -> Path:
     s = r.series
-    fig, axes = _figure(3)
+    fig, axes = new_figure(3)
     both = np.concatenate([s["feet_low_m"], s["feet_high_m"]])
     margin = 0.03  # m around the feet's reach, the same for both panels so they compare
     xlim = (both[..., 0].min() - margin, both[..., 0].max() + margin)
@@ -103,7 +105,7 @@ def plot_foot_trajectories(r: ExperimentResult, out_dir: Path) -> Path:
     for k, v in enumerate(speeds):
         c.scatter(np.full(s["frequency_hz"].shape[1], v), s["frequency_hz"][k], color="C0", s=14)
     c.set(xlabel="forward command (m/s)", ylabel="stepping frequency (Hz)", title="touchdowns per foot per second")
-    return _save(fig, out_dir, r.name)
+    return save_figure(fig, out_dir, r.name)
 
 
 FOOT_TRAJECTORIES = Experiment(
@@ -135,10 +137,10 @@ def energy_and_impacts(controller: Controller, env_cfg: EnvConfig, seed: int = 0
     ramp = np.arange(n) >= n_const
     duration = ramp_s + hold_s
     rollout = Rollout(controller, env_cfg, n, seed, duration_s=settle_s + duration)
-    settle = _settle(rollout, settle_s)
-    rollout.set_command(_commands(np.concatenate([np.repeat(speeds, envs_per_speed), np.full(envs_per_speed, ramp_from)]), n))
+    settle = settle_at_zero(rollout, settle_s)
+    rollout.set_command(forward_commands(np.concatenate([np.repeat(speeds, envs_per_speed), np.full(envs_per_speed, ramp_from)]), n))
     for k in range(rollout.steps_for(duration)):
-        rollout.set_command(_commands(ramp_from * max(0.0, 1.0 - k * rollout.dt / ramp_s), envs_per_speed), ramp)
+        rollout.set_command(forward_commands(ramp_from * max(0.0, 1.0 - k * rollout.dt / ramp_s), envs_per_speed), ramp)
         rollout.step()
     trace = rollout.trace()
     rollout.close()
@@ -151,10 +153,10 @@ def energy_and_impacts(controller: Controller, env_cfg: EnvConfig, seed: int = 0
     torque = np.where(survived, trace.torque_sum[-measure:].mean(axis=0), np.nan)
     impact = np.where(survived, touchdown_speeds(contact, trace.foot_vel[window][..., 2], dt), np.nan)
     frequency = np.where(survived, stepping_frequency(contact, dt), np.nan)
-    groups_idx = _group_slices(len(speeds), envs_per_speed)
+    groups_idx = group_slices(len(speeds), envs_per_speed)
     groups = [
-        {"command_mps": s, "torque_sum_nm": _median(torque[g]), "touchdown_speed_mps": _median(impact[g]),
-         "stepping_frequency_hz": _median(frequency[g]), "fallen": _fraction(~survived[g])}
+        {"command_mps": s, "torque_sum_nm": finite_median(torque[g]), "touchdown_speed_mps": finite_median(impact[g]),
+         "stepping_frequency_hz": finite_median(frequency[g]), "fallen": fraction_true(~survived[g])}
         for s, g in zip(speeds, groups_idx)
     ]
     # the ramp robots, window by window after the settling phase
@@ -167,8 +169,8 @@ def energy_and_impacts(controller: Controller, env_cfg: EnvConfig, seed: int = 0
         alive = trace.alive[b - 1, ramp_idx]
         ramp_command[w] = trace.command[a:b, ramp_idx[0], 0].mean()
         f = stepping_frequency(trace.foot_contact[trace.physics_window(a, b)][:, ramp_idx], dt)
-        ramp_frequency[w] = _median(np.where(alive, f, np.nan))
-        ramp_torque[w] = _median(np.where(alive, trace.torque_sum[a:b, ramp_idx].mean(axis=0), np.nan))
+        ramp_frequency[w] = finite_median(np.where(alive, f, np.nan))
+        ramp_torque[w] = finite_median(np.where(alive, trace.torque_sum[a:b, ramp_idx].mean(axis=0), np.nan))
     by_speed = {row["command_mps"]: row for row in groups}
     lo, hi = min(speeds), max(speeds)
     return ENERGY.result(
@@ -184,7 +186,7 @@ def energy_and_impacts(controller: Controller, env_cfg: EnvConfig, seed: int = 0
             f"stepping_frequency_at_{hi:g}_mps_hz": by_speed[hi]["stepping_frequency_hz"],
             "ramp_first_window_frequency_hz": float(ramp_frequency[0]) if windows else math.nan,
             "ramp_last_window_frequency_hz": float(ramp_frequency[-1]) if windows else math.nan,
-            "fallen": _fraction(~survived),
+            "fallen": fraction_true(~survived),
         },
         groups=groups,
         series={"speeds_mps": np.asarray(speeds), "torque_sum_nm": torque[:n_const].reshape(len(speeds), envs_per_speed),
@@ -198,21 +200,21 @@ def energy_and_impacts(controller: Controller, env_cfg: EnvConfig, seed: int = 0
 
 def plot_energy(r: ExperimentResult, out_dir: Path) -> Path:
     s = r.series
-    fig, (a, b, c) = _figure(3)
+    fig, (a, b, c) = new_figure(3)
     speeds = s["speeds_mps"]
     for ax, key, ylabel in ((a, "torque_sum_nm", "sum of |joint torque| (N*m)"),
                             (b, "touchdown_speed_mps", "foot touchdown speed (m/s)")):
         for k, v in enumerate(speeds):
             ax.scatter(np.full(s[key].shape[1], v), s[key][k], color="C0", s=14)
         ax.set(xlabel="forward command (m/s)", ylabel=ylabel)
-    _note_if_empty(b, s["touchdown_speed_mps"], "no touchdowns")
+    note_if_empty(b, s["touchdown_speed_mps"], "no touchdowns")
     a.set(title="energy proxy")
     b.set(title="ground-impact proxy")
     c.plot(s["ramp_time_s"], s["ramp_frequency_hz"], "o-", color="C0", label="stepping frequency (Hz)")
     c.plot(s["ramp_time_s"], s["ramp_command_mps"], "s--", color="k", label="command (m/s)")
     c.set(xlabel="time since ramp start (s)", title="cadence as the command goes to 0")
     c.legend(fontsize=8)
-    return _save(fig, out_dir, r.name)
+    return save_figure(fig, out_dir, r.name)
 
 
 ENERGY = Experiment(

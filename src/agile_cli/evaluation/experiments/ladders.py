@@ -13,14 +13,14 @@ import numpy as np
 from agile_cli.env.config import EnvConfig
 from agile_cli.env.terrain import EVALUATION_TERRAIN_SEEDS
 from agile_cli.evaluation.controllers import Controller
-from agile_cli.evaluation.experiments.protocol import SETTLE_S, _commands
-from agile_cli.evaluation.experiments.result import Experiment, ExperimentResult, _mean, _median
+from agile_cli.evaluation.experiments.protocol import SETTLE_S, forward_commands
+from agile_cli.evaluation.experiments.result import Experiment, ExperimentResult, finite_mean, finite_median
 from agile_cli.evaluation.experiments.terrain import TERRAIN_ACCELERATE_S
 from agile_cli.evaluation.experiments.traversal import (
     PROGRESS_SHARE, alternating_headings, features_of, maps_for, maps_text, per_robot, pooled, share_with_interval,
     traverse,
 )
-from agile_cli.evaluation.plots import _figure, _save
+from agile_cli.evaluation.plots import new_figure, save_figure
 
 # Graded ladders beyond training (the training terrains are the first rungs: 5 cm steps,
 # slopes up to 15 deg), built with the graded training terrains "steps:<rise>" and
@@ -67,7 +67,7 @@ def breaking_points(controller: Controller, env_cfg: EnvConfig, seed: int = 0, *
                 vx = np.repeat(np.asarray(speeds, dtype=float), n)  # speed-major: each speed heads +x / -x half each
                 yaw = np.tile(alternating_headings(n), len(speeds))
                 trace, settle, ground = traverse(controller, env_cfg, seed, terrain, terrain_seed,
-                                                  _commands(vx, len(vx)), yaw, duration_s=duration_s, settle_s=settle_s)
+                                                  forward_commands(vx, len(vx)), yaw, duration_s=duration_s, settle_s=settle_s)
                 batches.append(per_robot(trace, settle, accelerate_s, ground, features_of(terrain)))
                 if len(batches) == 1:
                     rung_episodes.append(trace.episode(0, f"breaking_points/{ladder}"))
@@ -82,8 +82,8 @@ def breaking_points(controller: Controller, env_cfg: EnvConfig, seed: int = 0, *
                     "robots": int(sel.sum()), "maps": ", ".join(map(str, sorted(set(r["terrain_seed"][sel].tolist())))),
                     "survived": survival[i, j], "survival_low": low[i, j], "survival_high": high[i, j],
                     "progress": progress, "progress_low": progress_low, "progress_high": progress_high,
-                    "tracking_error_mps": _mean(r["error_xy"][sel]),
-                    "features_crossed": _median(r["features_crossed"][sel]),
+                    "tracking_error_mps": finite_mean(r["error_xy"][sel]),
+                    "features_crossed": finite_median(r["features_crossed"][sel]),
                     "broken": bool(survival[i, j] < BREAKING_SURVIVAL), "breaking_point": False,
                     "progress_broken": bool(progress < BREAKING_SURVIVAL),
                 })
@@ -134,7 +134,7 @@ def _breaking_definitions(env_cfg: EnvConfig, robots_per_speed: int, speeds: Seq
 def plot_breaking_points(r: ExperimentResult, out_dir: Path) -> Path:
     s = r.series
     ladders = [name for name in LADDERS if f"{name}_levels" in s]
-    fig, axes = _figure(max(1, len(ladders)))
+    fig, axes = new_figure(max(1, len(ladders)))
     for ax, ladder in zip(axes, ladders):
         levels = s[f"{ladder}_levels"]
         for j, speed in enumerate(s["speeds_mps"]):
@@ -148,7 +148,7 @@ def plot_breaking_points(r: ExperimentResult, out_dir: Path) -> Path:
         ax.set(xlabel=LADDERS[ladder][1], ylabel="survival (Wilson 95%)", ylim=(-0.02, 1.05),
                title=f"{ladder}: breaking points (dotted) where survival < {BREAKING_SURVIVAL:g}")
         ax.legend(fontsize=7)
-    return _save(fig, out_dir, r.name)
+    return save_figure(fig, out_dir, r.name)
 
 
 BREAKING_POINTS = Experiment(

@@ -65,20 +65,20 @@ class Experiment:
                                 episodes=episodes, easier=self.easier)
 
 
-def _median(values: np.ndarray) -> float:
+def finite_median(values: np.ndarray) -> float:
     """Median of the finite values; NaN if there are none."""
     values = np.asarray(values, dtype=float)
     values = values[np.isfinite(values)]
     return float(np.median(values)) if values.size else math.nan
 
 
-def _mean(values: np.ndarray) -> float:
+def finite_mean(values: np.ndarray) -> float:
     values = np.asarray(values, dtype=float)
     values = values[np.isfinite(values)]
     return float(values.mean()) if values.size else math.nan
 
 
-def _masked_mean(values: np.ndarray, mask: np.ndarray, axis: int) -> np.ndarray:
+def masked_mean(values: np.ndarray, mask: np.ndarray, axis: int) -> np.ndarray:
     """Mean of `values` where `mask`, along `axis`; NaN where the mask is empty."""
     count = mask.sum(axis=axis)
     total = np.where(mask, values, 0.0).sum(axis=axis)
@@ -87,29 +87,29 @@ def _masked_mean(values: np.ndarray, mask: np.ndarray, axis: int) -> np.ndarray:
         return np.where(count > 0, total / np.maximum(count, 1), np.nan)
 
 
-def _masked_std(values: np.ndarray, mask: np.ndarray) -> np.ndarray:
+def masked_std(values: np.ndarray, mask: np.ndarray) -> np.ndarray:
     """Standard deviation over robots (axis 1) where `mask`; NaN where the mask is empty."""
-    mean = _masked_mean(values, mask, axis=1)
-    return np.sqrt(np.maximum(_masked_mean(values**2, mask, axis=1) - mean**2, 0.0))
+    mean = masked_mean(values, mask, axis=1)
+    return np.sqrt(np.maximum(masked_mean(values**2, mask, axis=1) - mean**2, 0.0))
 
 
-def _masked_max(values: np.ndarray, mask: np.ndarray) -> np.ndarray:
+def masked_max(values: np.ndarray, mask: np.ndarray) -> np.ndarray:
     """Maximum over time (axis 0) where `mask`; NaN where the mask is empty."""
     return np.where(mask.any(axis=0), np.where(mask, values, -np.inf).max(axis=0), np.nan)
 
 
-def _nanmedian_rows(values: np.ndarray) -> np.ndarray:
+def nanmedian_rows(values: np.ndarray) -> np.ndarray:
     """Median over axis 1 ignoring NaN; NaN for rows without any value (no warning)."""
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
         return np.nanmedian(values, axis=1) if values.shape[1] else np.full(values.shape[0], np.nan)
 
 
-def _group_slices(num_groups: int, per_group: int) -> list[slice]:
+def group_slices(num_groups: int, per_group: int) -> list[slice]:
     return [slice(g * per_group, (g + 1) * per_group) for g in range(num_groups)]
 
 
-def _fraction(mask: np.ndarray) -> float:
+def fraction_true(mask: np.ndarray) -> float:
     return float(np.mean(mask)) if np.size(mask) else math.nan
 
 

@@ -13,18 +13,23 @@ import mujoco
 import numpy as np
 
 from agile_cli.env.config import EnvConfig
+from agile_cli.env.core import yaw_of
 from agile_cli.env.seeding import rng as seeded_rng
 from agile_cli.env.state_edits import forward_speed, gravity_body, ground_contacts, set_attitude
 from agile_cli.evaluation.controllers import Controller
-from agile_cli.evaluation.experiments.protocol import SETTLE_S, _aligned, _draw_steps, _ramped_commands, _settle
+from agile_cli.evaluation.experiments.protocol import (
+    SETTLE_S, aligned_windows, draw_steps, ramped_commands, settle_at_zero,
+)
 from agile_cli.evaluation.experiments.recovery import (
     ACCELERATE_S, COMMAND_RAMP_S, DISTURBANCE_WINDOW_S, GAIT_SPEEDS, GAIT_TOLERANCE, RECOVERY_HOLD_S, RECOVERY_SPEED,
     RECOVERY_TILT_DEG, RESUME_S, resumed, wilson_share, wilson_share_keys,
 )
-from agile_cli.evaluation.experiments.result import Experiment, ExperimentResult, _fraction, _median, _nanmedian_rows
-from agile_cli.evaluation.plots import _figure, _save
+from agile_cli.evaluation.experiments.result import (
+    Experiment, ExperimentResult, finite_median, fraction_true, nanmedian_rows,
+)
+from agile_cli.evaluation.plots import new_figure, save_figure
 from agile_cli.evaluation.rollout import Rollout
-from agile_cli.evaluation.signals import first_sustained, tilt_deg, yaw_of
+from agile_cli.evaluation.signals import first_sustained, tilt_deg
 
 ROLL_START_DEG = (45.0, 50.0)  # roll at the start, uniform in this range, half of the robots to each side ...
 ROLL_PITCH_DEG = 10.0  # ... pitched this much toward one low-side foot, so that it alone touches the ground
@@ -69,17 +74,17 @@ def roll_recovery(controller: Controller, env_cfg: EnvConfig, seed: int = 0, *, 
     side = np.where(np.arange(n) % 2 == 0, 1.0, -1.0)  # + left side up (rests on a right foot)
     roll = side * np.radians(draws.uniform(min(roll_deg), max(roll_deg), n))
     rollout = Rollout(controller, env_cfg, n, seed, duration_s=settle_s + accelerate_s + window_s + observe_s)
-    settle = _settle(rollout, settle_s)
+    settle = settle_at_zero(rollout, settle_s)
     sim = rollout.sim
     ramp, accelerate, window = (rollout.steps_for(s) for s in (COMMAND_RAMP_S, accelerate_s, window_s))
     observe = rollout.steps_for(observe_s)
-    begin = _draw_steps(draws, accelerate, window, n)
+    begin = draw_steps(draws, accelerate, window, n)
     start_qpos = np.zeros((n, sim.qpos.shape[1]))
     gap = np.zeros(n)
     speed_before = np.zeros(n)
     for k in range(accelerate + window + observe):
         if k <= ramp:
-            rollout.set_command(_ramped_commands(target_vx, k, ramp))
+            rollout.set_command(ramped_commands(target_vx, k, ramp))
         if (due := begin == k).any():
             idx = np.flatnonzero(due)
             speed_before[idx] = forward_speed(sim.qpos[idx], sim.qvel[idx])
@@ -104,24 +109,24 @@ def roll_recovery(controller: Controller, env_cfg: EnvConfig, seed: int = 0, *, 
     recovered = upright_in_time & trace.survived & resumed(trace, target_vx)
     recovery_s = np.where(recovered, (first - start + 1) * dt, np.nan)
     length = observe + 1
-    tilt = _aligned(trace.tilt_deg, start - 1, length)
-    alive = _aligned(trace.alive, start - 1, length)
+    tilt = aligned_windows(trace.tilt_deg, start - 1, length)
+    alive = aligned_windows(trace.alive, start - 1, length)
     labels = {"stand": "standing, zero command", "trot": f"trotting {GAIT_SPEEDS['trot']:g} m/s",
               "run": f"running {GAIT_SPEEDS['run']:g} m/s"}
     groups = []
     for g in gaits:
         m = gait == g
-        row = {"case": labels[g], "one_foot_down_at_start": _fraction(one_foot[m]),
-               "start_roll_deg": _median(np.degrees(np.abs(roll[m]))), "start_tilt_deg": _median(start_tilt[m]),
-               "second_foot_height_min_m": float(gap[m].min()), "forward_speed_before_mps": _median(speed_before[m])}
+        row = {"case": labels[g], "one_foot_down_at_start": fraction_true(one_foot[m]),
+               "start_roll_deg": finite_median(np.degrees(np.abs(roll[m]))), "start_tilt_deg": finite_median(start_tilt[m]),
+               "second_foot_height_min_m": float(gap[m].min()), "forward_speed_before_mps": finite_median(speed_before[m])}
         row.update(zip(("recovered", "recovered_low", "recovered_high"), wilson_share(recovered[m])))
-        row.update({"recovery_time_s": _median(recovery_s[m]), "survived": _fraction(trace.survived[m]),
-                    "upright_in_time": _fraction(upright_in_time[m]), "resumed": _fraction(resumed(trace, target_vx)[m])})
+        row.update({"recovery_time_s": finite_median(recovery_s[m]), "survived": fraction_true(trace.survived[m]),
+                    "upright_in_time": fraction_true(upright_in_time[m]), "resumed": fraction_true(resumed(trace, target_vx)[m])})
         groups.append(row)
     summary = {**wilson_share_keys("roll_recovery", recovered),
                **{k: v for g in gaits for k, v in wilson_share_keys(f"roll_recovery_{g}", recovered[gait == g]).items()},
-               "roll_recovery_time_median_s": _median(recovery_s), "roll_survival": _fraction(trace.survived),
-               "one_foot_down_at_start": _fraction(one_foot), "start_tilt_median_deg": _median(start_tilt)}
+               "roll_recovery_time_median_s": finite_median(recovery_s), "roll_survival": fraction_true(trace.survived),
+               "one_foot_down_at_start": fraction_true(one_foot), "start_tilt_median_deg": finite_median(start_tilt)}
     return ROLL_RECOVERY.result(
         definitions=(f"{envs_per_case} robots per case. The robots stand (zero command) or trot (forward command "
                      f"rising to {GAIT_SPEEDS['trot']:g} m/s over {COMMAND_RAMP_S:g} s); each is set, at its own moment "
@@ -143,7 +148,7 @@ def roll_recovery(controller: Controller, env_cfg: EnvConfig, seed: int = 0, *, 
         groups=groups,
         series={"time_s": np.arange(length) * dt, "case_labels": np.array([labels[g] for g in gaits]),
                 "tilt_deg": np.where(alive, tilt, np.nan), "case_of": np.repeat(np.arange(len(gaits)), envs_per_case),
-                "tilt_median_deg": np.stack([_nanmedian_rows(np.where(alive[:, gait == g], tilt[:, gait == g], np.nan))
+                "tilt_median_deg": np.stack([nanmedian_rows(np.where(alive[:, gait == g], tilt[:, gait == g], np.nan))
                                              for g in gaits], 1),
                 "recovered": np.array([wilson_share(recovered[gait == g]) for g in gaits]).reshape(-1, 3),
                 "within_s": np.array(within_s)},
@@ -153,7 +158,7 @@ def roll_recovery(controller: Controller, env_cfg: EnvConfig, seed: int = 0, *, 
 
 def plot_roll_recovery(r: ExperimentResult, out_dir: Path) -> Path:
     s = r.series
-    fig, (a, b) = _figure(2)
+    fig, (a, b) = new_figure(2)
     for i, case in enumerate(s["case_of"]):
         a.plot(s["time_s"], s["tilt_deg"][:, i], color=f"C{case}", lw=0.4, alpha=0.3)
     for k, label in enumerate(s["case_labels"]):
@@ -169,7 +174,7 @@ def plot_roll_recovery(r: ExperimentResult, out_dir: Path) -> Path:
     b.set_xticks(x, [str(c) for c in s["case_labels"]], fontsize=7)
     b.set(ylim=(-0.05, 1.05), ylabel="recovered (95% Wilson interval)", title="recovered within the window")
     b.legend(fontsize=7)
-    return _save(fig, out_dir, r.name)
+    return save_figure(fig, out_dir, r.name)
 
 
 ROLL_RECOVERY = Experiment(

@@ -20,12 +20,12 @@ import numpy as np
 from agile_cli.env.config import EnvConfig
 from agile_cli.env.observation import OBS_LAYOUT
 from agile_cli.evaluation.controllers import Controller
+from agile_cli.evaluation.experiments.protocol import SETTLE_S, in_start_frame, settle_at_zero
 from agile_cli.evaluation.experiments.recovery import RECOVERY_HOLD_S
-from agile_cli.evaluation.experiments.protocol import SETTLE_S, _in_start_frame, _settle
 from agile_cli.evaluation.experiments.result import (
-    Experiment, ExperimentResult, _fraction, _group_slices, _masked_mean, _median, _nanmedian_rows,
+    Experiment, ExperimentResult, finite_median, fraction_true, group_slices, masked_mean, nanmedian_rows,
 )
-from agile_cli.evaluation.plots import _figure, _save
+from agile_cli.evaluation.plots import new_figure, save_figure
 from agile_cli.evaluation.rollout import Rollout
 from agile_cli.evaluation.signals import first_sustained
 
@@ -76,7 +76,7 @@ def rope_guidance(controller: Controller, env_cfg: EnvConfig, seed: int = 0, *, 
     turn = np.tile(np.repeat([angle for _, angle in ROPE_TURNS], envs_per_turn), 2)
     adapt = np.arange(n) < paths  # first half: the mode; second half: the baseline
     rollout = Rollout(controller, env_cfg, n, seed, duration_s=settle_s + straight_s + turn_s + rest_s, external_forces=True)
-    settle = _settle(rollout, settle_s)
+    settle = settle_at_zero(rollout, settle_s)
     sim = rollout.sim
     start_xy = sim.unwrapped_xy().copy()
     heading = sim.trunk_yaw()
@@ -107,7 +107,7 @@ def rope_guidance(controller: Controller, env_cfg: EnvConfig, seed: int = 0, *, 
     distance = np.linalg.norm(trace.position[..., :2] - pull_path[..., :2], axis=-1)
     release = settle + pull_steps - 1  # trace index of the last pulled step
     pulled = slice(settle, release + 1)
-    mean_distance = _masked_mean(distance[pulled], trace.alive[pulled], axis=0)
+    mean_distance = masked_mean(distance[pulled], trace.alive[pulled], axis=0)
     moved = trace.position[release, :, :2] - start_xy
     pulled_by = pull_path[release, :, :2] - start_xy
     follow = np.sum(moved * pulled_by, axis=1) / np.maximum(np.sum(pulled_by**2, axis=1), 1e-9)
@@ -118,18 +118,18 @@ def rope_guidance(controller: Controller, env_cfg: EnvConfig, seed: int = 0, *, 
     first = first_sustained((speed < REST_SPEED)[release + 1:], hold)
     rest_s_after = np.where((first >= 0) & trace.survived, (first + 1) * trace.dt, np.nan)
     command_speed = np.linalg.norm(trace.command[..., :2], axis=-1)
-    groups_idx = _group_slices(2 * len(ROPE_TURNS), envs_per_turn)
+    groups_idx = group_slices(2 * len(ROPE_TURNS), envs_per_turn)
     survived = trace.survived
     followed = np.where(survived, follow, np.nan)
     modes = [("mode", name) for name, _ in ROPE_TURNS] + [("baseline (command 0)", name) for name, _ in ROPE_TURNS]
     groups = [
-        {"mode": mode, "turn": name, "survived": _fraction(survived[g]), "follow_ratio": _median(followed[g]),
-         "mean_distance_m": _median(mean_distance[g]), "distance_at_release_m": _median(np.where(survived[g], distance[release, g], np.nan)),
-         "peak_command_mps": _median(command_speed[:, g].max(axis=0)), "speed_last_second_mps": _median(final_speed[g]),
-         "time_to_rest_s": _median(rest_s_after[g])}
+        {"mode": mode, "turn": name, "survived": fraction_true(survived[g]), "follow_ratio": finite_median(followed[g]),
+         "mean_distance_m": finite_median(mean_distance[g]), "distance_at_release_m": finite_median(np.where(survived[g], distance[release, g], np.nan)),
+         "peak_command_mps": finite_median(command_speed[:, g].max(axis=0)), "speed_last_second_mps": finite_median(final_speed[g]),
+         "time_to_rest_s": finite_median(rest_s_after[g])}
         for (mode, name), g in zip(modes, groups_idx)
     ]
-    on, off = _median(followed[adapt]), _median(followed[~adapt])
+    on, off = finite_median(followed[adapt]), finite_median(followed[~adapt])
     follows = (np.isfinite(on) and np.isfinite(off) and on >= ROPE_FOLLOW_MIN and on - off >= ROPE_EARNED_MIN)
     groups_idx = groups_idx[:len(ROPE_TURNS)]  # the plots and episodes show the mode
     start = settle - 1
@@ -149,27 +149,27 @@ def rope_guidance(controller: Controller, env_cfg: EnvConfig, seed: int = 0, *, 
                      f"rest: from release until the horizontal speed stays below {REST_SPEED:g} m/s for "
                      f"{RECOVERY_HOLD_S:g} s. Summary numbers other than the baseline's are the mode's."),
         summary={
-            "survived": _fraction(survived[adapt]), "follow_ratio_median": on, "follow_ratio_baseline_median": off,
+            "survived": fraction_true(survived[adapt]), "follow_ratio_median": on, "follow_ratio_baseline_median": off,
             "follow_ratio_earned_by_mode": on - off if np.isfinite(on) and np.isfinite(off) else math.nan,
             "follows_rope": bool(follows),
-            "mean_distance_median_m": _median(mean_distance[adapt]), "speed_last_second_median_mps": _median(final_speed[adapt]),
-            "time_to_rest_median_s": _median(rest_s_after[adapt]), "came_to_rest": _fraction(np.isfinite(rest_s_after[adapt])),
+            "mean_distance_median_m": finite_median(mean_distance[adapt]), "speed_last_second_median_mps": finite_median(final_speed[adapt]),
+            "time_to_rest_median_s": finite_median(rest_s_after[adapt]), "came_to_rest": fraction_true(np.isfinite(rest_s_after[adapt])),
         },
         groups=groups,
         series={"time_s": trace.time[start:] - trace.time[start], "release_s": np.array(pull_steps * trace.dt),
                 "turns": np.array([name for name, _ in ROPE_TURNS]),
-                "distance_median_m": np.stack([_nanmedian_rows(np.where(trace.alive[start:, g], distance[start:, g], np.nan)) for g in groups_idx], 1),
-                "speed_median_mps": np.stack([_nanmedian_rows(np.where(trace.alive[start:, g], speed[start:, g], np.nan)) for g in groups_idx], 1),
-                "command_median_mps": np.stack([_nanmedian_rows(command_speed[start:, g]) for g in groups_idx], 1),
-                "robot_paths_m": _in_start_frame(trace.position[start:, first_robot], frame[0][first_robot], frame[1][first_robot]).transpose(1, 0, 2),
-                "pull_paths_m": _in_start_frame(pull_path[start:, first_robot], frame[0][first_robot], frame[1][first_robot]).transpose(1, 0, 2)},
+                "distance_median_m": np.stack([nanmedian_rows(np.where(trace.alive[start:, g], distance[start:, g], np.nan)) for g in groups_idx], 1),
+                "speed_median_mps": np.stack([nanmedian_rows(np.where(trace.alive[start:, g], speed[start:, g], np.nan)) for g in groups_idx], 1),
+                "command_median_mps": np.stack([nanmedian_rows(command_speed[start:, g]) for g in groups_idx], 1),
+                "robot_paths_m": in_start_frame(trace.position[start:, first_robot], frame[0][first_robot], frame[1][first_robot]).transpose(1, 0, 2),
+                "pull_paths_m": in_start_frame(pull_path[start:, first_robot], frame[0][first_robot], frame[1][first_robot]).transpose(1, 0, 2)},
         episodes=[trace.episode(r, f"rope/{name}_turn", markers={"pull_point": pull_path}) for r, (name, _) in zip(first_robot, ROPE_TURNS)],
     )
 
 
 def plot_rope(r: ExperimentResult, out_dir: Path) -> Path:
     s = r.series
-    fig, (a, b) = _figure(2)
+    fig, (a, b) = new_figure(2)
     for k, turn in enumerate(s["turns"]):
         robot, pull = s["robot_paths_m"][k], s["pull_paths_m"][k]
         a.plot(robot[:, 0], robot[:, 1], color=f"C{k}", label=f"trunk ({turn} turn)")
@@ -182,7 +182,7 @@ def plot_rope(r: ExperimentResult, out_dir: Path) -> Path:
     b.axvline(float(s["release_s"]), color="k", lw=1, ls="--", label="release")
     b.set(xlabel="time (s)", ylabel="m  or  m/s", title="distance and speed (median)")
     b.legend(fontsize=7)
-    return _save(fig, out_dir, r.name)
+    return save_figure(fig, out_dir, r.name)
 
 
 ROPE = Experiment(

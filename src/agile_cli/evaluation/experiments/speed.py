@@ -12,11 +12,11 @@ import numpy as np
 
 from agile_cli.env.config import EnvConfig
 from agile_cli.evaluation.controllers import Controller
-from agile_cli.evaluation.experiments.protocol import SETTLE_S, _commands, _settle
+from agile_cli.evaluation.experiments.protocol import SETTLE_S, forward_commands, settle_at_zero
 from agile_cli.evaluation.experiments.result import (
-    Experiment, ExperimentResult, _fraction, _masked_mean, _masked_std, _mean, _median,
+    Experiment, ExperimentResult, finite_mean, finite_median, fraction_true, masked_mean, masked_std,
 )
-from agile_cli.evaluation.plots import _figure, _identity, _note_if_empty, _save
+from agile_cli.evaluation.plots import draw_identity, new_figure, note_if_empty, save_figure
 from agile_cli.evaluation.rollout import Rollout, Trace
 from agile_cli.robot.layout import LEGS
 
@@ -72,10 +72,10 @@ def linear_speed_tracking(controller: Controller, env_cfg: EnvConfig, seed: int 
     if list(speeds) != sorted(speeds):
         raise ValueError(f"linear speed stages must increase, got {speeds}")
     rollout = Rollout(controller, env_cfg, envs, seed, duration_s=settle_s + stage_s * len(speeds))
-    settle = _settle(rollout, settle_s)
+    settle = settle_at_zero(rollout, settle_s)
     stage = rollout.steps_for(stage_s)
     for speed in speeds:
-        rollout.set_command(_commands(speed, envs))
+        rollout.set_command(forward_commands(speed, envs))
         for _ in range(stage):
             rollout.step()
     trace = rollout.trace()
@@ -109,9 +109,9 @@ def linear_speed_tracking(controller: Controller, env_cfg: EnvConfig, seed: int 
 
     alive = trace.alive
     groups = [
-        {"command_mps": speed, "measured_mps": _mean(stage_mean[k][valid[k]]), "tracked": _fraction(tracked[k]),
-         "fallen": _fraction(~standing[k]), "leg_collision": _fraction(standing[k] & ~valid[k]),
-         "knee_ground_contact": _fraction(knee[k])}
+        {"command_mps": speed, "measured_mps": finite_mean(stage_mean[k][valid[k]]), "tracked": fraction_true(tracked[k]),
+         "fallen": fraction_true(~standing[k]), "leg_collision": fraction_true(standing[k] & ~valid[k]),
+         "knee_ground_contact": fraction_true(knee[k])}
         for k, speed in enumerate(speeds)
     ]
     # share of the (alive) control steps with a thigh/calf ground contact, stages up to 2 m/s
@@ -139,19 +139,19 @@ def linear_speed_tracking(controller: Controller, env_cfg: EnvConfig, seed: int 
                      f"top_speed_median_best_{window_s:g}s_mps is the median over all {envs} robots, _max the best "
                      "robot."),
         summary={
-            "highest_tracked_command_median_mps": _median(highest), "highest_tracked_command_max_mps": float(highest.max()),
-            "fastest_measured_speed_median_mps": _median(fastest), "fastest_measured_speed_max_mps": float(fastest.max()),
-            "fallen": _fraction(~trace.survived), "leg_collision": _fraction(collide[settle:].any(axis=0)),
-            "feet_too_close": _fraction(feet_close[settle:].any(axis=0)),
+            "highest_tracked_command_median_mps": finite_median(highest), "highest_tracked_command_max_mps": float(highest.max()),
+            "fastest_measured_speed_median_mps": finite_median(fastest), "fastest_measured_speed_max_mps": float(fastest.max()),
+            "fallen": fraction_true(~trace.survived), "leg_collision": fraction_true(collide[settle:].any(axis=0)),
+            "feet_too_close": fraction_true(feet_close[settle:].any(axis=0)),
             "knee_contact_step_share_up_to_2_mps": knee_share,
-            f"top_speed_median_best_{window_s:g}s_mps": _median(best),
+            f"top_speed_median_best_{window_s:g}s_mps": finite_median(best),
             f"top_speed_max_best_{window_s:g}s_mps": float(best.max()), "top_speed_robots": envs,
         },
         groups=groups,
         series={
             "time_s": trace.time[settle - 1:] - trace.time[settle - 1], "command_mps": trace.command[settle - 1:, 0, 0],
-            "measured_mean_mps": _masked_mean(vx, alive, axis=1)[settle - 1:],
-            "measured_std_mps": _masked_std(vx, alive)[settle - 1:],
+            "measured_mean_mps": masked_mean(vx, alive, axis=1)[settle - 1:],
+            "measured_std_mps": masked_std(vx, alive)[settle - 1:],
             "stage_commands_mps": np.asarray(speeds), "stage_mean_mps": stage_mean, "highest_tracked_mps": highest,
             "best_window_mps": best,
         },
@@ -161,7 +161,7 @@ def linear_speed_tracking(controller: Controller, env_cfg: EnvConfig, seed: int 
 
 def plot_linear_speed(r: ExperimentResult, out_dir: Path) -> Path:
     s = r.series
-    fig, (a, b) = _figure(2)
+    fig, (a, b) = new_figure(2)
     a.step(s["time_s"], s["command_mps"], where="post", color="k", label="command")
     mean, std = s["measured_mean_mps"], s["measured_std_mps"]
     a.plot(s["time_s"], mean, color="C0", label="measured (mean of standing robots)")
@@ -171,15 +171,15 @@ def plot_linear_speed(r: ExperimentResult, out_dir: Path) -> Path:
     commands = s["stage_commands_mps"]
     for k, c in enumerate(commands):
         b.scatter(np.full(s["stage_mean_mps"].shape[1], c), s["stage_mean_mps"][k], color="C0", s=12)
-    _identity(b, commands)
-    _note_if_empty(b, s["stage_mean_mps"], "no measurements")
+    draw_identity(b, commands)
+    note_if_empty(b, s["stage_mean_mps"], "no measurements")
     best = s["best_window_mps"]
     b.axhline(float(np.median(best)), color="C2", lw=1, label="top speed (median of best windows)")
     b.set(xlabel="command (m/s)", ylabel="mean speed, 2nd half of stage (m/s)",
           title=f"highest tracked {r.summary['highest_tracked_command_median_mps']:g} m/s, "
                 f"top {np.median(best):.2f} m/s (medians)")
     b.legend(fontsize=8)
-    return _save(fig, out_dir, r.name)
+    return save_figure(fig, out_dir, r.name)
 
 
 LINEAR_SPEED = Experiment(

@@ -27,15 +27,15 @@ import numpy as np
 from agile_cli.env.config import EnvConfig
 from agile_cli.env.terrain import EVALUATION_TERRAIN_SEEDS, EVALUATION_TERRAINS, TRAINING_TERRAINS, parse_terrain
 from agile_cli.evaluation.controllers import Controller
-from agile_cli.evaluation.experiments.protocol import SETTLE_S, _commands
+from agile_cli.evaluation.experiments.protocol import SETTLE_S, forward_commands
 from agile_cli.evaluation.experiments.result import (
-    Experiment, ExperimentResult, _fraction, _masked_mean, _mean, _median,
+    Experiment, ExperimentResult, finite_mean, finite_median, fraction_true, masked_mean,
 )
 from agile_cli.evaluation.experiments.traversal import (
     PROGRESS_SHARE, STEP_EDGE_RISE, alternating_headings, features_of, is_plane, maps_for, maps_text, per_robot, pooled,
     share_with_interval, traverse,
 )
-from agile_cli.evaluation.plots import _figure, _save
+from agile_cli.evaluation.plots import new_figure, save_figure
 
 
 TERRAIN_SET: tuple[str, ...] = TRAINING_TERRAINS + EVALUATION_TERRAINS  # the training terrains as the reference
@@ -108,7 +108,7 @@ def terrain_traversal(controller: Controller, env_cfg: EnvConfig, seed: int = 0,
         features = features_of(terrain)
         batches = []
         for terrain_seed, n in maps_for(terrain, robots, terrain_seeds):
-            trace, settle, ground = traverse(controller, env_cfg, seed, terrain, terrain_seed, _commands(speed, n),
+            trace, settle, ground = traverse(controller, env_cfg, seed, terrain, terrain_seed, forward_commands(speed, n),
                                               alternating_headings(n) if features else None,
                                               duration_s=duration_s, settle_s=settle_s)
             batches.append(per_robot(trace, settle, accelerate_s, ground, features))
@@ -120,10 +120,10 @@ def terrain_traversal(controller: Controller, env_cfg: EnvConfig, seed: int = 0,
         target = skill_target(terrain, trained_on)
         survival, survival_low, survival_high = share_with_interval(r["survived"])
         progress, progress_low, progress_high = share_with_interval(r["progressed"])
-        error = _mean(r["error_xy"])
+        error = finite_mean(r["error_xy"])
         met = skill_met(target, survival_low, progress_low, error)
         seeds = sorted(set(int(v) for v in r["terrain_seed"]))
-        per_map = ", ".join(f"{s}: {_fraction(r['survived'][r['terrain_seed'] == s]):.3g}" for s in seeds)
+        per_map = ", ".join(f"{s}: {fraction_true(r['survived'][r['terrain_seed'] == s]):.3g}" for s in seeds)
         plane = is_plane(terrain)
         groups.append({
             "terrain": terrain, "seen_in_training": seen, "maps": "plane" if plane else ", ".join(map(str, seeds)),
@@ -133,21 +133,21 @@ def terrain_traversal(controller: Controller, env_cfg: EnvConfig, seed: int = 0,
             "robots": robots, "headings": "+x / -x" if features else "random",
             "survived": survival, "survival_low": survival_low, "survival_high": survival_high,
             "progress": progress, "progress_low": progress_low, "progress_high": progress_high,
-            "tracking_error_mps": error, "vx_error_mps": _mean(r["error_vx"]),
-            "abs_yaw_rate_radps": _mean(r["yaw_rate"]),
-            "distance_m": _median(np.where(r["survived"], r["distance_m"], np.nan)),
-            "features_crossed": _median(r["features_crossed"]),
-            "stepping_frequency_hz": _median(r["frequency"]), "foot_slip_mps": _median(r["slip"]),
+            "tracking_error_mps": error, "vx_error_mps": finite_mean(r["error_vx"]),
+            "abs_yaw_rate_radps": finite_mean(r["yaw_rate"]),
+            "distance_m": finite_median(np.where(r["survived"], r["distance_m"], np.nan)),
+            "features_crossed": finite_median(r["features_crossed"]),
+            "stepping_frequency_hz": finite_median(r["frequency"]), "foot_slip_mps": finite_median(r["slip"]),
             "survival_per_map": per_map if len(seeds) > 1 else "", "skill_met": met,
         })
-        mean_vx.append(_masked_mean(r["vx_series"], r["alive_series"], axis=1))
+        mean_vx.append(masked_mean(r["vx_series"], r["alive_series"], axis=1))
         for key in ("features_crossed", "terrain_seed", "heading_rad", "distance_m", "survived", "progressed"):
             series[f"{terrain}/{key}"] = r[key]  # per robot
     by_name = {row["terrain"]: row for row in groups}
     unseen = [row for row in groups if not row["seen_in_training"]]
     summary = {  # v1 (bench/pipeline_bench.py reads them)
-        "survival_unseen_terrains": _mean([row["survived"] for row in unseen]),
-        "tracking_error_unseen_mps": _mean([row["tracking_error_mps"] for row in unseen]),
+        "survival_unseen_terrains": finite_mean([row["survived"] for row in unseen]),
+        "tracking_error_unseen_mps": finite_mean([row["tracking_error_mps"] for row in unseen]),
         # provenance: what the run trained on, on which map, and which maps were evaluated
         "trained_on": list(trained_on), "training_terrain_seed": env_cfg.terrain_seed,
         "evaluation_terrain_seeds": [int(v) for v in terrain_seeds],
@@ -213,7 +213,7 @@ def _terrain_definitions(env_cfg: EnvConfig, envs_per_terrain: int | None, terra
 
 def plot_terrains(r: ExperimentResult, out_dir: Path) -> Path:
     s = r.series
-    fig, (a, b, c) = _figure(3)
+    fig, (a, b, c) = new_figure(3)
     names = [row["terrain"] for row in r.groups]
     x = np.arange(len(names))
     for offset, key, label in ((-0.2, "survived", "survival"), (0.2, "progress", "progress")):
@@ -240,7 +240,7 @@ def plot_terrains(r: ExperimentResult, out_dir: Path) -> Path:
     c.axhline(float(s["command_mps"]), color="k", lw=1, ls="--")
     c.set(xlabel="time since command (s)", ylabel="forward speed (m/s), mean of standing robots", title="speed per terrain")
     c.legend(fontsize=7)
-    return _save(fig, out_dir, r.name)
+    return save_figure(fig, out_dir, r.name)
 
 
 TERRAINS = Experiment(

@@ -14,10 +14,12 @@ from agile_cli.env.config import EnvConfig
 from agile_cli.env.seeding import rng as seeded_rng
 from agile_cli.evaluation.controllers import Controller
 from agile_cli.evaluation.experiments.protocol import (
-    SETTLE_S, WALK_START_MPS, _constant_command_trace, _switch_command_trace,
+    SETTLE_S, WALK_START_MPS, constant_command_trace, switch_command_trace,
 )
-from agile_cli.evaluation.experiments.result import Experiment, ExperimentResult, _fraction, _mean, wilson_interval
-from agile_cli.evaluation.plots import _figure, _note_if_empty, _save
+from agile_cli.evaluation.experiments.result import (
+    Experiment, ExperimentResult, finite_mean, fraction_true, wilson_interval,
+)
+from agile_cli.evaluation.plots import new_figure, note_if_empty, save_figure
 from agile_cli.evaluation.signals import tracking_errors
 
 
@@ -34,7 +36,7 @@ def omnidirectional_tracking(controller: Controller, env_cfg: EnvConfig, seed: i
     rng = seeded_rng(seed, "omni_commands")
     lo, hi = np.array([c.vx[0], c.vy[0], c.wz[0]]), np.array([c.vx[1], c.vy[1], c.wz[1]])
     command = rng.uniform(lo, hi, size=(envs, 3))
-    trace, settle = _constant_command_trace(controller, env_cfg, seed, command, duration_s=duration_s, settle_s=settle_s)
+    trace, settle = constant_command_trace(controller, env_cfg, seed, command, duration_s=duration_s, settle_s=settle_s)
     measured = slice(settle + int(round(accelerate_s / trace.dt)), trace.steps)
     xy_error, wz_error = tracking_errors(trace.lin_vel[measured], trace.ang_vel[measured], trace.alive[measured], command)
     speed = np.linalg.norm(command[:, :2], axis=1)
@@ -43,8 +45,8 @@ def omnidirectional_tracking(controller: Controller, env_cfg: EnvConfig, seed: i
     for a, b in bands:
         g = (speed >= a) & (speed < b)
         groups.append({"command_speed_mps": f"{a:g}-{b:g}" if np.isfinite(b) else f">= {a:g}", "robots": int(g.sum()),
-                       "xy_error_mps": _mean(xy_error[g]), "wz_error_radps": _mean(wz_error[g]),
-                       "fallen": _fraction(~trace.survived[g])})
+                       "xy_error_mps": finite_mean(xy_error[g]), "wz_error_radps": finite_mean(wz_error[g]),
+                       "fallen": fraction_true(~trace.survived[g])})
     return OMNIDIRECTIONAL.result(
         paper=OMNIDIRECTIONAL.paper.format(c=c),
         definitions=(f"{envs} robots, each with one command drawn uniformly from the training ranges, held for "
@@ -52,8 +54,8 @@ def omnidirectional_tracking(controller: Controller, env_cfg: EnvConfig, seed: i
                      "body-frame velocity over the measured samples, a fallen robot's samples after its fall counting "
                      "as standing still (error |c_xy|: a robot that falls early does not drop out of the error), "
                      "averaged over robots; wz error likewise. Fall rate: share of robots that fell."),
-        summary={"xy_error_mps": _mean(xy_error), "wz_error_radps": _mean(wz_error),
-                 "fall_rate": _fraction(~trace.survived)},
+        summary={"xy_error_mps": finite_mean(xy_error), "wz_error_radps": finite_mean(wz_error),
+                 "fall_rate": fraction_true(~trace.survived)},
         groups=groups,
         series={"command": command, "xy_error_mps": xy_error, "wz_error_radps": wz_error},
         episodes=[trace.episode(int(np.argmax(speed)), "omnidirectional/fastest_command")],
@@ -63,13 +65,13 @@ def omnidirectional_tracking(controller: Controller, env_cfg: EnvConfig, seed: i
 def plot_omnidirectional(r: ExperimentResult, out_dir: Path) -> Path:
     s = r.series
     command = s["command"]
-    fig, (a, b) = _figure(2)
+    fig, (a, b) = new_figure(2)
     a.scatter(np.linalg.norm(command[:, :2], axis=1), s["xy_error_mps"], s=12)
     a.set(xlabel="|c_xy| commanded (m/s)", ylabel="mean |v_xy - c_xy| (m/s)", title="linear velocity error")
-    _note_if_empty(a, s["xy_error_mps"], "no samples")
+    note_if_empty(a, s["xy_error_mps"], "no samples")
     b.scatter(np.abs(command[:, 2]), s["wz_error_radps"], s=12, color="C1")
     b.set(xlabel="|c_wz| commanded (rad/s)", ylabel="mean |w_z - c_wz| (rad/s)", title="yaw rate error")
-    return _save(fig, out_dir, r.name)
+    return save_figure(fig, out_dir, r.name)
 
 
 OMNIDIRECTIONAL = Experiment(
@@ -123,7 +125,7 @@ def command_grid(controller: Controller, env_cfg: EnvConfig, seed: int = 0, *,
     walking = np.repeat(np.array([s == "walking" for s in starts]), num_cells * envs_per_cell)
     before = np.zeros_like(command)
     before[walking, 0] = walk_speed
-    trace, switch = _switch_command_trace(controller, env_cfg, seed, before, command, before_s=walk_s,
+    trace, switch = switch_command_trace(controller, env_cfg, seed, before, command, before_s=walk_s,
                                           duration_s=hold_s, settle_s=settle_s)
     measured = slice(switch + int(round(accelerate_s / trace.dt)), trace.steps)
     xy_error, wz_error = tracking_errors(trace.lin_vel[measured], trace.ang_vel[measured], trace.alive[measured],
@@ -196,7 +198,7 @@ def plot_command_grid(r: ExperimentResult, out_dir: Path) -> Path:
     """Per start, the worst over wz of each (vx, vy): the fall rate, then the tracking error."""
     s = r.series
     starts = list(s["starts"])
-    fig, axes = _figure(2 * len(starts))
+    fig, axes = new_figure(2 * len(starts))
     vx, vy = s["axes_vx"], s["axes_vy"]
     panels = [(s["fall_rate"], "fall rate", GRID_FALL_TARGET, 1.0), (s["xy_error_mps"], "|v_xy - c_xy| (m/s)",
                                                                       GRID_ERROR_TARGET, None)]
@@ -217,7 +219,7 @@ def plot_command_grid(r: ExperimentResult, out_dir: Path) -> Path:
             fig.colorbar(image, ax=ax, shrink=0.8)
             ax.grid(False)
             ax.set(xlabel="vx command (m/s)", ylabel="vy command (m/s)", title=f"{label}, from {start} (worst over wz)")
-    return _save(fig, out_dir, r.name)
+    return save_figure(fig, out_dir, r.name)
 
 
 COMMAND_GRID = Experiment(

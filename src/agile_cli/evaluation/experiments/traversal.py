@@ -14,8 +14,8 @@ from agile_cli.env.config import EnvConfig
 from agile_cli.env.state_edits import hold_trunk
 from agile_cli.env.terrain import PERIOD, SAMPLE_RESOLUTION, ground_height, make_ground, parse_terrain, wrap_xy
 from agile_cli.evaluation.controllers import Controller
-from agile_cli.evaluation.experiments.protocol import _in_start_frame, _settle
-from agile_cli.evaluation.experiments.result import _fraction, _masked_mean, wilson_interval
+from agile_cli.evaluation.experiments.protocol import in_start_frame, settle_at_zero
+from agile_cli.evaluation.experiments.result import fraction_true, masked_mean, wilson_interval
 from agile_cli.evaluation.rollout import Rollout, Trace
 from agile_cli.evaluation.signals import slip_speed, stepping_frequency, tracking_errors
 from agile_cli.robot.a1 import Ground
@@ -116,7 +116,7 @@ def traverse(controller: Controller, env_cfg: EnvConfig, seed: int, terrain: str
     rollout = Rollout(controller, cfg, len(command), seed, duration_s=settle_s + duration_s, terrain=terrain)
     if yaw is not None:
         _head_across(rollout, yaw)
-    settle = _settle(rollout, settle_s)
+    settle = settle_at_zero(rollout, settle_s)
     rollout.set_command(command)
     for _ in range(rollout.steps_for(duration_s)):
         rollout.step()
@@ -134,7 +134,7 @@ def per_robot(trace: Trace, settle: int, accelerate_s: float, ground: Ground, fe
     window = trace.physics_window(measured.start, trace.steps)
     contact, survived = trace.foot_contact[window], trace.survived
     start = settle - 1  # the state at the command's start
-    distance = _in_start_frame(trace.position[-1:], trace.position[start, :, :2], trace.yaw[start])[0, :, 0]
+    distance = in_start_frame(trace.position[-1:], trace.position[start, :, :2], trace.yaw[start])[0, :, 0]
     commanded = trace.command[settle:, :, 0].sum(axis=0) * trace.dt  # m, along the starting heading
     crossed = (features_crossed(trace, start, ground, features) if features
                else np.full(trace.command.shape[1], np.nan))
@@ -143,7 +143,7 @@ def per_robot(trace: Trace, settle: int, accelerate_s: float, ground: Ground, fe
         "progressed": survived & (distance >= PROGRESS_SHARE * commanded),
         "distance_m": distance, "features_crossed": crossed,
         "error_xy": error_xy, "error_vx": np.abs(np.where(alive, v[..., 0], 0.0) - c[..., 0]).mean(axis=0),
-        "yaw_rate": _masked_mean(np.abs(trace.ang_vel[measured, :, 2]), alive, axis=0),
+        "yaw_rate": masked_mean(np.abs(trace.ang_vel[measured, :, 2]), alive, axis=0),
         "frequency": np.where(survived, stepping_frequency(contact, trace.physics_dt), np.nan),
         "slip": np.where(survived, slip_speed(contact, trace.foot_vel[window][..., :2]), np.nan),
         "terrain_seed": np.full(trace.command.shape[1], trace.terrain_seed), "heading_rad": trace.yaw[start],
@@ -159,7 +159,7 @@ def pooled(batches: Sequence[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
 def share_with_interval(mask: np.ndarray) -> tuple[float, float, float]:
     """Share of True, with its Wilson 95% interval."""
     low, high = wilson_interval(int(np.sum(mask)), int(np.size(mask)))
-    return _fraction(mask), low, high
+    return fraction_true(mask), low, high
 
 
 def is_plane(terrain: str) -> bool:

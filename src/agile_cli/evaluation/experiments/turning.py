@@ -12,9 +12,11 @@ import numpy as np
 
 from agile_cli.env.config import EnvConfig
 from agile_cli.evaluation.controllers import Controller
-from agile_cli.evaluation.experiments.protocol import SETTLE_S, _commands, _in_start_frame, _settle
-from agile_cli.evaluation.experiments.result import Experiment, ExperimentResult, _fraction, _group_slices, _median
-from agile_cli.evaluation.plots import _figure, _identity, _note_if_empty, _save
+from agile_cli.evaluation.experiments.protocol import SETTLE_S, forward_commands, in_start_frame, settle_at_zero
+from agile_cli.evaluation.experiments.result import (
+    Experiment, ExperimentResult, finite_median, fraction_true, group_slices,
+)
+from agile_cli.evaluation.plots import draw_identity, new_figure, note_if_empty, save_figure
 from agile_cli.evaluation.rollout import Rollout
 from agile_cli.evaluation.signals import net_yaw_change, turn_time
 
@@ -61,8 +63,8 @@ def angular_speed_tracking(controller: Controller, env_cfg: EnvConfig, seed: int
     n = len(rates_arr) * envs_per_rate
     rate = np.repeat(rates_arr, envs_per_rate)
     rollout = Rollout(controller, env_cfg, n, seed, duration_s=settle_s + max_turn_s)
-    settle = _settle(rollout, settle_s)
-    rollout.set_command(_commands(forward_speed, n, rate))
+    settle = settle_at_zero(rollout, settle_s)
+    rollout.set_command(forward_commands(forward_speed, n, rate))
     for _ in range(rollout.steps_for(max_turn_s)):
         rollout.step()
     trace = rollout.trace()
@@ -76,16 +78,16 @@ def angular_speed_tracking(controller: Controller, env_cfg: EnvConfig, seed: int
     ratio = mean_rate / np.abs(rate)  # completed turns only (NaN otherwise): the v1 figures
     achieved = turns["achieved_rate_radps"]  # every robot, see analyse_turns
     ratio_all = achieved / np.abs(rate)
-    groups_idx = _group_slices(len(rates_arr), envs_per_rate)
+    groups_idx = group_slices(len(rates_arr), envs_per_rate)
     lo, hi = YAW_RATIO_BAND
     groups = []
     for r, g in zip(rates_arr, groups_idx):
-        share, group_ratio = _fraction(completed[g]), _median(ratio_all[g])
+        share, group_ratio = fraction_true(completed[g]), finite_median(ratio_all[g])
         groups.append({
             "command_radps": float(r), "turn": "left" if r > 0 else "right", "completed": share,
-            "turn_time_s": _median(turn_s[g]), "mean_angular_speed_radps": _median(mean_rate[g]),
-            "ratio_to_command": _median(ratio[g]), "ratio_all_robots": group_ratio,
-            "wrong_direction": _fraction(wrong[g]), "fallen": _fraction(~trace.survived[g]),
+            "turn_time_s": finite_median(turn_s[g]), "mean_angular_speed_radps": finite_median(mean_rate[g]),
+            "ratio_to_command": finite_median(ratio[g]), "ratio_all_robots": group_ratio,
+            "wrong_direction": fraction_true(wrong[g]), "fallen": fraction_true(~trace.survived[g]),
             "met": bool(share >= YAW_COMPLETED_TARGET and lo <= group_ratio <= hi),
         })
     shares = np.array([g["completed"] for g in groups])
@@ -93,7 +95,7 @@ def angular_speed_tracking(controller: Controller, env_cfg: EnvConfig, seed: int
     # the worst group: the lowest completed share, then the median ratio farthest from 1
     worst = min(range(len(groups)), key=lambda k: (shares[k], -abs(group_ratios[k] - 1.0)))
     v1 = np.abs(rate) <= V1_MAX_YAW_RATE + 1e-9
-    paths = _in_start_frame(trace.position[start:], trace.position[start, :, :2], trace.yaw[start])
+    paths = in_start_frame(trace.position[start:], trace.position[start, :, :2], trace.yaw[start])
     after_turn = completed & (np.arange(len(paths))[:, None] > done_index - start)
     paths[after_turn] = np.nan  # a robot is drawn until its turn is complete
     left, right = rate > 0, rate < 0
@@ -114,15 +116,15 @@ def angular_speed_tracking(controller: Controller, env_cfg: EnvConfig, seed: int
                      "completed turns only. Wrong direction: the net heading change (to the end, or to a fall) opposes "
                      f"the command by more than {WRONG_TURN_MIN_RAD:g} rad."),
         summary={
-            "ratio_to_command_median": _median(ratio[v1]), "ratio_left_turns_median": _median(ratio[left & v1]),
-            "ratio_right_turns_median": _median(ratio[right & v1]), "completed": _fraction(completed[v1]),
-            "wrong_direction": _fraction(wrong[v1]), "fallen": _fraction(~trace.survived[v1]),
+            "ratio_to_command_median": finite_median(ratio[v1]), "ratio_left_turns_median": finite_median(ratio[left & v1]),
+            "ratio_right_turns_median": finite_median(ratio[right & v1]), "completed": fraction_true(completed[v1]),
+            "wrong_direction": fraction_true(wrong[v1]), "fallen": fraction_true(~trace.survived[v1]),
             "yaw_completed_share_min": float(shares.min()),
-            "yaw_ratio_median_left": _median(ratio_all[left]), "yaw_ratio_median_right": _median(ratio_all[right]),
+            "yaw_ratio_median_left": finite_median(ratio_all[left]), "yaw_ratio_median_right": finite_median(ratio_all[right]),
             "yaw_ratio_group_median_min": float(np.nanmin(group_ratios)) if np.isfinite(group_ratios).any() else math.nan,
             "yaw_ratio_group_median_max": float(np.nanmax(group_ratios)) if np.isfinite(group_ratios).any() else math.nan,
             "yaw_groups_met": int(sum(g["met"] for g in groups)), "yaw_groups": len(groups),
-            "yaw_worst_group_radps": float(rates_arr[worst]), "yaw_fallen": _fraction(~trace.survived),
+            "yaw_worst_group_radps": float(rates_arr[worst]), "yaw_fallen": fraction_true(~trace.survived),
         },
         groups=groups,
         series={"rates_radps": rates_arr, "mean_rate_radps": mean_rate.reshape(len(rates_arr), envs_per_rate),
@@ -135,7 +137,7 @@ def angular_speed_tracking(controller: Controller, env_cfg: EnvConfig, seed: int
 
 def plot_angular_speed(r: ExperimentResult, out_dir: Path) -> Path:
     s = r.series
-    fig, (a, b) = _figure(2)
+    fig, (a, b) = new_figure(2)
     rates = s["rates_radps"]
     for k, rate in enumerate(rates):
         a.scatter(np.full(s["mean_rate_radps"].shape[1], abs(rate)), s["mean_rate_radps"][k],
@@ -143,8 +145,8 @@ def plot_angular_speed(r: ExperimentResult, out_dir: Path) -> Path:
         stalled = np.where(np.isnan(s["mean_rate_radps"][k]), s["achieved_rate_radps"][k], np.nan)
         a.scatter(np.full(stalled.shape, abs(rate)), stalled, color="C0" if rate > 0 else "C3", s=18, marker="x",
                   label="not completed (rate achieved)")
-    _identity(a, np.abs(rates))
-    _note_if_empty(a, s["mean_rate_radps"], "no robot completed a 360-degree turn")
+    draw_identity(a, np.abs(rates))
+    note_if_empty(a, s["mean_rate_radps"], "no robot completed a 360-degree turn")
     handles, labels = a.get_legend_handles_labels()
     unique = dict(zip(labels, handles))
     a.legend(unique.values(), unique.keys(), fontsize=8)
@@ -155,7 +157,7 @@ def plot_angular_speed(r: ExperimentResult, out_dir: Path) -> Path:
     b.set(xlabel="x along start heading (m)", ylabel="y (m)", title="trunk paths (one robot per command)",
           aspect="equal", adjustable="datalim")
     b.legend(fontsize=6, ncol=2)
-    return _save(fig, out_dir, r.name)
+    return save_figure(fig, out_dir, r.name)
 
 
 ANGULAR_SPEED = Experiment(
