@@ -13,8 +13,7 @@ from agile_cli.env.config import EnvConfig
 from agile_cli.env.observation import ACTION_SIZE
 from agile_cli.env.terrain import EVALUATION_TERRAIN_SEEDS, make_ground
 from agile_cli.evaluation import experiments as ex
-from agile_cli.evaluation.experiments import disturbance as d
-from agile_cli.evaluation.experiments import protocol, speed, terrain
+from agile_cli.evaluation.experiments import disturbance, protocol, recovery, roll, speed, terrain, tracking, traversal
 
 SETTLE = dict(settle_s=0.5)
 
@@ -116,7 +115,7 @@ def test_a_full_turn_that_ends_in_a_fall_is_not_completed():
 def test_a_robot_that_ignores_yaw_fails_the_grid(cfg, monkeypatch):
     """Perfect xy tracking, no turning: the grid gated xy only and passed it."""
     scripted(monkeypatch, protocol, track_xy)  # the grid's and omnidirectional rollouts run there
-    s = speed.command_grid(StandStill(), cfg, points=2, envs_per_cell=1, walk_s=0.5, hold_s=1.0, accelerate_s=0.5,
+    s = tracking.command_grid(StandStill(), cfg, points=2, envs_per_cell=1, walk_s=0.5, hold_s=1.0, accelerate_s=0.5,
                            **SETTLE).summary
     assert s["grid_worst_fall_rate"] == 0.0 and s["grid_worst_tracking_error_mps"] < 0.05
     assert s["grid_worst_wz_error_radps"] == pytest.approx(3.14, abs=0.01)  # far above GRID_WZ_ERROR_TARGET
@@ -130,7 +129,7 @@ def test_omnidirectional_error_counts_a_fallen_robot_as_standing_still(cfg, monk
     settle_steps, measured = 25, 75  # 0.5 s settling; 1.5 s measured at 50 Hz
     scripted(monkeypatch, protocol, chain(track_all, lambda t: t.alive.__setitem__(
         slice(settle_steps + 25 + measured // 3, None), False)))
-    r = speed.omnidirectional_tracking(StandStill(), cfg, envs=4, duration_s=duration, accelerate_s=accelerate,
+    r = tracking.omnidirectional_tracking(StandStill(), cfg, envs=4, duration_s=duration, accelerate_s=accelerate,
                                        **SETTLE)
     command = r.series["command"]
     assert r.summary["fall_rate"] == 1.0
@@ -141,7 +140,7 @@ def test_omnidirectional_error_counts_a_fallen_robot_as_standing_still(cfg, monk
 
 
 def test_terrain_error_counts_a_fallen_robot_as_standing_still(cfg, monkeypatch):
-    scripted(monkeypatch, terrain, chain(track_xy, fall_from(0.6)))
+    scripted(monkeypatch, traversal, chain(track_xy, fall_from(0.6)))
     r = terrain.terrain_traversal(StandStill(), cfg, envs_per_terrain=2, terrains=("flat",), speed=1.0,
                                   duration_s=2.0, accelerate_s=0.5, **SETTLE)
     row = r.groups[0]
@@ -152,19 +151,19 @@ def test_terrain_error_counts_a_fallen_robot_as_standing_still(cfg, monkeypatch)
 # ------------------------------------------------------------------ item 3: pushes and rolls at a gait check the gait
 def test_a_robot_that_stands_when_told_to_trot_passes_no_push(cfg):
     """It stands through pushes of 0.5-1 m/s and used to score them as trotting pushes survived."""
-    r = d.anti_disturbance(StandStill(), cfg, envs_per_case=1, push_speeds=(0.5, 1.0), gaits=("trot",), force_n=0.0,
+    r = disturbance.anti_disturbance(StandStill(), cfg, envs_per_case=1, push_speeds=(0.5, 1.0), gaits=("trot",), force_n=0.0,
                            roll_rates=(), observe_s=2.0, **SETTLE)
     s = r.summary
     from agile_cli.bench.pipeline_bench import ALL_TARGETS
     target = next(t for t in ALL_TARGETS if t.experiment == "disturbance" and t.key.startswith("trot_push"))
     assert not target.met(s[target.key]), target  # the pipeline's target reads the gated share
     assert s["trot_push_survival_upto_2mps"] > 0.5  # it survives most of them ...
-    assert s["trot_push_passed_upto_2mps"] == 0.0 < d.TROT_PUSH_TARGET  # ... but was never trotting
+    assert s["trot_push_passed_upto_2mps"] == 0.0 < disturbance.TROT_PUSH_TARGET  # ... but was never trotting
     assert s["trotting_before_push"] == 0.0 and s["trotting_after_push"] == 0.0
 
 
 def test_at_gait_and_resumed():
-    assert d.at_gait(np.array([1.5, 1.2, 0.0, np.nan]), np.full(4, 1.5)).tolist() == [True, True, False, False]
+    assert recovery.at_gait(np.array([1.5, 1.2, 0.0, np.nan]), np.full(4, 1.5)).tolist() == [True, True, False, False]
 
 
 def upright_and_standing(trace) -> None:
@@ -177,8 +176,8 @@ def upright_and_standing(trace) -> None:
 
 def test_a_robot_that_stands_when_told_to_trot_does_not_recover_from_a_roll_at_the_trot(cfg, monkeypatch):
     """Upright and alive used to be a recovery; at the trot it must trot again at the end."""
-    scripted(monkeypatch, d, upright_and_standing)
-    r = d.roll_recovery(StandStill(), cfg, envs_per_case=2, gaits=("stand", "trot"), observe_s=2.0, **SETTLE)
+    scripted(monkeypatch, roll, upright_and_standing)
+    r = roll.roll_recovery(StandStill(), cfg, envs_per_case=2, gaits=("stand", "trot"), observe_s=2.0, **SETTLE)
     assert r.summary["roll_recovery_trot"] == 0.0  # not trotting at the end
     assert r.summary["roll_recovery_stand"] == 1.0  # standing was what it was asked: recovered
     assert [g["resumed"] for g in r.groups] == [1.0, 0.0]
@@ -193,8 +192,8 @@ def test_roll_recovery_needs_the_robot_to_stay_upright(cfg, monkeypatch):
         trace.gravity[..., 1] = 0.0
         trace.gravity[..., 2] = -np.cos(tilt)
         trace.alive[:] = True  # and it never falls
-    scripted(monkeypatch, d, bounce)
-    r = d.roll_recovery(StandStill(), cfg, envs_per_case=2, gaits=("stand",), observe_s=2.0, **SETTLE)
+    scripted(monkeypatch, roll, bounce)
+    r = roll.roll_recovery(StandStill(), cfg, envs_per_case=2, gaits=("stand",), observe_s=2.0, **SETTLE)
     assert r.summary["roll_recovery"] == 0.0 and r.groups[0]["upright_in_time"] == 0.0
 
 
