@@ -12,6 +12,8 @@ is met when it holds on every seed (mean and range across seeds are reported too
 `keep_finished` keeps a seed whose bench already finished (its `bench-pipeline.json`) instead
 of running it again, so the ~3 h of a three-seed bench can be spread over sessions; every
 result names the code it ran (package source hash and git commit, from the run's manifest).
+With a Ray address, each seed's bench is one Ray task (`pipeline/ray_backend.py`), running
+`agile bench pipeline FILE --seed S` as its own process on a node; the table is the same.
 """
 
 from __future__ import annotations
@@ -25,6 +27,7 @@ from pathlib import Path
 from typing import Any
 
 from agile_cli.bench.machine import bench_machine
+from agile_cli.errors import AgileError
 from agile_cli.pipeline.pipeline import load_pipeline, run_pipeline
 from agile_cli.pipeline.runs import clear_run_dir
 from agile_cli.run.lock import run_lock
@@ -132,21 +135,82 @@ def seed_run_dirs(file: Path, seeds: list[int], run_dir: Path | None = None) -> 
 
 
 def bench_pipeline_seeds(file: Path, seeds: list[int], run_dir: Path | None = None, log=print, *,
-                         keep_finished: bool = False) -> dict[str, Any]:
+                         keep_finished: bool = False, ray_address: str | None = None,
+                         on_event=lambda event: None, on_done=lambda seed, run_dir, failure: None) -> dict[str, Any]:
     """`bench_pipeline` once per seed (run dirs from `seed_run_dirs`), and the targets across
     seeds. With `keep_finished`, a seed whose run dir holds a finished bench of the same file
-    and seed is read back, not rerun (`"kept": true` in its result)."""
-    results = []
+    and seed is read back, not rerun (`"kept": true` in its result). With `ray_address`, the
+    seeds left run as Ray tasks at once (`on_event` hears of their starts and epochs,
+    `on_done(seed, run_dir, failure or None)` of their ends); seeds whose task failed are
+    listed under "failed" ({seed, run_dir, reason}) and left out of the targets."""
+    results: dict[int, dict[str, Any]] = {}
+    todo = []
     for seed, seed_dir in zip(seeds, seed_run_dirs(file, seeds, run_dir)):
         kept = finished_bench(seed_dir, file, seed) if keep_finished else None
         if kept is not None:
             log(f"seed {seed}: kept the finished bench in {seed_dir} (code {kept['code']['git_commit'] or '?'})")
-            results.append(kept)
+            results[seed] = kept
+        elif ray_address is None:
+            results[seed] = bench_pipeline(file, seed_dir, log=log, seed=seed)
         else:
-            results.append(bench_pipeline(file, seed_dir, log=log, seed=seed))
-    targets = across_seeds(results) if all(r["targets"] for r in results) else []
-    return {"seeds": seeds, "runs": results, "targets": targets, "targets_met": sum(r["met"] for r in targets),
-            "total_seconds": round(sum(r["total_seconds"] for r in results), 1)}
+            todo.append((seed, seed_dir))
+    failed = _seeds_on_ray(file, todo, ray_address, results, on_event, on_done) if todo else []
+    done = [results[s] for s in seeds if s in results]
+    targets = across_seeds(done) if done and all(r["targets"] for r in done) else []
+    return {"seeds": seeds, "runs": done, "targets": targets, "targets_met": sum(r["met"] for r in targets),
+            "total_seconds": round(sum(r["total_seconds"] for r in done), 1), "failed": failed}
+
+
+class BenchSeedError(AgileError):
+    """One seed's bench process ended without a result."""
+
+
+def bench_seed_process(file: Path, seed: int, seed_dir: Path, on_event) -> dict[str, Any]:
+    """One seed's bench as its own `agile bench pipeline FILE --seed S` process (a Ray task's
+    work: the process owns the pipeline's threads and stop signals, as a sweep's trainings
+    do), its output in <run dir>.log; its result read back from the run dir."""
+    from agile_cli.pipeline import child
+    from agile_cli.pipeline.sweep import RunEvent
+
+    base = seed_dir.with_name(seed_dir.name.removesuffix(f"-s{seed}"))  # seed_run_dirs adds it back
+    command = child.agile_command("bench", "pipeline", str(file), "--seed", str(seed), "--run-dir", str(base), "--json")
+    log_path = seed_dir.with_name(seed_dir.name + ".log")
+    seed_dir.parent.mkdir(parents=True, exist_ok=True)
+    with open(log_path, "a") as log:
+        log.write(f"# {' '.join(command)}\n")
+        log.flush()
+        proc = child.start(command, log)
+        on_event(RunEvent(seed_dir, "bench"))
+        code = child.wait(proc, seed_dir / "metrics.jsonl", lambda n: on_event(RunEvent(seed_dir, "bench", n)))
+    if code != 0:
+        raise BenchSeedError(f"`agile bench pipeline` exited with {code}; see {log_path}")
+    return json.loads((seed_dir / BENCH_FILE).read_text())
+
+
+def _seeds_on_ray(file: Path, todo: list[tuple[int, Path]], address: str, results: dict[int, dict[str, Any]],
+                  on_event, on_done) -> list[dict[str, Any]]:
+    """The seeds of `todo` as Ray tasks; their results go into `results`; returns the failed ones."""
+    from agile_cli.pipeline import ray_backend
+
+    _, cfg = load_pipeline(file)
+    threads = max(cfg.torch_threads, cfg.env.threads)
+    file = Path(file).absolute()  # the workers' current folder is not ours
+    tasks = [ray_backend.Task(seed_dir.name, bench_seed_process, (file, seed, Path(seed_dir).absolute()), threads)
+             for seed, seed_dir in todo]
+    failed = []
+
+    def done(task, result, failure, last) -> None:
+        seed, seed_dir = task.args[1], task.args[2]
+        if failure is None:
+            results[seed] = result
+        else:
+            failed.append({"seed": seed, "run_dir": str(seed_dir), "reason": failure})
+        on_done(seed, seed_dir, failure)
+
+    with ray_backend.connected(address) as ray:
+        ray_backend.check_nodes(ray, tasks[0].args[2].parent, threads)
+        ray_backend.run_tasks(ray, tasks, done, on_event)
+    return failed
 
 
 def finished_bench(run_dir: Path, file: Path, seed: int) -> dict[str, Any] | None:

@@ -15,6 +15,9 @@ from rich.markup import escape
 from agile_cli.jsonable import plain_json
 
 console = Console(soft_wrap=True)
+# `agile sweep` / `agile bench pipeline --seed ...`: some runs did not finish (each one's line says
+# why); the others did, and rerunning the same command resumes the unfinished ones
+EXIT_RUNS_FAILED = 3
 err_console = Console(stderr=True, soft_wrap=True)
 
 

@@ -21,14 +21,15 @@ from typer.core import TyperGroup
 
 from agile_cli.cli.arguments import RUNS_ROOT, Controller, Motor, Preset, Symmetry, Terrain, resolve_run, value
 from agile_cli.choices import EXPERIMENTS as EXPERIMENT_NAMES
-from agile_cli.cli.console import console, err_console, fail, json_text, number, print_error
+from agile_cli.cli.console import EXIT_RUNS_FAILED, console, err_console, fail, json_text, number, print_error
 from agile_cli.errors import AgileError
 from agile_cli.interrupts import interrupted_exit_code, interrupts_held, sigterm_as_interrupt
 
 EXIT_DONE, EXIT_BUG, EXIT_USER_ERROR = 0, 1, 2  # interrupted: `interrupted_exit_code()`, 130 or 143
-EXIT_CODES = ("Exit codes: 0 done, 2 user error (one `error:` line), 130 interrupted by Ctrl-C and 143 by SIGTERM "
-              "(a training checkpoints first and says how to continue), 141 its output pipe closed (`| head`), "
-              "1 a bug (a traceback: please report it).")
+EXIT_CODES = ("Exit codes: 0 done, 2 user error (one `error:` line), 3 some runs of a sweep or multi-seed bench did "
+              "not finish (the others did; a line per failed run says why; rerun to resume them), 130 interrupted "
+              "by Ctrl-C and 143 by SIGTERM (a training checkpoints first and says how to continue), 141 its output "
+              "pipe closed (`| head`), 1 a bug (a traceback: please report it).")
 # The file-system errors a user causes and fixes (a folder that cannot be made there, e.g. under
 # /proc; a read-only or full disk, no permission, a
 # file named where a folder belongs or the other way round): one line, with what it means
@@ -430,6 +431,25 @@ def bench_train_cmd(
     console.print(f"quick check at 1 m/s: |vx err| {number(q['abs_vx_err'], '{:.3f}')} m/s, falls {q['fall_rate']:.0%}")
 
 
+def _bench_seeds(file: Path, seeds: list[int], run_dir, log, keep_finished: bool, ray_address, quiet: bool):
+    """`bench_pipeline_seeds`, with a progress display of the seeds' Ray tasks."""
+    from agile_cli.bench.pipeline_bench import bench_pipeline_seeds
+    from agile_cli.cli.progress import RunsProgress
+
+    if ray_address is None or quiet:  # --json: nothing but the JSON on stdout
+        return bench_pipeline_seeds(file, seeds, run_dir, log=log, keep_finished=keep_finished, ray_address=ray_address)
+    progress = RunsProgress(len(seeds))
+
+    def done(seed, seed_dir, failure) -> None:
+        progress.finished(seed_dir, f"seed {seed}: {seed_dir}: " + (
+            "[green]finished[/]" if failure is None else f"[red]failed[/] ({failure})"))
+
+    with progress:
+        return bench_pipeline_seeds(file, seeds, run_dir, log=log, keep_finished=keep_finished, ray_address=ray_address,
+                                    on_event=lambda e: progress.event(e.run_dir, e.action, e.epochs, node=e.node),
+                                    on_done=done)
+
+
 @bench_app.command("pipeline")
 def bench_pipeline_cmd(
     file: Annotated[Path, typer.Argument(help="Pipeline TOML.")] = Path("experiments/pipeline.toml"),
@@ -441,6 +461,9 @@ def bench_pipeline_cmd(
     keep_finished: Annotated[bool, typer.Option(help="With --seed: keep a seed whose bench already finished in its "
                                                      "run dir (read its result back) instead of running it again, "
                                                      "so a three-seed bench can be spread over sessions.")] = False,
+    ray_address: Annotated[Optional[str], typer.Option(help="With --seed: one Ray task per seed on the running cluster at "
+                                                             "this address (host:port of its head, or 'auto'); run dirs on a "
+                                                             "file system every node mounts (docs/cluster.md).")] = None,
     as_json: Annotated[bool, typer.Option("--json")] = False,
 ) -> None:
     """Run the whole pipeline in a fresh run dir: wall time per stage and the strength targets (v1 and v2)."""
@@ -449,9 +472,11 @@ def bench_pipeline_cmd(
 
     if keep_finished and not seed:
         fail("--keep-finished: give the seeds (--seed 3 --seed 4 --seed 5); one bench without --seed always runs fresh")
+    if ray_address and not seed:
+        fail("--ray-address: give the seeds (--seed 3 --seed 4 --seed 5), one Ray task each")
     log = (lambda m: None) if as_json else console.print
     try:
-        r = (bench_pipeline_seeds(file, list(seed), run_dir, log=log, keep_finished=keep_finished) if seed
+        r = (_bench_seeds(file, list(seed), run_dir, log, keep_finished, ray_address, as_json) if seed
              else bench_pipeline(file, run_dir, log=log))
     except KeyboardInterrupt:
         err_console.print("interrupted: nothing measured (each stage so far is checkpointed in its run dir; "
@@ -459,7 +484,13 @@ def bench_pipeline_cmd(
         raise typer.Exit(interrupted_exit_code())
     if as_json:
         print(json_text(r))
+        if r.get("failed"):
+            raise typer.Exit(EXIT_RUNS_FAILED)
         return
+    if r.get("failed"):
+        fail(f"{len(r['failed'])} of {len(seed)} seeds did not finish: "
+             + ", ".join(str(f["seed"]) for f in r["failed"]) + "; rerun with --keep-finished to run only those",
+             code=EXIT_RUNS_FAILED)
     for run in r.get("runs", [r]):
         commit = (run.get("code") or {}).get("git_commit") or "?"
         stages = Table(title=f"pipeline {run['run_dir']} (seed {run['seed']}, code {commit[:7]}"

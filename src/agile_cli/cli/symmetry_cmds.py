@@ -15,7 +15,7 @@ from typing import Annotated, Optional
 import typer
 from rich.table import Table
 
-from agile_cli.cli.console import console, err_console, fail, json_text, number
+from agile_cli.cli.console import EXIT_RUNS_FAILED, console, err_console, fail, json_text, number
 from agile_cli.interrupts import interrupted_exit_code, interrupts_held
 
 
@@ -115,7 +115,9 @@ def symmetry_report(
 # ------------------------------------------------------------------------------- sweep
 def sweep(
     sweep_file: Annotated[Path, typer.Argument(help="Sweep TOML file, e.g. experiments/fig6.toml.", show_default=False)],
-    ray_address: Annotated[Optional[str], typer.Option(help="Run the trainings as Ray tasks on this cluster ('auto', 'local' or host:port).")] = None,
+    ray_address: Annotated[Optional[str], typer.Option(help="Run the trainings as Ray tasks on the running cluster at this "
+                                                             "address (host:port of its head, or 'auto'); run folders must be "
+                                                             "on a file system every node mounts (docs/cluster.md).")] = None,
     parallel: Annotated[Optional[int], typer.Option(help="Local trainings at a time (default: CPUs // threads per run).")] = None,
     dry_run: Annotated[bool, typer.Option(help="Show what each run would do, run nothing.")] = False,
     runs_root: Annotated[Path, typer.Option(help="Folder under which the sweep's folder <name>/ goes.")] = Path("runs"),
@@ -141,29 +143,34 @@ def sweep(
             if action not in ("skip", "conflict"):
                 console.print("          $ " + " ".join(["agile", *train_command(run, action)[3:]]), highlight=False, soft_wrap=True)
         return
-    done = 0
+    from agile_cli.cli.progress import RunsProgress
+
+    progress = RunsProgress(len(planned))
 
     def report(outcome) -> None:
-        nonlocal done
-        done += 1
         colour = "green" if outcome.ok else "red"
         took = f" in {outcome.seconds:,.0f} s" if outcome.returncode is not None else ""
-        console.print(f"[{done}/{len(planned)}] {outcome.run.run_dir}: {outcome.action} -> "
-                      f"[{colour}]{outcome.status}[/]{took}" + ("" if outcome.ok else f" ({outcome.detail}; see {outcome.run.log_path})"),
-                      highlight=False)
+        log = "" if outcome.returncode is None and outcome.action in ("skip", "conflict") else f"; see {outcome.run.log_path}"
+        progress.finished(outcome.run.run_dir, f"[{progress.done + 1}/{len(planned)}] {outcome.run.run_dir}: {outcome.action} -> "
+                          f"[{colour}]{outcome.status}[/]{took}" + ("" if outcome.ok else f" ({outcome.detail}{log})"))
+
+    def news(event) -> None:
+        progress.event(event.run_dir, event.action, event.epochs, event.total_epochs, event.node)
 
     try:
         # one sweep at a time per sweep folder: a second would resume the first one's runs
         # while it trains them (each refused by its run's lock, and reported failed)
-        with run_lock(Path(runs_root) / spec.name, f"agile sweep {sweep_file}"):
-            outcomes = run_sweep(planned, parallel=workers, ray_address=ray_address, on_done=report)
+        with run_lock(Path(runs_root) / spec.name, f"agile sweep {sweep_file}"), progress:
+            outcomes = run_sweep(planned, parallel=workers, ray_address=ray_address, on_done=report, on_event=news)
     except KeyboardInterrupt:
         err_console.print(f"interrupted: finished runs stay; the others continue from their last checkpoints with: "
-                          f"agile sweep {sweep_file}", highlight=False)
+                          f"agile sweep {sweep_file}" + (f" --ray-address {ray_address}" if ray_address else ""),
+                          highlight=False)
         raise typer.Exit(interrupted_exit_code()) from None
     failed = [o for o in outcomes if not o.ok]
     if failed:
-        fail(f"{len(failed)} of {len(planned)} runs did not finish: " + ", ".join(o.run.run_dir.name for o in failed), code=1)
+        fail(f"{len(failed)} of {len(planned)} runs did not finish: " + ", ".join(o.run.run_dir.name for o in failed)
+             + f"; the others did. Rerun the same command to resume them", code=EXIT_RUNS_FAILED)
     console.print(f"sweep {spec.name}: all {len(planned)} runs finished")
 
 

@@ -27,15 +27,15 @@ process per run isolates crashes and makes a killed sweep restartable. Rerunning
 does only what is left: a finished run is skipped, an interrupted (or killed) run is
 continued with `agile train --resume DIR` from its last checkpoint, and a directory
 that holds a run with another configuration is reported as a conflict, never touched.
-Stopping (local sweeps): Ctrl-C reaches every training through the terminal; a SIGTERM sent
+Stopping: locally, Ctrl-C reaches every training through the terminal; a SIGTERM sent
 to the sweep alone is passed on to the trainings it runs; each stops after its epoch's
-checkpoint. On Ray, stop the cluster's tasks with Ray's own tools (`ray job stop`).
+checkpoint. On Ray, the driver cancels its tasks (`ray_backend`), with the same result.
 
 Where: locally, `parallel` processes at a time (default: usable CPUs // threads per
 run, the larger of the config's `torch_threads` and `env.threads`); or, given a Ray
 address, the same `run_one` function as Ray tasks that each reserve that many CPUs
-(Ray is optional: `pip install agile-cli[ray]`; run directories must then be on a file
-system every node sees).
+(`pipeline/ray_backend.py`; Ray is optional: `pip install agile-cli[ray]`; run
+directories must then be on a file system every node mounts at the same path).
 """
 
 from __future__ import annotations
@@ -43,7 +43,6 @@ from __future__ import annotations
 import os
 import signal
 import subprocess
-import sys
 import threading
 import time
 from collections.abc import Callable, Sequence
@@ -56,6 +55,7 @@ from typing import Literal
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 from agile_cli.errors import AgileError
+from agile_cli.pipeline import child
 from agile_cli.interrupts import signals_handled, stop_signal
 from agile_cli.rl.config import ConfigError, format_validation_error, read_toml, resolve_config
 from agile_cli.tracking.manifest import RunFileError, RunManifest, config_hash
@@ -130,6 +130,7 @@ class PlannedRun:
     train_args: tuple[str, ...]  # what follows `agile train` for a fresh start
     config_hash: str  # of the resolved config, as the run's manifest records it
     threads: int
+    epochs: int = 0  # the config's, for the progress display
 
     @property
     def log_path(self) -> Path:
@@ -170,7 +171,7 @@ def plan_sweep(spec: SweepSpec, runs_root: Path, groups: Sequence[str] | None = 
                 args += ["--set", text]
             args += ["--run-dir", str(run_dir), "--quiet"]
             planned.append(PlannedRun(group.name, seed, run_dir, tuple(args), config_hash(resolved_dict(cfg)),
-                                      max(cfg.torch_threads, cfg.env.threads)))
+                                      max(cfg.torch_threads, cfg.env.threads), cfg.epochs))
     return planned
 
 
@@ -206,14 +207,24 @@ def next_action(run: PlannedRun) -> tuple[Action, str]:
 
 
 def train_command(run: PlannedRun, action: Action) -> list[str]:
-    """The `agile train` command line for `action` (run through this Python, so that a
-    Ray worker uses its own environment's agile)."""
-    agile = [sys.executable, "-m", "agile_cli.cli.main", "train"]
+    """The `agile train` command line for `action` (`child.agile_command`)."""
     if action == "resume":
-        return [*agile, "--resume", str(run.run_dir), "--quiet"]
+        return child.agile_command("train", "--resume", str(run.run_dir), "--quiet")
     if action == "restart":
-        return [*agile, *run.train_args, "--force"]
-    return [*agile, *run.train_args]
+        return child.agile_command("train", *run.train_args, "--force")
+    return child.agile_command("train", *run.train_args)
+
+
+@dataclass(frozen=True)
+class RunEvent:
+    """News of a run for the progress display: it started a training (`epochs` None) or
+    has logged `epochs` epochs; `node` says where it runs (Ray: the node's address)."""
+
+    run_dir: Path
+    action: str
+    epochs: int | None = None
+    total_epochs: int = 0
+    node: str = ""
 
 
 @dataclass(frozen=True)
@@ -250,8 +261,9 @@ def stop_running_trainings(signum: int | None) -> None:
                 proc.send_signal(signum)
 
 
-def run_one(run: PlannedRun) -> RunOutcome:
-    """Bring one run to completion (see `next_action`); output appended to `run.log_path`."""
+def run_one(run: PlannedRun, on_event: Callable[[RunEvent], None] = lambda event: None) -> RunOutcome:
+    """Bring one run to completion (see `next_action`); output appended to `run.log_path`,
+    its start and epochs told to `on_event`."""
     started = time.perf_counter()
     action, detail = next_action(run)
     if action == "skip":
@@ -266,14 +278,15 @@ def run_one(run: PlannedRun) -> RunOutcome:
         stamp = datetime.now(timezone.utc).isoformat(timespec="seconds")
         log.write(f"# {stamp} {action}: {' '.join(command)}\n")
         log.flush()
-        env = {**os.environ, "PYTHONUNBUFFERED": "1"}  # the log fills epoch by epoch
-        proc = subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT, env=env)
+        proc = child.start(command, log)
         with _running_lock:
             _running.add(proc)
             if _stopping.is_set():  # stopped while this one was starting
                 proc.send_signal(signal.SIGTERM)
         try:
-            returncode = proc.wait()
+            on_event(RunEvent(run.run_dir, action, total_epochs=run.epochs))
+            returncode = child.wait(proc, run.run_dir / "metrics.jsonl",
+                                    lambda n: on_event(RunEvent(run.run_dir, action, n, run.epochs)))
         finally:
             with _running_lock:
                 _running.discard(proc)
@@ -302,16 +315,20 @@ def run_sweep(
     parallel: int,
     ray_address: str | None = None,
     on_done: Callable[[RunOutcome], None] = lambda outcome: None,
+    on_event: Callable[[RunEvent], None] = lambda event: None,
 ) -> list[RunOutcome]:
-    """Run every planned run, `parallel` at a time locally or as Ray tasks; `on_done` is
-    called as each one ends. Returns the outcomes in completion order."""
+    """Run every planned run, `parallel` at a time locally or as Ray tasks; `on_event` hears
+    of each start and epoch, `on_done` is called as each run ends (both in this thread on
+    Ray, from worker threads locally). Returns the outcomes in completion order."""
     if ray_address is not None:
-        return _run_on_ray(runs, ray_address, on_done)
+        from agile_cli.pipeline.ray_backend import run_sweep_on_ray
+
+        return run_sweep_on_ray(runs, ray_address, on_done, on_event)
     outcomes = []
     _stopping.clear()
     pool = ThreadPoolExecutor(max_workers=parallel)
     try:
-        for future in as_completed([pool.submit(run_one, run) for run in runs]):
+        for future in as_completed([pool.submit(run_one, run, on_event) for run in runs]):
             outcome = future.result()
             on_done(outcome)
             outcomes.append(outcome)
@@ -324,22 +341,3 @@ def run_sweep(
         pool.shutdown(wait=True, cancel_futures=True)  # wait for the running ones to end
     return outcomes
 
-
-def _run_on_ray(runs: list[PlannedRun], address: str, on_done: Callable[[RunOutcome], None]) -> list[RunOutcome]:
-    try:
-        import ray
-    except ImportError:
-        raise SweepError("--ray-address needs Ray, which is not installed: pip install agile-cli[ray]") from None
-    ray.init(address=address)
-    try:
-        remote = ray.remote(run_one)
-        pending = [remote.options(num_cpus=run.threads).remote(run) for run in runs]
-        outcomes = []
-        while pending:
-            done, pending = ray.wait(pending, num_returns=1)
-            outcome = ray.get(done[0])
-            on_done(outcome)
-            outcomes.append(outcome)
-        return outcomes
-    finally:
-        ray.shutdown()
