@@ -408,24 +408,25 @@ def test_ray_missing_is_a_clear_message(tmp_path, monkeypatch):
         run_sweep([run], parallel=1, ray_address="auto")
 
 
-def test_ci_sweep_then_report_end_to_end(tmp_path):
-    """experiments/fig6-ci.toml: 2 groups x 2 seeds of the smoke preset, then the report."""
+def test_ci_sweep_then_report_end_to_end(tmp_path, local_fig6_ci):
+    """experiments/fig6-ci.toml: 2 groups x 2 seeds of the smoke preset (swept once per session
+    by the `local_fig6_ci` fixture), then the report."""
     runner = CliRunner()
-    started = time.perf_counter()
-    result = runner.invoke(cli(), ["sweep", str(REPO / "experiments" / "fig6-ci.toml"), "--runs-root", str(tmp_path)])
-    took = time.perf_counter() - started
+    result, root = local_fig6_ci.result, local_fig6_ci.root
     assert result.exit_code == 0, result.output
     assert "all 4 runs finished" in result.output
-    sweep_dir = tmp_path / "fig6-ci"
+    assert result.output.count("started ") == 4  # off a terminal: a line per started run ...
+    assert result.output.count(" -> finished in ") == 4  # ... and per finished one
+    sweep_dir = root / "fig6-ci"
     assert sorted(p.name for p in sweep_dir.iterdir() if not p.name.startswith(".lock")) == sorted(
         f"{g}-s{s}{ext}" for g in ("no-dr", "dr") for s in (0, 1) for ext in ("", ".log"))
     assert not (sweep_dir / ".lock.json").exists()  # the sweep's lock is released when it ends
-    print(f"CI sweep: {took:.1f} s")
+    print(f"CI sweep: {local_fig6_ci.seconds:.1f} s")
 
     # status lines are read by scripts: never wrapped, whatever the terminal width
     for width in (40, 200):
         with console_width(width):
-            again = runner.invoke(cli(), ["sweep", str(REPO / "experiments" / "fig6-ci.toml"), "--runs-root", str(tmp_path)])
+            again = runner.invoke(cli(), ["sweep", str(REPO / "experiments" / "fig6-ci.toml"), "--runs-root", str(root)])
         assert again.exit_code == 0 and again.output.count("skip -> finished") == 4, (width, again.output)
         assert all(f"{sweep_dir / name}: skip -> finished" in again.output for name in ("no-dr-s0", "dr-s1"))
 

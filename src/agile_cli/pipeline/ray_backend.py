@@ -2,7 +2,7 @@
 multi-seed bench's pipelines (`agile bench pipeline --seed ... --ray-address`), one Ray
 task each. Only Ray's own APIs: `ray.remote` tasks that reserve the CPUs of their threads
 (`num_cpus`; tasks beyond the cluster's CPUs queue in Ray), `ray.wait`, `ray.cancel`, node
-affinity for the shared-folder check and a `ray.util.queue.Queue` for progress.
+affinity for the shared-folder check and a small actor that gathers the tasks' progress.
 
 Where results live: run directories are written in place, on a file system that every
 node mounts at the same path (NFS, ...; docs/cluster.md). So a rerun resumes a killed run
@@ -26,6 +26,8 @@ from __future__ import annotations
 
 import logging
 import secrets
+import signal
+import socket
 import tempfile
 import time
 from collections.abc import Callable, Iterator
@@ -34,11 +36,26 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
-from agile_cli.interrupts import signals_handled
+from agile_cli.interrupts import STOP_SIGNALS, signals_handled
 from agile_cli.pipeline.sweep import PlannedRun, RunEvent, RunOutcome, SweepError, run_one
 
 POLL_S = 0.25  # the driver's look at finished tasks and progress news
 _TASK_OPTIONS = {"max_retries": 0}  # see the module's docstring
+
+
+def _driver_ip(address: str) -> str | None:
+    """This machine's address on the route to the head at host:port (a UDP socket's
+    connect sends nothing). Ray would otherwise look for the route to a public DNS
+    server, warning where there is none (a closed network)."""
+    host, _, port = address.rpartition(":")
+    if not host or not port.isdigit():  # 'auto': Ray finds the cluster itself
+        return None
+    try:
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+            probe.connect((host, int(port)))
+            return probe.getsockname()[0]
+    except OSError:
+        return None
 
 
 @contextmanager
@@ -48,12 +65,20 @@ def connected(address: str) -> Iterator[Any]:
         import ray
     except ImportError:
         raise SweepError("--ray-address needs Ray, which is not installed: pip install agile-cli[ray]") from None
+    handlers = {signum: signal.getsignal(signum) for signum in STOP_SIGNALS}
+    options = {"_node_ip_address": ip} if (ip := _driver_ip(address)) else {}
     try:
         # the workers' output goes to the runs' logs, not to this terminal
-        ray.init(address=address, log_to_driver=False, logging_level=logging.WARNING)
+        ray.init(address=address, log_to_driver=False, logging_level=logging.WARNING, **options)
     except (ConnectionError, ValueError, RuntimeError) as e:
         raise SweepError(f"--ray-address {address}: cannot connect to a Ray cluster there ({str(e).splitlines()[0]}); "
                          f"start one with `ray start --head` (docs/cluster.md)") from None
+    finally:
+        # Ray's core puts its own crash handler on SIGTERM, which would end the driver at once:
+        # ours again, so that SIGTERM stops the tasks as Ctrl-C does (interrupts.py)
+        for signum, handler in handlers.items():
+            if handler is not None:
+                signal.signal(signum, handler)
     try:
         yield ray
     finally:
@@ -123,19 +148,28 @@ class Task:
     threads: int
 
 
-def _send(events, event: RunEvent) -> None:
-    try:
-        events.put_nowait(event)
-    except Exception:  # noqa: BLE001 - progress is news only: losing it must not stop a training
-        pass
+class _Mailbox:
+    """Progress news from the tasks, gathered for the driver (a Ray actor). A task calls it
+    without waiting for the answer: a task blocked in `ray.get` lends its CPUs to the next
+    task in the queue, which would then oversubscribe the node."""
+
+    def __init__(self):
+        self.items: list[RunEvent] = []
+
+    def put(self, event: RunEvent) -> None:
+        self.items.append(event)
+
+    def take(self) -> list[RunEvent]:
+        items, self.items = self.items, []
+        return items
 
 
-def _on_worker(fn: Callable[..., Any], args: tuple, events) -> Any:
-    """A task's body: `fn` with its events stamped with this node's address."""
+def _on_worker(fn: Callable[..., Any], args: tuple, mailbox) -> Any:
+    """A task's body: `fn`, its events stamped with this node's address and posted."""
     import ray
 
     node = ray.util.get_node_ip_address()
-    return fn(*args, lambda event: _send(events, replace(event, node=node)))
+    return fn(*args, lambda event: mailbox.put.remote(replace(event, node=node)))
 
 
 def failure_text(error: Exception, node: str) -> str:
@@ -157,19 +191,18 @@ def run_tasks(ray, tasks: list[Task], on_done: Callable[[Task, Any, str | None, 
     """Run `tasks` on the cluster; as each ends `on_done(task, result, None, news)` or
     `(task, None, failure, news)` with the task's latest news (None if it never started);
     `on_event` for the news in between; both in this thread."""
-    from ray.util.queue import Queue
-
-    events = Queue(actor_options={"num_cpus": 0})
+    mailbox = ray.remote(num_cpus=0)(_Mailbox).remote()
     news: dict[str, RunEvent] = {}  # task name -> its latest event (its node, its action)
+    ended: set[str] = set()
     body = ray.remote(_on_worker)
-    pending = {body.options(num_cpus=t.threads, name=t.name, **_TASK_OPTIONS).remote(t.fn, t.args, events): t
+    pending = {body.options(num_cpus=t.threads, name=t.name, **_TASK_OPTIONS).remote(t.fn, t.args, mailbox): t
                for t in tasks}
 
     def drain() -> None:
-        count = events.qsize()
-        for event in events.get_nowait_batch(count) if count else []:
-            news[event.run_dir.name] = event
-            on_event(event)
+        for event in ray.get(mailbox.take.remote()):
+            if event.run_dir.name not in ended:  # news posted just before the end can come after it
+                news[event.run_dir.name] = event
+                on_event(event)
 
     try:
         while pending:
@@ -177,6 +210,7 @@ def run_tasks(ray, tasks: list[Task], on_done: Callable[[Task, Any, str | None, 
             drain()
             for ref in done:
                 task = pending.pop(ref)
+                ended.add(task.name)
                 try:
                     result = ray.get(ref)
                 except ray.exceptions.RayError as e:
@@ -188,7 +222,7 @@ def run_tasks(ray, tasks: list[Task], on_done: Callable[[Task, Any, str | None, 
         _cancel(ray, list(pending))
         raise
     finally:
-        events.shutdown()
+        ray.kill(mailbox)
 
 
 def _cancel(ray, refs: list) -> None:
