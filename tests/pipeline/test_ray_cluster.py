@@ -270,6 +270,15 @@ def test_a_node_that_cannot_use_the_run_folder_is_one_error_line(cluster, folder
     assert not list((runs / "fig6-ci").glob("*-s*"))  # no run started
 
 
+def test_an_address_where_no_head_listens_is_one_error_line_at_once(cluster):
+    proc = cluster.agile("sweep", str(REPO / "experiments" / "fig6-ci.toml"), "--ray-address", "127.0.0.1:6390",
+                         "--runs-root", str(cluster.base / "shared"))
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == 2 and own_lines(err) == [
+        "error: --ray-address 127.0.0.1:6390: no Ray head answers there (Connection refused); start one with "
+        "`ray start --head` (docs/cluster.md)"], err
+
+
 def test_a_multi_seed_pipeline_bench_runs_one_task_per_seed(cluster, tmp_path):
     pipeline = tmp_path / "pipe.toml"
     pipeline.write_text('preset = "smoke"\nepochs = 2\ntorch_threads = 1\n[env]\nthreads = 1\n[pipeline]\n'

@@ -43,13 +43,29 @@ POLL_S = 0.25  # the driver's look at finished tasks and progress news
 _TASK_OPTIONS = {"max_retries": 0}  # see the module's docstring
 
 
+def _head(address: str) -> tuple[str, int] | None:
+    host, _, port = address.rpartition(":")
+    return (host, int(port)) if host and port.isdigit() else None  # None: 'auto', Ray finds it
+
+
+def _check_reachable(address: str) -> None:
+    """SweepError at once if nothing listens at host:port: ray.init would retry for minutes."""
+    if (head := _head(address)) is None:
+        return
+    try:
+        socket.create_connection(head, timeout=10).close()
+    except OSError as e:
+        raise SweepError(f"--ray-address {address}: no Ray head answers there ({e.strerror or e}); start one with "
+                         f"`ray start --head` (docs/cluster.md)") from None
+
+
 def _driver_ip(address: str) -> str | None:
     """This machine's address on the route to the head at host:port (a UDP socket's
     connect sends nothing). Ray would otherwise look for the route to a public DNS
     server, warning where there is none (a closed network)."""
-    host, _, port = address.rpartition(":")
-    if not host or not port.isdigit():  # 'auto': Ray finds the cluster itself
+    if (head := _head(address)) is None:
         return None
+    host, port = head
     try:
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
             probe.connect((host, int(port)))
@@ -65,6 +81,7 @@ def connected(address: str) -> Iterator[Any]:
         import ray
     except ImportError:
         raise SweepError("--ray-address needs Ray, which is not installed: pip install agile-cli[ray]") from None
+    _check_reachable(address)
     handlers = {signum: signal.getsignal(signum) for signum in STOP_SIGNALS}
     options = {"_node_ip_address": ip} if (ip := _driver_ip(address)) else {}
     try:
