@@ -38,8 +38,10 @@ bench-train: $(STAMP)
 bench-pipeline: $(STAMP)
 	$(AGILE) bench pipeline experiments/pipeline.toml
 
+# RAY_ADDRESS=host:port: the trainings as Ray tasks on that running cluster (docs/cluster.md)
+RAY_ADDRESS ?=
 reproduce-fig6: $(STAMP)
-	$(AGILE) sweep experiments/fig6.toml
+	$(AGILE) sweep experiments/fig6.toml $(if $(RAY_ADDRESS),--ray-address $(RAY_ADDRESS))
 	$(AGILE) symmetry-report runs/fig6/* --group-by name --out figures --csv figures/fig6.csv
 
 clean:

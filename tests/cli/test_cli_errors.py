@@ -101,6 +101,7 @@ CASES = [
     ("pipeline {root}/missing.toml", "not found"),
     ("bench peer --budget-s 1 --learner ppo2", "--learner"),
     ("bench pipeline --keep-finished", "--keep-finished"),
+    ("bench pipeline --ray-address 127.0.0.1:6379", "--ray-address: give the seeds"),
     ("bench peer --budget-s 1 --learner agile --set ppo.clip", "expected section.key=value"),
     # issue 18: inputs that ended in a traceback, in a silent fallback or in the wrong action
     ("train --preset smoke --seed -1 --run-dir {root}/negative-seed", "--seed"),

@@ -65,6 +65,11 @@ class LoopbackNamespace:
         kw.setdefault("check", True)
         return subprocess.run(self.command(*args), capture_output=True, text=True, **kw)
 
+    def start_ray(self, *args: str, **kw) -> subprocess.CompletedProcess:
+        """A `ray start` whose processes ignore SIGINT, as they do when the cluster is started
+        in the background (`ray start ... &`, a service): the hard case for `ray.cancel`."""
+        return self.run(*args, preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN), **kw)
+
     def members(self) -> list[int]:
         """The processes inside (every one of them started by this test)."""
         pids = []
@@ -112,10 +117,10 @@ def cluster():
         env = {**os.environ, "RAY_USAGE_STATS_ENABLED": "0", "RAY_AUTH_TOKEN": secrets.token_hex(32),
                "RAY_enable_metrics_collection": "0"}
         started = time.perf_counter()
-        ns.run(RAY, "start", "--head", "--node-ip-address=127.0.0.1", "--port=6379", "--num-cpus=1",
+        ns.start_ray(RAY, "start", "--head", "--node-ip-address=127.0.0.1", "--port=6379", "--num-cpus=1",
                "--include-dashboard=false", "--disable-usage-stats", f"--temp-dir={base / 'ray'}", cwd=REPO, env=env)
         # node 2 sees base/hidden as an empty folder of its own and base/ro read-only
-        ns.run("unshare", "--mount", "--propagation", "private", "sh", "-c",
+        ns.start_ray("unshare", "--mount", "--propagation", "private", "sh", "-c",
                f"mount -t tmpfs tmpfs {base / 'hidden'} && mount --bind -o ro {base / 'ro'} {base / 'ro'} && "
                f"exec {RAY} start --address={ADDRESS} --node-ip-address=127.0.0.1 --num-cpus=1 --disable-usage-stats",
                cwd=REPO, env=env)

@@ -25,10 +25,12 @@ Faults:
 from __future__ import annotations
 
 import logging
+import queue
 import secrets
 import signal
 import socket
 import tempfile
+import threading
 import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
@@ -182,11 +184,41 @@ class _Mailbox:
 
 
 def _on_worker(fn: Callable[..., Any], args: tuple, mailbox) -> Any:
-    """A task's body: `fn`, its events stamped with this node's address and posted."""
+    """A task's body: `fn`, its events stamped with this node's address and posted by a
+    thread of their own. Not by `fn`'s thread: Ray's cancel raises KeyboardInterrupt there,
+    and one raised inside Ray's own call to post could be swallowed there."""
     import ray
 
     node = ray.util.get_node_ip_address()
-    return fn(*args, lambda event: mailbox.put.remote(replace(event, node=node)))
+    outbox: queue.SimpleQueue = queue.SimpleQueue()
+
+    def post() -> None:
+        while (event := outbox.get()) is not None:
+            mailbox.put.remote(event)
+
+    threading.Thread(target=post, name="agile-progress", daemon=True).start()
+    try:
+        with _cancellable():
+            return fn(*args, lambda event: outbox.put(replace(event, node=node)))
+    finally:
+        outbox.put(None)
+
+
+@contextmanager
+def _cancellable() -> Iterator[None]:
+    """Python's own SIGINT handler for the block. Ray's cancel raises KeyboardInterrupt the
+    way `_thread.interrupt_main()` does, which does nothing where SIGINT is ignored, and a
+    worker inherits an ignored SIGINT from a cluster started in the background (`ray start
+    ... &`, a service): its tasks could not be cancelled. Tasks run in the worker's main
+    thread, the only one that may set a handler."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
 
 
 def failure_text(error: Exception, node: str) -> str:
