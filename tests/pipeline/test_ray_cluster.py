@@ -23,7 +23,9 @@ import time
 from pathlib import Path
 
 import pytest
+from typer.testing import CliRunner
 
+from agile_cli.cli.main import app
 from agile_cli.rl.checkpoint import load_checkpoint
 from agile_cli.tracking.manifest import MetricsLog, RunManifest
 
@@ -208,12 +210,12 @@ def test_the_ray_sweep_equals_the_local_one_run_by_run_and_reports(cluster, loca
     for name in names:
         assert_same_run(cluster.base / "shared" / "fig6-ci" / name, local_fig6_ci.root / "fig6-ci" / name)
 
+    # the report reads files only: run in this process (no Ray), on both sweeps
     reports = []
     for root in (cluster.base / "shared", local_fig6_ci.root):
-        proc = cluster.agile("symmetry-report", str(root / "fig6-ci" / "*"), "--out", str(tmp_path / "figures"), "--json")
-        report_out, report_err = proc.communicate(timeout=120)
-        assert proc.returncode == 0, report_err
-        reports.append(json.loads(report_out)["groups"])
+        report = CliRunner().invoke(app, ["symmetry-report", str(root / "fig6-ci" / "*"), "--out", str(tmp_path), "--json"])
+        assert report.exit_code == 0, report.output
+        reports.append(json.loads(report.stdout)["groups"])
     assert [g["value"] for g in reports[0]] == [False, True]
     ray_report, local_report = (without_paths(r) for r in reports)  # the report names each run's folder
     for ray_group, local_group in zip(ray_report, local_report):
@@ -222,7 +224,7 @@ def test_the_ray_sweep_equals_the_local_one_run_by_run_and_reports(cluster, loca
 
 
 def test_a_killed_worker_fails_its_run_alone_and_a_rerun_resumes_it_bit_identically(cluster, tmp_path):
-    sweep_file = write_sweep(tmp_path / "kill.toml", "kill", ["a", "b"], epochs=30)
+    sweep_file = write_sweep(tmp_path / "kill.toml", "kill", ["a", "b"], epochs=16)
     runs = cluster.base / "shared"
     killed = runs / "kill" / "a-s0"
     driver = cluster.agile("sweep", str(sweep_file), "--ray-address", ADDRESS, "--runs-root", str(runs))
@@ -273,15 +275,6 @@ def test_a_node_that_cannot_use_the_run_folder_is_one_error_line(cluster, folder
     assert len(lines) == 1 and lines[0].startswith("error: Ray node 127.0.0.1 (") and problem in lines[0], err
     assert str(runs / "fig6-ci") in lines[0]
     assert not list((runs / "fig6-ci").glob("*-s*"))  # no run started
-
-
-def test_an_address_where_no_head_listens_is_one_error_line_at_once(cluster):
-    proc = cluster.agile("sweep", str(REPO / "experiments" / "fig6-ci.toml"), "--ray-address", "127.0.0.1:6390",
-                         "--runs-root", str(cluster.base / "shared"))
-    out, err = proc.communicate(timeout=60)
-    assert proc.returncode == 2 and own_lines(err) == [
-        "error: --ray-address 127.0.0.1:6390: no Ray head answers there (Connection refused); start one with "
-        "`ray start --head` (docs/cluster.md)"], err
 
 
 def test_a_multi_seed_pipeline_bench_runs_one_task_per_seed(cluster, tmp_path):

@@ -431,25 +431,6 @@ def bench_train_cmd(
     console.print(f"quick check at 1 m/s: |vx err| {number(q['abs_vx_err'], '{:.3f}')} m/s, falls {q['fall_rate']:.0%}")
 
 
-def _bench_seeds(file: Path, seeds: list[int], run_dir, log, keep_finished: bool, ray_address, quiet: bool):
-    """`bench_pipeline_seeds`, with a progress display of the seeds' Ray tasks."""
-    from agile_cli.bench.pipeline_bench import bench_pipeline_seeds
-    from agile_cli.cli.progress import RunsProgress
-
-    if ray_address is None or quiet:  # --json: nothing but the JSON on stdout
-        return bench_pipeline_seeds(file, seeds, run_dir, log=log, keep_finished=keep_finished, ray_address=ray_address)
-    progress = RunsProgress(len(seeds))
-
-    def done(seed, seed_dir, failure) -> None:
-        progress.finished(seed_dir, f"seed {seed}: {seed_dir}: " + (
-            "[green]finished[/]" if failure is None else f"[red]failed[/] ({failure})"))
-
-    with progress:
-        return bench_pipeline_seeds(file, seeds, run_dir, log=log, keep_finished=keep_finished, ray_address=ray_address,
-                                    on_event=lambda e: progress.event(e.run_dir, e.action, e.epochs, node=e.node),
-                                    on_done=done)
-
-
 @bench_app.command("pipeline")
 def bench_pipeline_cmd(
     file: Annotated[Path, typer.Argument(help="Pipeline TOML.")] = Path("experiments/pipeline.toml"),
@@ -468,7 +449,8 @@ def bench_pipeline_cmd(
 ) -> None:
     """Run the whole pipeline in a fresh run dir: wall time per stage and the strength targets (v1 and v2)."""
     with interrupts_held():
-        from agile_cli.bench.pipeline_bench import bench_pipeline, bench_pipeline_seeds
+        from agile_cli.bench.pipeline_bench import bench_pipeline
+        from agile_cli.cli.progress import bench_seeds
 
     if keep_finished and not seed:
         fail("--keep-finished: give the seeds (--seed 3 --seed 4 --seed 5); one bench without --seed always runs fresh")
@@ -476,7 +458,7 @@ def bench_pipeline_cmd(
         fail("--ray-address: give the seeds (--seed 3 --seed 4 --seed 5), one Ray task each")
     log = (lambda m: None) if as_json else console.print
     try:
-        r = (_bench_seeds(file, list(seed), run_dir, log, keep_finished, ray_address, as_json) if seed
+        r = (bench_seeds(file, list(seed), run_dir, log, keep_finished, ray_address, as_json) if seed
              else bench_pipeline(file, run_dir, log=log))
     except KeyboardInterrupt:
         err_console.print("interrupted: nothing measured (each stage so far is checkpointed in its run dir; "

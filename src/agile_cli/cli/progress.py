@@ -1,7 +1,8 @@
 """What a sweep (local or on Ray) or a multi-seed bench shows while its runs go: on a
 terminal a live panel of runs done / running / queued with each running run's epoch,
 above which every finished run's line is printed; off a terminal (a log file, CI) one
-plain line per started and per finished run, as they happen."""
+plain line per started and per finished run, as they happen. `bench_seeds`: the same for
+the seeds of `agile bench pipeline --seed ... --ray-address`."""
 
 from __future__ import annotations
 
@@ -70,3 +71,21 @@ class RunsProgress:
             epoch = f"{row['epochs']} / {row['total_epochs']}" if row["total_epochs"] else str(row["epochs"])
             table.add_row(run_dir.name, row["action"], row["node"] or "here", epoch)
         return table
+
+
+def bench_seeds(file: Path, seeds: list[int], run_dir, log, keep_finished: bool, ray_address, quiet: bool):
+    """`bench_pipeline_seeds`, with a progress display of the seeds' Ray tasks."""
+    from agile_cli.bench.pipeline_bench import bench_pipeline_seeds
+
+    if ray_address is None or quiet:  # --json: nothing but the JSON on stdout
+        return bench_pipeline_seeds(file, seeds, run_dir, log=log, keep_finished=keep_finished, ray_address=ray_address)
+    progress = RunsProgress(len(seeds))
+
+    def done(seed, seed_dir, failure) -> None:
+        progress.finished(seed_dir, f"seed {seed}: {seed_dir}: " + (
+            "[green]finished[/]" if failure is None else f"[red]failed[/] ({failure})"))
+
+    with progress:
+        return bench_pipeline_seeds(file, seeds, run_dir, log=log, keep_finished=keep_finished, ray_address=ray_address,
+                                    on_event=lambda e: progress.event(e.run_dir, e.action, e.epochs, node=e.node),
+                                    on_done=done)
