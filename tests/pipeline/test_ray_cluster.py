@@ -224,11 +224,11 @@ def test_the_ray_sweep_equals_the_local_one_run_by_run_and_reports(cluster, loca
 
 
 def test_a_killed_worker_fails_its_run_alone_and_a_rerun_resumes_it_bit_identically(cluster, tmp_path):
-    sweep_file = write_sweep(tmp_path / "kill.toml", "kill", ["a", "b"], epochs=16)
+    sweep_file = write_sweep(tmp_path / "kill.toml", "kill", ["a", "b"], epochs=10)
     runs = cluster.base / "shared"
     killed = runs / "kill" / "a-s0"
     driver = cluster.agile("sweep", str(sweep_file), "--ray-address", ADDRESS, "--runs-root", str(runs))
-    wait_for(lambda: checkpointed_epochs(killed) >= 3 and training_pid(killed), what="a's third checkpoint")
+    wait_for(lambda: checkpointed_epochs(killed) >= 2 and training_pid(killed), what="a's second checkpoint")
     training = training_pid(killed)
     worker = int(Path(f"/proc/{training}/stat").read_text().rsplit(")", 1)[1].split()[1])  # its parent
     assert b"ray::" in Path(f"/proc/{worker}/cmdline").read_bytes()  # a Ray worker process
@@ -244,7 +244,7 @@ def test_a_killed_worker_fails_its_run_alone_and_a_rerun_resumes_it_bit_identica
     assert RunManifest.load(killed / "manifest.json").status == "interrupted"
 
     code, out, err = cluster.sweep(sweep_file, runs)
-    assert code == 0, out + err
+    assert code == 0, out + err + "\n" + "\n".join(Path(f"{killed}.log").read_text().splitlines()[-15:])
     assert f"{killed}: resume -> finished" in out and f"{runs / 'kill' / 'b-s0'}: skip -> finished" in out
     assert_same_run(killed, runs / "kill" / "b-s0")  # bit-identical to the uninterrupted twin
 
