@@ -21,7 +21,7 @@ from agile_cli.cli.console import console, err_console
 from agile_cli.cli.main import AgileGroup
 from agile_cli.cli.symmetry_cmds import register
 from agile_cli.pipeline.sweep import (
-    PlannedRun, SweepError, load_sweep, next_action, plan_sweep, run_sweep, train_command,
+    PlannedRun, SweepError, load_sweep, next_action, plan_sweep, train_command,
 )
 from agile_cli.rl.checkpoint import checkpoint_path, save_checkpoint
 from agile_cli.rl.config import resolve_config
@@ -404,8 +404,10 @@ def test_sweep_plan_and_actions(tmp_path):
 def test_ray_missing_is_a_clear_message(tmp_path, monkeypatch):
     monkeypatch.setitem(sys.modules, "ray", None)  # makes `import ray` fail
     run = PlannedRun("a", 0, tmp_path / "a-s0", (), "hash", 1)
+    from agile_cli.pipeline.ray_backend import run_sweep_on_ray
+
     with pytest.raises(SweepError, match=r"pip install agile-cli\[ray\]"):
-        run_sweep([run], parallel=1, ray_address="auto")
+        run_sweep_on_ray([run], "auto", on_done=print, on_event=print)
 
 
 def test_ci_sweep_then_report_end_to_end(tmp_path, local_fig6_ci):

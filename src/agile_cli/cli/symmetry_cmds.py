@@ -161,7 +161,12 @@ def sweep(
         # one sweep at a time per sweep folder: a second would resume the first one's runs
         # while it trains them (each refused by its run's lock, and reported failed)
         with run_lock(Path(runs_root) / spec.name, f"agile sweep {sweep_file}"), progress:
-            outcomes = run_sweep(planned, parallel=workers, ray_address=ray_address, on_done=report, on_event=news)
+            if ray_address is None:
+                outcomes = run_sweep(planned, parallel=workers, on_done=report, on_event=news)
+            else:
+                from agile_cli.pipeline.ray_backend import run_sweep_on_ray
+
+                outcomes = run_sweep_on_ray(planned, ray_address, on_done=report, on_event=news)
     except KeyboardInterrupt:
         err_console.print(f"interrupted: finished runs stay; the others continue from their last checkpoints with: "
                           f"agile sweep {sweep_file}" + (f" --ray-address {ray_address}" if ray_address else ""),

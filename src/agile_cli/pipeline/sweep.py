@@ -34,7 +34,7 @@ checkpoint. On Ray, the driver cancels its tasks (`ray_backend`), with the same 
 Where: locally, `parallel` processes at a time (default: usable CPUs // threads per
 run, the larger of the config's `torch_threads` and `env.threads`); or, given a Ray
 address, the same `run_one` function as Ray tasks that each reserve that many CPUs
-(`pipeline/ray_backend.py`; Ray is optional: `pip install agile-cli[ray]`; run
+(`pipeline/ray_backend.run_sweep_on_ray`; Ray is optional: `pip install agile-cli[ray]`; run
 directories must then be on a file system every node mounts at the same path).
 """
 
@@ -313,17 +313,12 @@ def run_sweep(
     runs: list[PlannedRun],
     *,
     parallel: int,
-    ray_address: str | None = None,
     on_done: Callable[[RunOutcome], None] = lambda outcome: None,
     on_event: Callable[[RunEvent], None] = lambda event: None,
 ) -> list[RunOutcome]:
-    """Run every planned run, `parallel` at a time locally or as Ray tasks; `on_event` hears
-    of each start and epoch, `on_done` is called as each run ends (both in this thread on
-    Ray, from worker threads locally). Returns the outcomes in completion order."""
-    if ray_address is not None:
-        from agile_cli.pipeline.ray_backend import run_sweep_on_ray
-
-        return run_sweep_on_ray(runs, ray_address, on_done, on_event)
+    """Run every planned run, `parallel` at a time here (on Ray: `ray_backend.run_sweep_on_ray`);
+    `on_event` hears of each start and epoch, `on_done` is called as each run ends (both
+    from worker threads). Returns the outcomes in completion order."""
     outcomes = []
     _stopping.clear()
     pool = ThreadPoolExecutor(max_workers=parallel)
