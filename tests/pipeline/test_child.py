@@ -79,3 +79,17 @@ def test_epochs_are_the_complete_lines_of_metrics_jsonl(tmp_path):
     assert counter.update() == 3
     metrics.write_text('{"epoch": 0}\n')  # rewritten shorter (a resume cuts epochs past its checkpoint)
     assert counter.update() == 1
+
+
+def test_in_a_ray_task_the_child_leaves_the_workers_process_group(tmp_path):
+    """Ray kills a dead worker's process group outright: a training there could not stop at
+    its checkpoint. With `own_session` it is out of it, and still dies with its parent."""
+    with open(tmp_path / "log", "w") as log:
+        grouped = child.start(["sleep", "30"], log)
+        alone = child.start(["sleep", "30"], log, own_session=True)
+    try:
+        assert os.getpgid(grouped.pid) == os.getpgrp() and os.getpgid(alone.pid) == alone.pid
+    finally:
+        for proc in (grouped, alone):
+            proc.kill()
+            proc.wait()

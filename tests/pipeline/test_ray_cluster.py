@@ -65,12 +65,15 @@ class LoopbackNamespace:
 
     def run(self, *args: str, **kw) -> subprocess.CompletedProcess:
         kw.setdefault("check", True)
-        return subprocess.run(self.command(*args), capture_output=True, text=True, **kw)
+        return subprocess.run(self.command(*args), capture_output=True, text=True, stdin=subprocess.DEVNULL, **kw)
 
     def start_ray(self, *args: str, **kw) -> subprocess.CompletedProcess:
         """A `ray start` whose processes ignore SIGINT, as they do when the cluster is started
-        in the background (`ray start ... &`, a service): the hard case for `ray.cancel`."""
-        return self.run(*args, preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN), **kw)
+        in the background (`ray start ... &`, a service): the hard case for `ray.cancel`. In a
+        session of its own, without the terminal: a Ray worker that touched the terminal of a
+        test run in the background would be stopped by job control (SIGTTIN) and hang the test."""
+        return self.run(*args, preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN),
+                        start_new_session=True, **kw)
 
     def members(self) -> list[int]:
         """The processes inside (every one of them started by this test)."""
@@ -100,7 +103,8 @@ class Cluster:
     def agile(self, *args: str, **kw) -> subprocess.Popen:
         """`agile ARGS` as a driver inside the namespace, output (stdout and stderr) piped."""
         return subprocess.Popen(self.ns.command(sys.executable, "-m", "agile_cli.cli.main", *args), cwd=REPO,
-                                env=self.env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kw)
+                                env=self.env, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                text=True, **kw)
 
     def sweep(self, sweep_file: Path, runs_root: Path, timeout: float = 240) -> tuple[int, str, str]:
         proc = self.agile("sweep", str(sweep_file), "--ray-address", ADDRESS, "--runs-root", str(runs_root))

@@ -179,7 +179,7 @@ def bench_seed_process(file: Path, seed: int, seed_dir: Path, on_event) -> dict[
     with open(log_path, "a") as log:
         log.write(f"# {' '.join(command)}\n")
         log.flush()
-        proc = child.start(command, log)
+        proc = child.start(command, log, own_session=True)
         on_event(RunEvent(seed_dir, "bench"))
         code = child.wait(proc, seed_dir / "metrics.jsonl", lambda n: on_event(RunEvent(seed_dir, "bench", n)))
     if code != 0:

@@ -50,12 +50,15 @@ def _die_with_parent() -> Callable[[], None] | None:
     return preexec
 
 
-def start(command: list[str], log, cwd: Path | None = None) -> subprocess.Popen:
+def start(command: list[str], log, *, own_session: bool = False) -> subprocess.Popen:
     """Start `command` with its output appended to the open file `log`, line-buffered so
-    that the log fills epoch by epoch."""
+    that the log fills epoch by epoch. `own_session` (in a Ray task): out of the worker's
+    process group, which Ray kills outright (killpg) when the worker dies; the SIGTERM asked
+    for above then stops the training at a checkpoint instead. Locally the child stays in
+    the terminal's process group, so that Ctrl-C reaches it."""
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-    return subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT, env=env, cwd=cwd,
-                            preexec_fn=_die_with_parent())
+    return subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT, env=env,
+                            preexec_fn=_die_with_parent(), start_new_session=own_session)
 
 
 class EpochCounter:

@@ -14,7 +14,8 @@ has just written in the output folder, and can write there: a node that cannot i
 Faults:
 - a worker that dies (SIGKILL, out of memory, a lost node): its run is reported failed,
   naming the node and saying to rerun; the other runs go on. Its training got SIGTERM from
-  the kernel (`child`) and stopped at a checkpoint, so the rerun resumes it. Tasks are not
+  the kernel (`child`; out of the worker's process group, which Ray kills outright) and
+  stopped at a checkpoint, so the rerun resumes it. Tasks are not
   retried by Ray (`max_retries=0`): a run killed for memory would be killed again, and the
   person should hear of it.
 - Ctrl-C or SIGTERM on the driver: every task is cancelled; a queued one never starts, a
@@ -42,6 +43,7 @@ from agile_cli.interrupts import STOP_SIGNALS, signals_handled
 from agile_cli.pipeline.sweep import PlannedRun, RunEvent, RunOutcome, SweepError, run_one
 
 POLL_S = 0.25  # the driver's look at finished tasks and progress news
+CHECK_TIMEOUT_S = 120.0  # a node's answer to the folder check: a new worker takes seconds
 _TASK_OPTIONS = {"max_retries": 0}  # see the module's docstring
 
 
@@ -149,8 +151,12 @@ def check_nodes(ray, folder: Path, threads: int) -> None:
     try:
         refs = [probe.options(scheduling_strategy=NodeAffinitySchedulingStrategy(n["NodeID"], soft=False))
                 .remote(str(folder), marker.name, token) for n in nodes]
-        for node, problem in zip(nodes, ray.get(refs)):
-            if problem is not None:
+        ready, _ = ray.wait(refs, num_returns=len(refs), timeout=CHECK_TIMEOUT_S)
+        for node, ref in zip(nodes, refs):
+            if ref not in ready:  # its raylet cannot start a worker: no task would ever run there
+                raise SweepError(f"Ray node {_node_name(node)} did not answer the run folder check within "
+                                 f"{CHECK_TIMEOUT_S:.0f} s (see its raylet log, `ray status`)")
+            if (problem := ray.get(ref)) is not None:
                 raise SweepError(f"Ray node {_node_name(node)} {problem}")
     finally:
         marker.unlink(missing_ok=True)
@@ -286,7 +292,7 @@ def _cancel(ray, refs: list) -> None:
 
 # ------------------------------------------------------------------------------- sweeps
 def _sweep_task(run: PlannedRun, on_event: Callable[[RunEvent], None]) -> RunOutcome:
-    return run_one(run, on_event)
+    return run_one(run, on_event, own_session=True)
 
 
 def run_sweep_on_ray(runs: list[PlannedRun], address: str, on_done: Callable[[RunOutcome], None],

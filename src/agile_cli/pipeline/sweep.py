@@ -261,9 +261,10 @@ def stop_running_trainings(signum: int | None) -> None:
                 proc.send_signal(signum)
 
 
-def run_one(run: PlannedRun, on_event: Callable[[RunEvent], None] = lambda event: None) -> RunOutcome:
+def run_one(run: PlannedRun, on_event: Callable[[RunEvent], None] = lambda event: None, *,
+            own_session: bool = False) -> RunOutcome:
     """Bring one run to completion (see `next_action`); output appended to `run.log_path`,
-    its start and epochs told to `on_event`."""
+    its start and epochs told to `on_event`; `own_session`: see `child.start`."""
     started = time.perf_counter()
     action, detail = next_action(run)
     if action == "skip":
@@ -278,7 +279,7 @@ def run_one(run: PlannedRun, on_event: Callable[[RunEvent], None] = lambda event
         stamp = datetime.now(timezone.utc).isoformat(timespec="seconds")
         log.write(f"# {stamp} {action}: {' '.join(command)}\n")
         log.flush()
-        proc = child.start(command, log)
+        proc = child.start(command, log, own_session=own_session)
         with _running_lock:
             _running.add(proc)
             if _stopping.is_set():  # stopped while this one was starting
