@@ -238,7 +238,8 @@ def failure_text(error: Exception, node: str) -> str:
     cause = getattr(error, "cause", None)
     if isinstance(cause, OSError) and cause.filename is not None:
         return f"{where}: {cause.filename}: {cause.strerror}"
-    return f"{where}: {type(cause or error).__name__}: {str(cause or error).strip().splitlines()[-1]}"
+    last_line = (str(cause or error).strip().splitlines() or [""])[-1]  # a traceback's last line says what
+    return f"{where}: {type(cause or error).__name__}: {last_line}"
 
 
 def run_tasks(ray, tasks: list[Task], on_done: Callable[[Task, Any, str | None, RunEvent | None], None],
