@@ -21,7 +21,7 @@ from agile_cli.cli.console import console, err_console
 from agile_cli.cli.app import AgileGroup
 from agile_cli.cli.symmetry_cmds import register
 from agile_cli.pipeline.sweep import (
-    PlannedRun, SweepError, load_sweep, next_action, plan_sweep, run_sweep, train_command,
+    PlannedRun, SweepError, load_sweep, next_action, plan_sweep, train_command,
 )
 from agile_cli.rl.checkpoint import checkpoint_path, save_checkpoint
 from agile_cli.rl.config import resolve_config
@@ -405,28 +405,31 @@ def test_sweep_plan_and_actions(tmp_path):
 def test_ray_missing_is_a_clear_message(tmp_path, monkeypatch):
     monkeypatch.setitem(sys.modules, "ray", None)  # makes `import ray` fail
     run = PlannedRun("a", 0, tmp_path / "a-s0", (), "hash", 1)
+    from agile_cli.pipeline.ray_backend import run_sweep_on_ray
+
     with pytest.raises(SweepError, match=r"pip install agile-cli\[ray\]"):
-        run_sweep([run], parallel=1, ray_address="auto")
+        run_sweep_on_ray([run], "auto", on_done=print, on_event=print)
 
 
-def test_ci_sweep_then_report_end_to_end(tmp_path):
-    """experiments/fig6-ci.toml: 2 groups x 2 seeds of the smoke preset, then the report."""
+def test_ci_sweep_then_report_end_to_end(tmp_path, local_fig6_ci):
+    """experiments/fig6-ci.toml: 2 groups x 2 seeds of the smoke preset (swept once per session
+    by the `local_fig6_ci` fixture), then the report."""
     runner = CliRunner()
-    started = time.perf_counter()
-    result = runner.invoke(cli(), ["sweep", str(REPO / "experiments" / "fig6-ci.toml"), "--runs-root", str(tmp_path)])
-    took = time.perf_counter() - started
+    result, root = local_fig6_ci.result, local_fig6_ci.root
     assert result.exit_code == 0, result.output
     assert "all 4 runs finished" in result.output
-    sweep_dir = tmp_path / "fig6-ci"
+    assert result.output.count("started ") == 4  # off a terminal: a line per started run ...
+    assert result.output.count(" -> finished in ") == 4  # ... and per finished one
+    sweep_dir = root / "fig6-ci"
     assert sorted(p.name for p in sweep_dir.iterdir() if not p.name.startswith(".lock")) == sorted(
         f"{g}-s{s}{ext}" for g in ("no-dr", "dr") for s in (0, 1) for ext in ("", ".log"))
     assert not (sweep_dir / ".lock.json").exists()  # the sweep's lock is released when it ends
-    print(f"CI sweep: {took:.1f} s")
+    print(f"CI sweep: {local_fig6_ci.seconds:.1f} s")
 
     # status lines are read by scripts: never wrapped, whatever the terminal width
     for width in (40, 200):
         with console_width(width):
-            again = runner.invoke(cli(), ["sweep", str(REPO / "experiments" / "fig6-ci.toml"), "--runs-root", str(tmp_path)])
+            again = runner.invoke(cli(), ["sweep", str(REPO / "experiments" / "fig6-ci.toml"), "--runs-root", str(root)])
         assert again.exit_code == 0 and again.output.count("skip -> finished") == 4, (width, again.output)
         assert all(f"{sweep_dir / name}: skip -> finished" in again.output for name in ("no-dr-s0", "dr-s1"))
 

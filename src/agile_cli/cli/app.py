@@ -21,9 +21,10 @@ from agile_cli.interrupts import interrupted_exit_code, sigterm_as_interrupt
 
 
 EXIT_DONE, EXIT_BUG, EXIT_USER_ERROR = 0, 1, 2  # interrupted: `interrupted_exit_code()`, 130 or 143
-EXIT_CODES = ("Exit codes: 0 done, 2 user error (one `error:` line), 130 interrupted by Ctrl-C and 143 by SIGTERM "
-              "(a training checkpoints first and says how to continue), 141 its output pipe closed (`| head`), "
-              "1 a bug (a traceback: please report it).")
+EXIT_CODES = ("Exit codes: 0 done, 2 user error (one `error:` line), 3 some runs of a sweep or multi-seed bench did "
+              "not finish (the others did; a line per failed run says why; rerun to resume them), 130 interrupted "
+              "by Ctrl-C and 143 by SIGTERM (a training checkpoints first and says how to continue), 141 its output "
+              "pipe closed (`| head`), 1 a bug (a traceback: please report it).")
 # The file-system errors a user causes and fixes (a folder that cannot be made there, e.g. under
 # /proc; a read-only or full disk, no permission, a
 # file named where a folder belongs or the other way round): one line, with what it means

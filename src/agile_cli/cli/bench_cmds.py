@@ -12,7 +12,7 @@ import typer
 from rich.table import Table
 
 from agile_cli.cli.arguments import RUNS_ROOT, Preset, resolve_run, value
-from agile_cli.cli.console import console, err_console, fail, json_text, number
+from agile_cli.cli.console import EXIT_RUNS_FAILED, console, err_console, fail, json_text, number
 from agile_cli.interrupts import interrupted_exit_code, interrupts_held
 
 
@@ -124,17 +124,23 @@ def bench_pipeline_cmd(
     keep_finished: Annotated[bool, typer.Option(help="With --seed: keep a seed whose bench already finished in its "
                                                      "run dir (read its result back) instead of running it again, "
                                                      "so a three-seed bench can be spread over sessions.")] = False,
+    ray_address: Annotated[Optional[str], typer.Option(help="With --seed: one Ray task per seed on the running cluster at "
+                                                             "this address (host:port of its head, or 'auto'); run dirs on a "
+                                                             "file system every node mounts (docs/cluster.md).")] = None,
     as_json: Annotated[bool, typer.Option("--json")] = False,
 ) -> None:
     """Run the whole pipeline in a fresh run dir: wall time per stage and the strength targets (v1 and v2)."""
     with interrupts_held():
-        from agile_cli.bench.pipeline_bench import bench_pipeline, bench_pipeline_seeds
+        from agile_cli.bench.pipeline_bench import bench_pipeline
+        from agile_cli.cli.progress import bench_seeds
 
     if keep_finished and not seed:
         fail("--keep-finished: give the seeds (--seed 3 --seed 4 --seed 5); one bench without --seed always runs fresh")
+    if ray_address and not seed:
+        fail("--ray-address: give the seeds (--seed 3 --seed 4 --seed 5), one Ray task each")
     log = (lambda m: None) if as_json else console.print
     try:
-        r = (bench_pipeline_seeds(file, list(seed), run_dir, log=log, keep_finished=keep_finished) if seed
+        r = (bench_seeds(file, list(seed), run_dir, log, keep_finished, ray_address, as_json) if seed
              else bench_pipeline(file, run_dir, log=log))
     except KeyboardInterrupt:
         err_console.print("interrupted: nothing measured (each stage so far is checkpointed in its run dir; "
@@ -142,7 +148,13 @@ def bench_pipeline_cmd(
         raise typer.Exit(interrupted_exit_code())
     if as_json:
         print(json_text(r))
+        if r.get("failed"):
+            raise typer.Exit(EXIT_RUNS_FAILED)
         return
+    if r.get("failed"):
+        fail(f"{len(r['failed'])} of {len(seed)} seeds did not finish: "
+             + ", ".join(str(f["seed"]) for f in r["failed"]) + "; rerun with --keep-finished to run only those",
+             code=EXIT_RUNS_FAILED)
     for run in r.get("runs", [r]):
         commit = (run.get("code") or {}).get("git_commit") or "?"
         stages = Table(title=f"pipeline {run['run_dir']} (seed {run['seed']}, code {commit[:7]}"
