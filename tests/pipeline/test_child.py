@@ -43,9 +43,15 @@ def test_a_cancel_raised_in_the_waiting_thread_stops_the_child_with_sigterm(tmp_
     with open(tmp_path / "log", "w") as log:
         proc = child.start([sys.executable, "-c", TRAINING, str(note)], log)
     wait_for_file(Path(str(note) + ".ready"))
-    threading.Timer(0.2, _thread.interrupt_main).start()
-    with pytest.raises(KeyboardInterrupt):
-        child.wait(proc)
+    # as in a Ray task (ray_backend sets it): Python's SIGINT handler, even where this test run
+    # started with SIGINT ignored (a shell's background job, CI), where interrupt_main does nothing
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        threading.Timer(0.2, _thread.interrupt_main).start()
+        with pytest.raises(KeyboardInterrupt):
+            child.wait(proc)
+    finally:
+        signal.signal(signal.SIGINT, previous)
     assert proc.returncode == 143 and note.read_text() == f"stopped by {int(signal.SIGTERM)}"
 
 
