@@ -4,12 +4,13 @@ Nothing here starts or connects to Ray: `ray.init` is made to fail the test if r
 
 from __future__ import annotations
 
+import io
 import socket
 from pathlib import Path
 
 import pytest
+from rich.console import Console
 
-from agile_cli.cli.console import console
 from agile_cli.cli.progress import RunsProgress
 from agile_cli.pipeline import ray_backend
 from agile_cli.pipeline.sweep import SweepError
@@ -56,7 +57,8 @@ def test_off_a_terminal_one_line_per_started_and_finished_run(capsys):
 def test_the_live_panel_counts_runs_done_running_queued_and_shows_epochs():
     shown = RunsProgress(3, live=False)
     shown.event(Path("/r/a-s0"), "start", 7, 10, "10.0.0.12")
-    with console.capture() as captured:
-        console.print(shown._panel())
-    text = captured.get()
+    # a console of its own, 100 columns wide: at the terminal's width (COLUMNS=40) Rich elides the node
+    wide = Console(width=100, file=io.StringIO())
+    wide.print(shown._panel())
+    text = wide.file.getvalue()
     assert "runs: 0 done, 1 running, 2 queued" in text and "a-s0" in text and "7 / 10" in text and "10.0.0.12" in text
