@@ -13,6 +13,7 @@ from agile_cli.errors import AgileError
 from agile_cli.env.config import EnvConfig
 from agile_cli.env.core import STATE_SIZE
 from agile_cli.env.observation import OBS_SIZE
+from agile_cli.env.randomization import model_motor
 from agile_cli.robot import a1
 from agile_cli.robot.description import build_description_model
 
@@ -67,7 +68,7 @@ def check_batch_fits(base: mujoco.MjModel, cfg: EnvConfig, available: int | None
 
 def build_robot_model(cfg: EnvConfig, ground: a1.Ground, leg_distances: bool = False) -> mujoco.MjModel:
     """The project's A1 model, or the description of `cfg.robot`, on `ground` with the config's drive."""
-    gains = a1.DriveGains(cfg.control.kp, cfg.control.kd, motor=cfg.control.motor)
+    gains = a1.DriveGains(cfg.control.kp, cfg.control.kd, motor=model_motor(cfg))
     if cfg.robot is None:
         return a1.build_model(ground, gains=gains, symmetric=cfg.symmetric_model, leg_distance_sensors=leg_distances,
                               timestep=cfg.control.physics_dt)

@@ -164,6 +164,14 @@ class RandomizationConfig(Strict):
     motor_strength: RandomItem = _item(0.9, 1.1)  # scale of kp and kd
     joint_friction: RandomItem = _item(0.0, 0.05)  # N*m friction loss per joint
     joint_damping: RandomItem = _item(0.05, 0.2)  # N*m*s/rad passive damping per joint
+    # kg*m^2 reflected rotor inertia per joint (the model's 0.01 is the nominal)
+    armature: RandomItem = _item(0.005, 0.02, enabled=False)
+    # scale of each leg link's mass and inertia (the body each joint moves; the trunk's is `added_mass`)
+    link_mass: RandomItem = _item(0.9, 1.1, enabled=False)
+    # N*m*s/rad torque-speed slope of each env's motors (robot/a1.py, BACK_EMF_DAMPING = 1.595
+    # for the A1 motor, 0 for the ideal one): replaces control.motor's while on. Every env's
+    # model then carries the A1 motor's back-EMF actuators and net-torque clamp.
+    motor_back_emf: RandomItem = _item(0.0, 1.595, enabled=False)
     # s of control latency per environment (replaces control.latency_s), drawn as a whole number
     # of physics steps, uniformly among those in the range (bounds: whole steps too; 0-20 ms at
     # 5 ms: 0, 5, 10, 15 or 20 ms, each 1/5). Off by default: the
