@@ -2,13 +2,19 @@
 
 import json
 
-from agile_cli.bench.pipeline_bench import ALL_TARGETS, Target, across_seeds, read_targets
+import pytest
+
+from agile_cli.bench.pipeline_bench import across_seeds
+from agile_cli.evaluation.experiments.result import Target
+from agile_cli.evaluation.targets import TARGETS, read_targets, targets_of
 
 
-def _metrics(tmp_path, name, summaries):
-    path = tmp_path / name
-    path.write_text(json.dumps({"experiments": {e: {"summary": s} for e, s in summaries.items()}}))
-    return path
+def _metrics(tmp_path, name, summaries, variant=""):
+    """An evaluate folder `tmp_path/name` with these summaries (in its `variant` subfolder)."""
+    folder = tmp_path / name
+    (folder / variant).mkdir(parents=True, exist_ok=True)
+    (folder / variant / "metrics.json").write_text(json.dumps({"experiments": {e: {"summary": s} for e, s in summaries.items()}}))
+    return folder
 
 
 def test_bounds_and_missing_values():
@@ -33,8 +39,32 @@ def test_a_target_is_met_across_seeds_only_when_every_seed_meets_it(tmp_path):
 def test_every_target_names_an_experiment_of_the_suite():
     from agile_cli.choices import EXPERIMENTS
 
-    assert {t.experiment for t in ALL_TARGETS} <= set(EXPERIMENTS)
-    assert {t.version for t in ALL_TARGETS} <= {"v1", "v2"}
+    assert {t.experiment for t in TARGETS} <= set(EXPERIMENTS) | {"flat_check"}  # the description's flat check
+    assert [t.set for t in TARGETS] == sorted((t.set for t in TARGETS), key=("paper", "skills", "transfer").index)
+    assert (len(targets_of("paper")), len(targets_of("skills")), len(targets_of("transfer"))) == (11, 18, 9)
+    assert len({t.name for t in TARGETS}) == len(TARGETS)  # each declared once
+
+
+def test_an_unknown_set_is_refused():
+    with pytest.raises(ValueError, match="unknown set 'v3'"):
+        Target("x", "k", set="v3")
+
+
+def test_a_variants_target_reads_that_evaluations_metrics(tmp_path):
+    t = Target("omnidirectional", "xy_error_mps", high=0.3, set="transfer", variant="a1-20ms")
+    folder = _metrics(tmp_path, "evaluate", {"omnidirectional": {"xy_error_mps": 0.9}})  # the nominal suite's
+    [row] = read_targets(folder, (t,))
+    assert row["value"] is None and not row["met"]  # no variant evaluation: not measured, not met
+    _metrics(tmp_path, "evaluate", {"omnidirectional": {"xy_error_mps": 0.2}}, variant="a1-20ms")
+    [row] = read_targets(folder, (t,))
+    assert row == {"target": "a1-20ms/omnidirectional.xy_error_mps", "set": "transfer", "bound": "<= 0.3",
+                   "value": 0.2, "met": True}
+
+
+def test_results_written_with_the_old_set_names_read_as_paper_and_skills():
+    old = [{"targets": [{"target": "a.b", "version": "v1", "bound": ">= 1", "value": 2, "met": True},
+                        {"target": "c.d", "version": "v2", "bound": "true", "value": True, "met": True}]}]
+    assert [(r["target"], r["set"]) for r in across_seeds(old)] == [("a.b", "paper"), ("c.d", "skills")]
 
 
 def test_targets_are_matched_by_name_and_a_missing_one_is_not_met(tmp_path):

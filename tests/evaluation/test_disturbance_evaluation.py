@@ -94,7 +94,7 @@ def test_a_stiff_robot_does_not_recover_from_the_roll():
     assert r.name == "roll_recovery" and [g["case"] for g in r.groups] == ["standing, zero command", "trotting 1.5 m/s"]
     assert r.summary["one_foot_down_at_start"] == 1.0
     assert 45.0 <= r.summary["start_tilt_median_deg"] <= 52.0
-    assert r.summary["roll_recovery"] < ROLL_RECOVERY_TARGET and r.summary["roll_recovery_low"] < ROLL_RECOVERY_TARGET
+    assert r.summary["roll_recovery"] < ROLL_RECOVERY_TARGET.low and r.summary["roll_recovery_low"] < ROLL_RECOVERY_TARGET.low
     assert r.summary["roll_recovery"] == 0.0
     assert r.paper and r.easier and "Wilson" in r.definitions
 
@@ -125,7 +125,7 @@ def test_a_stiff_robot_fails_the_trot_push_target():
     r = disturbance.anti_disturbance(StandStill(), _cfg(), envs_per_case=1, push_speeds=(0.5, 1.0, 1.5, 2.0), gaits=("trot",),
                            force_n=0.0, roll_rates=(), observe_s=2.0, **SHORT)
     s = r.summary
-    assert s["trot_push_survival_upto_2mps"] < disturbance.TROT_PUSH_TARGET
+    assert s["trot_push_survival_upto_2mps"] < disturbance.TROT_PUSH_TARGET.low
     assert s["trot_push_passed_upto_2mps"] == 0.0  # it never trotted: no push is passed
     assert s["trot_push_survival_upto_2mps_low"] < s["trot_push_survival_upto_2mps"]
     assert abs(s["trot_speed_before_push_mps"]) < 0.1  # it stood: zero actions do not follow the command

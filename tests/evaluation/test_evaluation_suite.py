@@ -500,9 +500,12 @@ def test_every_figure_draws_its_results_series(results, tmp_path, monkeypatch):
 
 
 def test_every_strength_target_reads_a_key_its_experiment_reports(results):
-    """The bench's targets (v1 and v2) name summary keys the experiments really write, and a
-    standing robot meets none of the v2 ones."""
-    from agile_cli.bench.pipeline_bench import ALL_TARGETS, TARGETS_V2
+    """The bench's targets (paper and skills sets) name summary keys the experiments really write,
+    and a standing robot meets none of the skills ones."""
+    from agile_cli.evaluation.targets import targets_of
+
+    ALL_TARGETS = targets_of("paper") + targets_of("skills")
+    SKILLS = targets_of("skills")
 
     tiny_terrains = TINY["terrains"]["terrains"]  # the tiny run walks these grounds only
 
@@ -514,9 +517,34 @@ def test_every_strength_target_reads_a_key_its_experiment_reports(results):
     assert len(targets) >= 19  # of 28: the tiny run skips the per-terrain targets of six grounds
     for target in targets:
         assert target.key in results[target.experiment].summary, target.name
-    # every experiment's v2 targets, taken together, fail a standing robot (an upper bound such as
+    # every experiment's skills targets, taken together, fail a standing robot (an upper bound such as
     # "falls <= 5%" alone it meets; the tiny pushes of 0.3 m/s it survives: tests/evaluation/
     # test_disturbance_evaluation.py fails it at the real sizes)
-    for experiment in {t.experiment for t in TARGETS_V2} - {"disturbance"}:
-        mine = [t for t in TARGETS_V2 if t.experiment == experiment and t in targets]
+    for experiment in {t.experiment for t in SKILLS} - {"disturbance"}:
+        mine = [t for t in SKILLS if t.experiment == experiment and t in targets]
         assert not all(t.met(results[experiment].summary[t.key]) for t in mine), experiment
+
+
+def test_the_transfer_conditions_write_the_folders_their_targets_read(tmp_path):
+    """Each transfer condition's evaluation lands where its targets look (its folder is the
+    suite's own label of its env), and a controller that barely walks meets none of the
+    targets that ask for speed or tracking (the negative control)."""
+    from agile_cli.evaluation.suite import variant_label, with_variant
+    from agile_cli.evaluation.targets import read_targets, targets_of
+    from agile_cli.evaluation.transfer import CONDITIONS, FLAT_SPEEDS, run_transfer
+
+    run, _, _ = make_run(tmp_path)
+    env = make_controller(run, "policy")[1]
+    for condition in CONDITIONS:
+        assert variant_label(with_variant(env, condition.actuator, condition.robot)) == condition.folder
+    tiny = {**TINY, "flat_check": dict(envs_per_command=1, duration_s=1.0, settle_s=0.5)}
+    written = run_transfer(run, "policy", seed=0, overrides=tiny, log=lambda _: None)
+    assert sorted(written) == sorted(c.folder for c in CONDITIONS)
+    rows = {r["target"]: r for r in read_targets(run / "evaluate", targets_of("transfer"))}
+    assert all(r["value"] is not None for r in rows.values()), rows  # every key is written
+    flat = json.loads((run / "evaluate" / CONDITIONS[0].folder / "metrics.json").read_text())["experiments"]["flat_check"]
+    assert set(flat["summary"]) >= {f"abs_vx_err_mps_at_{v:.1f}" for v in FLAT_SPEEDS}
+    for name in ("robot-a1_independent-ideal-20ms/linear_speed.top_speed_median_best_1s_mps",
+                 "a1-20ms/linear_speed.top_speed_median_best_1s_mps",
+                 "robot-a1_independent-ideal-20ms/flat_check.worst_abs_vx_err_mps"):
+        assert not rows[name]["met"], rows[name]

@@ -80,7 +80,7 @@ def test_a_sprint_that_ends_in_a_fall_has_no_top_speed(cfg, monkeypatch):
     s = speed.linear_speed_tracking(StandStill(), cfg, **LINEAR).summary
     assert s["top_speed_median_best_0.5s_mps"] == 0.0 and s["top_speed_max_best_0.5s_mps"] == 0.0
     assert s["highest_tracked_command_median_mps"] == 0.0 and s["fastest_measured_speed_median_mps"] == 0.0
-    assert s["fallen"] == 1.0 > speed.LINEAR_FALL_TARGET
+    assert s["fallen"] == 1.0 > speed.LINEAR_FALL_TARGET.high
 
 
 def test_the_same_sprint_without_the_fall_keeps_its_top_speed(cfg, monkeypatch):
@@ -94,11 +94,11 @@ def test_the_same_sprint_without_the_fall_keeps_its_top_speed(cfg, monkeypatch):
 
 
 def test_the_top_speed_targets_read_the_median_robot_and_the_ramps_falls():
-    from agile_cli.bench.pipeline_bench import ALL_TARGETS
-    keys = {(t.experiment, t.key): t for t in ALL_TARGETS}
+    from agile_cli.evaluation.targets import TARGETS
+    keys = {(t.experiment, t.key): t for t in TARGETS if t.variant is None}
     assert ("linear_speed", "fastest_measured_speed_mps") not in keys  # the best of 32 robots: gone
     assert keys[("linear_speed", "fastest_measured_speed_median_mps")].low == 4.7
-    assert keys[("linear_speed", "fallen")].high == speed.LINEAR_FALL_TARGET
+    assert keys[("linear_speed", "fallen")] == speed.LINEAR_FALL_TARGET
 
 
 # ------------------------------------------------------------------ item 9: turns, grid yaw, errors of fallen robots
@@ -154,11 +154,11 @@ def test_a_robot_that_stands_when_told_to_trot_passes_no_push(cfg):
     r = disturbance.anti_disturbance(StandStill(), cfg, envs_per_case=1, push_speeds=(0.5, 1.0), gaits=("trot",), force_n=0.0,
                            roll_rates=(), observe_s=2.0, **SETTLE)
     s = r.summary
-    from agile_cli.bench.pipeline_bench import ALL_TARGETS
-    target = next(t for t in ALL_TARGETS if t.experiment == "disturbance" and t.key.startswith("trot_push"))
+    from agile_cli.evaluation.targets import targets_of
+    target = next(t for t in targets_of("skills") if t.experiment == "disturbance" and t.key.startswith("trot_push"))
     assert not target.met(s[target.key]), target  # the pipeline's target reads the gated share
     assert s["trot_push_survival_upto_2mps"] > 0.5  # it survives most of them ...
-    assert s["trot_push_passed_upto_2mps"] == 0.0 < disturbance.TROT_PUSH_TARGET  # ... but was never trotting
+    assert s["trot_push_passed_upto_2mps"] == 0.0 < disturbance.TROT_PUSH_TARGET.low  # ... but was never trotting
     assert s["trotting_before_push"] == 0.0 and s["trotting_after_push"] == 0.0
 
 

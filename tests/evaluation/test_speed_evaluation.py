@@ -69,7 +69,7 @@ def test_a_standing_robot_has_no_top_speed_and_the_v1_keys_stay(cfg):
     assert s["top_speed_robots"] == 2 and r.series["best_window_mps"].shape == (2,)
     for key in ("fastest_measured_speed_median_mps", "fastest_measured_speed_max_mps", "highest_tracked_command_median_mps",
                 "knee_contact_step_share_up_to_2_mps", "fallen"):
-        assert key in s  # read by bench/pipeline_bench.py (the v1 targets)
+        assert key in s  # read by the paper set's targets (evaluation/targets.py)
     assert s["highest_tracked_command_median_mps"] == 0.0
     assert inspect.signature(speed.linear_speed_tracking).parameters["envs"].default >= 32
     with pytest.raises(ValueError, match="must fit the ramp"):
@@ -105,7 +105,7 @@ def test_a_standing_robot_completes_no_turn_and_does_not_drop_out(cfg):
     assert 0.0 <= s["yaw_ratio_median_left"] < 0.1 and 0.0 <= s["yaw_ratio_median_right"] < 0.1
     assert s["yaw_ratio_group_median_max"] < 0.1
     assert s["yaw_groups_met"] == 0 and s["yaw_groups"] == 4 and not any(g["met"] for g in r.groups)
-    assert np.isnan(s["ratio_to_command_median"])  # v1 (pipeline_bench): completed turns up to 2 rad/s only
+    assert np.isnan(s["ratio_to_command_median"])  # the paper set: completed turns up to 2 rad/s only
     assert s["completed"] == 0.0 and s["fallen"] == 0.0 and s["yaw_fallen"] == 0.0
 
 
@@ -137,7 +137,7 @@ def test_a_standing_robot_fails_the_grid_on_tracking(cfg):
     assert s["grid_worst_fall_rate"] == 0.0 and s["grid_cells_over_5pct_falls"] == 0 and s["grid_cells"] == 16
     # it stands: every cell's error is the commanded speed itself, far above 0.5 m/s
     np.testing.assert_allclose([g["xy_error_mps"] for g in r.groups], np.hypot(2.0, 2.0), atol=0.1)
-    assert s["grid_worst_tracking_error_mps"] > tracking.GRID_ERROR_TARGET and s["grid_targets_met"] is False
+    assert s["grid_worst_tracking_error_mps"] > tracking.GRID_ERROR_TARGET.high and s["grid_targets_met"] is False
     assert s["grid_fall_rate_upper95"] > 0.0 and all(g["fall_rate_upper95"] > 0.5 for g in r.groups)  # 0 of 1
 
 

@@ -63,7 +63,8 @@ def test_pipeline_file_errors_name_the_problem(tmp_path):
 def test_bench_pipeline_times_every_stage_and_reads_the_targets(tmp_path, monkeypatch):
     import json
 
-    from agile_cli.bench.pipeline_bench import ALL_TARGETS, bench_pipeline, read_targets
+    from agile_cli.bench.pipeline_bench import bench_pipeline
+    from agile_cli.evaluation.targets import TARGETS, read_targets
 
     file = tmp_path / "pipe.toml"
     file.write_text(PIPELINE.format(run_dir=tmp_path / "run"))
@@ -82,8 +83,8 @@ def test_bench_pipeline_times_every_stage_and_reads_the_targets(tmp_path, monkey
                 "angular_speed": {"ratio_to_command_median": None}}
     metrics = tmp_path / "metrics.json"
     metrics.write_text(json.dumps({"experiments": {k: {"summary": v} for k, v in standing.items()}}))
-    rows = {r["target"]: r for r in read_targets(metrics)}
-    assert len(rows) == len(ALL_TARGETS)
+    rows = {r["target"]: r for r in read_targets(metrics.parent)}
+    assert len(rows) == len(TARGETS)
     failed = {name for name, r in rows.items() if not r["met"]}
     assert {"linear_speed.fastest_measured_speed_median_mps", "omnidirectional.xy_error_mps", "disturbance.push_survival",
             "angular_speed.ratio_to_command_median", "terrains.flat_tracking_error_mps"} <= failed

@@ -1,12 +1,10 @@
 """`make bench-pipeline`: the default pipeline in a fresh run directory, timed per stage,
 and the evaluation's headline figures next to the strength targets.
 
-Every target reads one key of `RUN/evaluate/metrics.json` (experiment.summary.key) and
-compares it with a bound; the whole pipeline must also fit its wall-clock budget.
-Two generations of targets stand side by side, so the gain is visible:
-  v1  issue 8's strength targets (survival-only terrains, pushes while standing, ...);
-  v2  issue 20's: per-terrain skill on out-of-sample grounds decided by Wilson lower
-      bounds, pushes while trotting, roll recovery, the worst command of a grid, ...
+Every target (evaluation/targets.py: the sets paper, skills and transfer, each target declared
+beside the experiment that measures it) reads one key of an evaluation's metrics.json
+(experiment.summary.key) and compares it with a bound; the whole pipeline must also fit its
+wall-clock budget.
 With several seeds (`--seed 3 --seed 4 --seed 5`) each seed is its own run, and a target
 is met when it holds on every seed (mean and range across seeds are reported too).
 `keep_finished` keeps a seed whose bench already finished (its `bench-pipeline.json`) instead
@@ -22,12 +20,12 @@ import hashlib
 import json
 import re
 import tomllib
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from agile_cli.bench.machine import bench_machine
 from agile_cli.errors import AgileError
+from agile_cli.evaluation.targets import read_targets, row_set
 from agile_cli.pipeline.pipeline import load_pipeline, run_pipeline
 from agile_cli.pipeline.runs import clear_run_dir
 from agile_cli.run.lock import run_lock
@@ -37,84 +35,11 @@ PIPELINE_BUDGET_S = 3600.0  # the pipeline on a 2-core laptop in one hour
 BENCH_FILE = "bench-pipeline.json"  # a finished bench's result, in its run dir
 
 
-@dataclass(frozen=True)
-class Target:
-    experiment: str
-    key: str
-    low: float | None = None  # value >= low
-    high: float | None = None  # value <= high
-    version: str = "v1"
-
-    @property
-    def name(self) -> str:
-        return f"{self.experiment}.{self.key}"
-
-    @property
-    def bound(self) -> str:
-        if self.low is None and self.high is None:
-            return "true"
-        if self.low is not None and self.high is not None:
-            return f"{self.low:g} to {self.high:g}"
-        return f">= {self.low:g}" if self.low is not None else f"<= {self.high:g}"
-
-    def met(self, value: float | None) -> bool:
-        if self.low is None and self.high is None:  # a flag the experiment computed
-            return value is True
-        if value is None or isinstance(value, bool):
-            return False
-        return (self.low is None or value >= self.low) and (self.high is None or value <= self.high)
-
-
-TARGETS_V1: tuple[Target, ...] = (
-    # the median robot's fastest stage, a robot that fell anywhere in the ramp scoring 0 (issue 31;
-    # was the best of 32 robots, falls ignored)
-    Target("linear_speed", "fastest_measured_speed_median_mps", low=4.7),
-    Target("linear_speed", "highest_tracked_command_median_mps", low=4.0),
-    Target("linear_speed", "knee_contact_step_share_up_to_2_mps", high=0.02),
-    Target("disturbance", "push_survival", low=0.9),
-    Target("terrains", "slopes_survived", low=0.95),
-    Target("terrains", "steps_survived", low=0.95),
-    Target("terrains", "survival_unseen_terrains", low=0.8),
-    Target("omnidirectional", "xy_error_mps", high=0.25),
-    Target("omnidirectional", "fall_rate", high=0.05),
-    Target("angular_speed", "ratio_to_command_median", low=0.9, high=1.1),
-    Target("terrains", "flat_tracking_error_mps", high=0.1),
-)
-# Issue 20's targets. Terrain skills are flags computed by the experiment from Wilson lower
-# bounds (evaluation/experiments/terrain.py: TRAINING_SKILL, UNSEEN_SKILL); the others read
-# the measured value, as issue 20 states them.
-TERRAIN_SKILLS = ("flat", "slopes", "steps", "rough", "tiles", "soft", "slopes20", "slippery")
-TARGETS_V2: tuple[Target, ...] = (
-    *(Target("terrains", f"{terrain}_skill_met", version="v2") for terrain in TERRAIN_SKILLS),
-    # trotting before the push, no fall, trotting again at the end (issue 31; was survival only)
-    Target("disturbance", "trot_push_passed_upto_2mps", low=0.9, version="v2"),
-    Target("roll_recovery", "roll_recovery", low=0.9, version="v2"),
-    Target("linear_speed", "top_speed_median_best_1s_mps", low=4.7, version="v2"),
-    Target("linear_speed", "fallen", high=0.05, version="v2"),  # issue 31: the ramp's falls are read
-    Target("angular_speed", "yaw_completed_share_min", low=0.9, version="v2"),
-    Target("angular_speed", "yaw_ratio_group_median_min", low=0.8, version="v2"),
-    Target("angular_speed", "yaw_ratio_group_median_max", high=1.2, version="v2"),
-    Target("command_grid", "grid_worst_fall_rate", high=0.05, version="v2"),
-    Target("command_grid", "grid_worst_tracking_error_mps", high=0.5, version="v2"),
-    Target("command_grid", "grid_worst_wz_error_radps", high=0.5, version="v2"),  # issue 31: yaw gated too
-)
-ALL_TARGETS = TARGETS_V1 + TARGETS_V2  # every target, v1 then v2
-
-
-def read_targets(metrics_file: Path, targets: tuple[Target, ...] | None = None) -> list[dict[str, Any]]:
-    """Each target with the value the evaluation measured (None if missing) and whether it is met."""
-    metrics = json.loads(Path(metrics_file).read_text())["experiments"]
-    rows = []
-    for t in ALL_TARGETS if targets is None else targets:
-        value = metrics.get(t.experiment, {}).get("summary", {}).get(t.key)
-        rows.append({"target": t.name, "version": t.version, "bound": t.bound, "value": value, "met": t.met(value)})
-    return rows
-
-
 def across_seeds(results: list[dict[str, Any]]) -> list[dict[str, Any]]:
     """Every target over the seeds' runs: the value per seed, mean and range, met on all.
     Targets are matched by name; one a seed's result lacks (an older target list) counts
-    as not measured there, so it is not met."""
+    as not measured there, so it is not met. Results written before the sets had names
+    ("version": "v1" / "v2") read as paper / skills."""
     per_seed = [{row["target"]: row for row in r["targets"]} for r in results]
     names = list(dict.fromkeys(name for rows in per_seed for name in rows))
     rows = []
@@ -122,7 +47,7 @@ def across_seeds(results: list[dict[str, Any]]) -> list[dict[str, Any]]:
         first = next(seed[name] for seed in per_seed if name in seed)
         values = [seed[name]["value"] if name in seed else None for seed in per_seed]
         numbers = [v for v in values if isinstance(v, (int, float)) and not isinstance(v, bool)]
-        rows.append({**{k: first[k] for k in ("target", "version", "bound")}, "values": values,
+        rows.append({"target": first["target"], "set": row_set(first), "bound": first["bound"], "values": values,
                      "mean": sum(numbers) / len(numbers) if numbers else None,
                      "min": min(numbers) if numbers else None, "max": max(numbers) if numbers else None,
                      "met": all(name in seed and seed[name]["met"] for seed in per_seed)})
@@ -273,7 +198,7 @@ def bench_pipeline(file: Path, run_dir: Path | None = None, log=print, seed: int
         raise KeyboardInterrupt  # measures nothing, and leaves no result that --keep-finished would keep
     curriculum = outcomes["curriculum"].detail if "curriculum" in outcomes else {}
     metrics_file = run_dir / "evaluate" / "metrics.json"
-    targets = read_targets(metrics_file) if metrics_file.exists() else []
+    targets = read_targets(metrics_file.parent) if metrics_file.exists() else []
     total = sum(timings.values())
     result = {
         "file": str(file), "file_sha256": file_digest(file), "seed": data.get("seed"), "run_dir": str(run_dir), "stage_seconds": timings, "total_seconds": round(total, 1),

@@ -129,10 +129,11 @@ def bench_pipeline_cmd(
                                                              "file system every node mounts (docs/cluster.md).")] = None,
     as_json: Annotated[bool, typer.Option("--json")] = False,
 ) -> None:
-    """Run the whole pipeline in a fresh run dir: wall time per stage and the strength targets (v1 and v2)."""
+    """Run the whole pipeline in a fresh run dir: wall time per stage and the targets (paper, skills, transfer)."""
     with interrupts_held():
         from agile_cli.bench.pipeline_bench import bench_pipeline
         from agile_cli.cli.progress import bench_seeds
+        from agile_cli.evaluation.targets import row_set
 
     if keep_finished and not seed:
         fail("--keep-finished: give the seeds (--seed 3 --seed 4 --seed 5); one bench without --seed always runs fresh")
@@ -180,7 +181,7 @@ def bench_pipeline_cmd(
                      f"{number(row['min'], '{:.3g}')}-{number(row['max'], '{:.3g}')}"]
         else:
             cells = [number(row["value"], "{:.3g}")]
-        targets.add_row(row["version"], row["target"], row["bound"], *cells,
+        targets.add_row(row_set(row), row["target"], row["bound"], *cells,
                         "[green]met[/]" if row["met"] else "[red]not met[/]")
     console.print(targets)
 
@@ -190,15 +191,15 @@ def bench_targets_cmd(
     run: Annotated[str, typer.Argument(help="A run whose evaluate stage is complete (RUN/evaluate/metrics.json).")],
     as_json: Annotated[bool, typer.Option("--json")] = False,
 ) -> None:
-    """The strength targets (v1 and v2) of a run's evaluation, without running anything."""
+    """The targets (paper, skills, transfer) of a run's evaluation, without running anything."""
     path = resolve_run(run)
     with interrupts_held():
-        from agile_cli.bench.pipeline_bench import read_targets
+        from agile_cli.evaluation.targets import read_targets
 
     metrics = path / "evaluate" / "metrics.json"
     if not metrics.is_file():
         fail(f"{metrics}: no evaluation yet; run `agile evaluate {run}` first")
-    rows = read_targets(metrics)
+    rows = read_targets(metrics.parent)
     if as_json:
         print(json_text({"run": str(path), "targets": rows, "targets_met": sum(r["met"] for r in rows)}))
         return
@@ -206,7 +207,7 @@ def bench_targets_cmd(
     for col in ("", "metric", "target", "measured", ""):
         table.add_column(col)
     for row in rows:
-        table.add_row(row["version"], row["target"], row["bound"], number(row["value"], "{:.3g}"),
+        table.add_row(row["set"], row["target"], row["bound"], number(row["value"], "{:.3g}"),
                       "[green]met[/]" if row["met"] else "[red]not met[/]")
     console.print(table)
 

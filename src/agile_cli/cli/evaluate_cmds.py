@@ -46,6 +46,10 @@ def evaluate(
                                                        "linear_speed, omnidirectional, disturbance. Results go to "
                                                        "RUN/evaluate/robot-<file>-<motor>-<latency>ms/.",
                                                   show_default=False)] = None,
+    transfer: Annotated[bool, typer.Option(help="With the whole suite: also the transfer conditions, each into its "
+                                                "folder under RUN/evaluate/ (another A1 description with 20 ms "
+                                                "latency, the A1 motor with 20 ms; the `transfer` targets of "
+                                                "`agile bench targets`).")] = False,
     force: Annotated[bool, typer.Option(help="Redo the evaluate stage even if it is complete with the same inputs, "
                                              "or replace another controller's results.")] = False,
 ) -> None:
@@ -60,7 +64,7 @@ def evaluate(
     actuator = {**({"motor": value(motor)} if motor else {}), **({"latency_s": latency_ms / 1000} if latency_ms is not None else {})}
     options = StageOptions(evaluate_controller=kind, evaluate_video=video, evaluate_quick=quick,
                            evaluate_only=tuple(only), quick_envs_per_command=envs_per_command, evaluate_actuator=actuator,
-                           evaluate_robot=robot)
+                           evaluate_robot=robot, evaluate_transfer=transfer)
     out = run_stage("evaluate", path, options, force=force, log=log).detail  # one route for every flag
     if quick:
         result, source = out["quick"], out["source"]

@@ -61,9 +61,12 @@ def _section(result: ExperimentResult, figure: Path, clip: str | None) -> list[s
 
 
 def write_report(results: Sequence[ExperimentResult], out_dir: Path, *, context: dict[str, Any],
-                 videos: VideoResult | None = None, preamble: Sequence[str] = ()) -> dict[str, Path]:
+                 videos: VideoResult | None = None, preamble: Sequence[str] = (),
+                 extra_experiments: dict[str, Any] | None = None) -> dict[str, Path]:
     """Write all outputs into `out_dir`; `context` (run, controller, source, seed, timings, ...)
-    heads the report and metrics.json, `preamble` (markdown lines) comes before the experiments.
+    heads the report and metrics.json, `preamble` (markdown lines) comes before the experiments;
+    `extra_experiments` ({name: {title, summary, groups}}) join metrics.json's experiments (the
+    robot description's flat check, which the preamble reports).
     Returns the paths written, by kind."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -94,7 +97,7 @@ def write_report(results: Sequence[ExperimentResult], out_dir: Path, *, context:
 
     metrics = {
         "context": plain_json(context),
-        "experiments": {r.name: r.metrics() for r in results},
+        "experiments": {**{r.name: r.metrics() for r in results}, **plain_json(extra_experiments or {})},
         "episodes_mcap": {"file": MCAP_FILE, "episode_start_s": starts},
         "video": None if videos is None else {"backend": videos.backend, "error": videos.error,
                                                "files": [f"{CLIPS_DIR}/{p.name}" for p in videos.files]},

@@ -98,7 +98,7 @@ def run_suite(run_dir: Path, controller_kind: ControllerKind = "policy", only: S
               video: bool = False, out_dir: Path | None = None, *, seed: int = DEFAULT_SEED,
               overrides: Mapping[str, Mapping[str, Any]] | None = None, force: bool = True,
               replace_other_controller: bool = False, actuator: Mapping[str, Any] | None = None,
-              robot: Path | None = None, log: Callable[[str], None] = print) -> dict[str, Any]:
+              robot: Path | None = None, transfer: bool = False, log: Callable[[str], None] = print) -> dict[str, Any]:
     """Evaluate RUN's controller and write the report; returns the paths written and the metrics.
 
     force=False (the pipeline) skips a complete suite whose marker carries the same inputs
@@ -112,6 +112,8 @@ def run_suite(run_dir: Path, controller_kind: ControllerKind = "policy", only: S
     `robot` (an MJCF file, `robot.description`) evaluates on that description of the A1 instead
     of the training model: by default ROBOT_EXPERIMENTS and the flat check, and the report lists
     what differs from the training model; results in `RUN/evaluate/robot-<file>-<motor>-<latency>ms/`.
+    `transfer` (the whole suite only) adds the transfer conditions (evaluation/transfer.py) to the
+    stage, each into its folder under `RUN/evaluate/`.
 
     Raises SuiteError (unknown experiment) or run.controller.ControllerError (no policy, no
     composite controller) before any simulation starts.
@@ -130,7 +132,8 @@ def run_suite(run_dir: Path, controller_kind: ControllerKind = "policy", only: S
     out = Path(out_dir) if out_dir is not None else default_out
     into_stage_folder = out.resolve() == default_out.resolve()
     complete_suite = names == list(EXPERIMENTS) and into_stage_folder
-    settings = {"controller": controller_kind, "seed": seed, "overrides": dict(overrides or {})}
+    settings = {"controller": controller_kind, "seed": seed, "overrides": dict(overrides or {}),
+                **({"transfer": True} if transfer else {})}  # absent when off: earlier stages' hashes hold
     stage_hash = inputs_hash(Path(source), settings, code_version())
     will_skip = complete_suite and not force and stage_status(run_dir, STAGE, stage_hash) == "complete"
     if into_stage_folder and not will_skip:
@@ -160,11 +163,18 @@ def run_suite(run_dir: Path, controller_kind: ControllerKind = "policy", only: S
                    "actuator": actuator_label(env_cfg), **({"robot": robot_context} if robot else {}),
                    "experiments": ", ".join(names), "simulation_s": round(sum(seconds.values()), 1),
                    "seconds_per_experiment": seconds}
-        paths = write_report(results, folder, context=context, videos=videos, preamble=preamble)
+        extra = {"flat_check": robot_context["flat_check_experiment"]} if robot_context else {}
+        paths = write_report(results, folder, context=context, videos=videos, preamble=preamble, extra_experiments=extra)
         log(f"evaluate: report {paths['report']}")
         written.update({"skipped": False, "out_dir": folder, **paths, "videos": videos,
                         "metrics": {r.name: r.metrics() for r in results}, "seconds": seconds})
-        return [paths["report"], paths["metrics"], paths["mcap"]]
+        outputs = [paths["report"], paths["metrics"], paths["mcap"]]
+        if transfer and complete_suite:
+            from agile_cli.evaluation.transfer import run_transfer
+
+            outputs += [Path(p) / "metrics.json" for p in run_transfer(run_dir, controller_kind, seed=seed, overrides=overrides,
+                                                                               log=log).values()]
+        return outputs
 
     if complete_suite:  # the stage: skipped when complete with the same inputs, marked when done
         outcome = run_checkpointed(run_dir, STAGE, stage_hash, config_hash(settings), evaluate_into, force=force,
@@ -248,7 +258,19 @@ def robot_section(controller: Controller, training_env: EnvConfig, env_cfg: EnvC
              *markdown_table(differences), "",
              f"Flat check ({robots} robots per command, 2 s settling then 6 s measured, deterministic actions):", "",
              *markdown_table(flat_rows), ""]
-    return lines, {"file": env_cfg.robot, "differences": differences, "flat_check": flat}
+    experiment = {"title": "Flat check: forward speed on flat ground", "summary": flat_check_summary(flat), "groups": flat_rows}
+    return lines, {"file": env_cfg.robot, "differences": differences, "flat_check": flat,
+                   "flat_check_experiment": experiment}
+
+
+def flat_check_summary(flat: Mapping[str, Mapping[str, float | None]]) -> dict[str, float | None]:
+    """The flat check's numbers as an experiment summary (the transfer targets read it): per
+    command and the worst over them; a command whose robots all fell has no error, so no worst."""
+    errors = [r["abs_vx_err"] for r in flat.values()]
+    return {"worst_abs_vx_err_mps": None if None in errors else max(errors),
+            "worst_fall_rate": max(r["fall_rate"] for r in flat.values()),
+            **{f"abs_vx_err_mps_at_{speed}": r["abs_vx_err"] for speed, r in flat.items()},
+            **{f"fall_rate_at_{speed}": r["fall_rate"] for speed, r in flat.items()}}
 
 
 def actuator_label(env_cfg: EnvConfig) -> str:

@@ -11,6 +11,7 @@ The file is a training config (preset, [env], [ppo], ...) plus a `[pipeline]` ta
     curriculum_epochs = 600            # optional, default: per-terrain budget x terrains
     mirror_band = 0.05                 # rad, selector hysteresis
     evaluate_controller = "composite"  # policy | composite
+    evaluate_transfer = true           # also the transfer conditions (evaluation/transfer.py)
     export_format = "onnx"             # onnx | pt2
     [pipeline.impact_test]             # any ImpactTestConfig field
     replicas = 4
@@ -40,6 +41,9 @@ class PipelineConfig(Strict):
     impact_test: dict[str, Any] = Field(default_factory=dict)
     mirror_band: float = Field(0.05, ge=0)
     evaluate_controller: Literal[CONTROLLERS] = "composite"
+    # the evaluate stage also runs the transfer conditions (evaluation/transfer.py: another A1
+    # description, the A1 motor, 20 ms latency), which the `transfer` targets read
+    evaluate_transfer: bool = False
     export_format: Literal[EXPORT_FORMATS] = "onnx"
 
     @field_validator("stages")
@@ -81,7 +85,8 @@ def run_pipeline(path: Path, *, force: bool = False, log: Callable[[str], None] 
     pipe, cfg = load_pipeline(path)
     options = StageOptions(train=cfg, reporter=reporter, curriculum_epochs=pipe.curriculum_epochs,
                            impact_test=pipe.impact_test, mirror_band=pipe.mirror_band,
-                           evaluate_controller=pipe.evaluate_controller, export_format=pipe.export_format)
+                           evaluate_controller=pipe.evaluate_controller,
+                           evaluate_transfer=pipe.evaluate_transfer, export_format=pipe.export_format)
     outcomes: dict[str, StageOutcome] = {}
     with run_lock(pipe.run_dir, f"agile pipeline {path}"):  # held across the stages: no writer slips in between
         _run_stages(pipe, options, outcomes, force=force, log=log, timings=timings)

@@ -42,6 +42,7 @@ class StageOptions:
     on_round: Callable[[Any], None] | None = None  # impact-test: called with every round's record
     mirror_band: float = 0.05  # mirror: selector hysteresis (rad)
     evaluate_controller: str = "composite"  # evaluate: policy | composite
+    evaluate_transfer: bool = False  # evaluate: the transfer conditions too (evaluation/transfer.py)
     evaluate_video: bool = False  # evaluate: render clips too
     evaluate_only: tuple[str, ...] = ()  # evaluate: a part of the suite (the stage stays incomplete)
     evaluate_quick: bool = False  # evaluate: only the flat-ground check; writes nothing into the run
@@ -121,7 +122,8 @@ def _evaluate(run_dir: Path, o: StageOptions, force: bool, log: Log) -> StageOut
     partial = bool(o.evaluate_only or o.evaluate_actuator or o.evaluate_robot)  # not the stage: a part, other motors or robot
     result = run_suite(run_dir, o.evaluate_controller, only=o.evaluate_only or None, video=o.evaluate_video,  # type: ignore[arg-type]
                        force=force or partial, replace_other_controller=force,
-                       actuator=o.evaluate_actuator or None, robot=o.evaluate_robot, log=log)
+                       actuator=o.evaluate_actuator or None, robot=o.evaluate_robot,
+                       transfer=o.evaluate_transfer and not partial, log=log)
     status = "skipped" if result.get("skipped") else ("incomplete" if partial else "complete")
     return StageOutcome("evaluate", status, {k: str(v) if isinstance(v, Path) else v for k, v in result.items()})
 

@@ -29,6 +29,7 @@ from agile_cli.evaluation.experiments.recovery import (
     wilson_share_keys,
 )
 from agile_cli.evaluation.experiments.result import (
+    Target,
     Experiment, ExperimentResult, finite_median, fraction_true, masked_max, nanmedian_rows,
 )
 from agile_cli.evaluation.plots import new_figure, save_figure
@@ -41,7 +42,9 @@ PUSH_SPEEDS = (0.5, 1.0, 1.5, 2.0, 2.5)  # m/s, instant horizontal velocity chan
 PUSH_DIRECTIONS = ("front", "front-left", "left", "rear-left", "rear", "rear-right", "right", "front-right")
 # ... every 45 deg counter-clockwise from the robot's heading at the push (left = +y of the robot)
 PUSH_TARGET_UPTO_MPS = 2.0  # the headline push shares count the pushes up to this size
-TROT_PUSH_TARGET = 0.9  # target: trot_push_survival_upto_2mps >= this
+# pushes while trotting: at the gait before the push, no fall, at it again after (issue 31; was survival only)
+TROT_PUSH_TARGET = Target("disturbance", "trot_push_passed_upto_2mps", low=0.9, set="skills")
+PUSH_SURVIVAL_TARGET = Target("disturbance", "push_survival", low=0.9)  # standing
 ROLL_IMPULSE_RATES = (4.0, 6.0)  # rad/s, roll-rate change about the trunk's forward axis, uniform in this range,
 # pivoting on the low-side feet (`add_roll_rate`): a stiff zero-action robot survives 3 rad/s (14 deg of tilt) and
 # topples from 4 rad/s; about the trunk's centre instead, it survives 20 rad/s with 26 deg (the feet absorb it)
@@ -259,7 +262,7 @@ def anti_disturbance(controller: Controller, env_cfg: EnvConfig, seed: int = 0, 
                      f"(mean forward speed over the {BEFORE_PUSH_S:g} s before it within {GAIT_TOLERANCE:.0%} of the "
                      f"command), never fell, and is at it again over the last {RESUME_S:g} s watched (the same band): a "
                      "robot that stands when told to trot survives pushes but passes none; target "
-                     f"trot_push_passed_upto_2mps >= {TROT_PUSH_TARGET:g} (trotting_before_push / trotting_after_push: "
+                     f"trot_push_passed_upto_2mps >= {TROT_PUSH_TARGET.low:g} (trotting_before_push / trotting_after_push: "
                      "the shares at the trot, before and at the end). Speed before push: mean body-frame forward "
                      f"velocity over the {BEFORE_PUSH_S:g} s before it (shows whether the robot was trotting). Recovered "
                      f"(standing robots): after the disturbance ends the trunk's horizontal and vertical speeds stay "
@@ -307,7 +310,7 @@ def plot_disturbance(r: ExperimentResult, out_dir: Path) -> Path:
         c.errorbar(x + 0.08 * (g - 1), share, yerr=[share - low, high - share], marker="o", ms=3, lw=1, capsize=2,
                    label=str(gait))
     for ax in (b, c):
-        ax.axhline(TROT_PUSH_TARGET, color="k", lw=0.8, ls="--")
+        ax.axhline(TROT_PUSH_TARGET.low, color="k", lw=0.8, ls="--")
         ax.set_ylim(-0.05, 1.05)
         ax.legend(fontsize=7)
     b.set(xlabel="push size (m/s)", ylabel="survived (95% Wilson interval)", title="pushes, all directions")
@@ -335,5 +338,5 @@ DISTURBANCE = Experiment(
             "the roll impulse is a set roll-rate change: a kick on the real robot lasts a while, is of unknown size "
             "and hits an uncertain model. Harder than the paper: pushes also while trotting at 1.5 m/s and running "
             "at 3.5 m/s, and pushes up to 2.5 m/s, beyond the training pushes (up to 1.41 m/s)."),
-    run=anti_disturbance, plot=plot_disturbance,
+    run=anti_disturbance, plot=plot_disturbance, targets=(PUSH_SURVIVAL_TARGET, TROT_PUSH_TARGET),
 )

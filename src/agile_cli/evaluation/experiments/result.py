@@ -43,6 +43,52 @@ class ExperimentResult:
         return plain_json({"title": self.title, "summary": self.summary, "groups": self.groups})
 
 
+TARGET_SETS = ("paper", "skills", "transfer")
+"""What each set of targets tests (evaluation/targets.py gathers them):
+  paper     the paper's simulation figures: speeds, tracking, pushes while standing, terrains survived;
+  skills    skill beyond survival: per-terrain skill on out-of-sample ground by Wilson lower
+            bounds, pushes while trotting, roll recovery, the worst command of a grid;
+  transfer  the same controller on another description of the A1 and on the A1 motor with latency."""
+LEGACY_SET_NAMES = {"v1": "paper", "v2": "skills"}  # the sets' names in results written before they had these
+
+
+@dataclass(frozen=True)
+class Target:
+    """One target: a key of an experiment's summary (`RUN/evaluate/metrics.json`, or the metrics of
+    the evaluation `variant`, a folder under `RUN/evaluate/`) against a bound, declared beside the
+    experiment that measures it."""
+
+    experiment: str
+    key: str
+    low: float | None = None  # value >= low
+    high: float | None = None  # value <= high
+    set: str = "paper"
+    variant: str | None = None  # e.g. "a1-20ms": the evaluation on other motors or another robot description
+
+    def __post_init__(self) -> None:
+        if self.set not in TARGET_SETS:
+            raise ValueError(f"target {self.name}: unknown set {self.set!r}; sets are {', '.join(TARGET_SETS)}")
+
+    @property
+    def name(self) -> str:
+        return f"{self.experiment}.{self.key}" if self.variant is None else f"{self.variant}/{self.experiment}.{self.key}"
+
+    @property
+    def bound(self) -> str:
+        if self.low is None and self.high is None:
+            return "true"
+        if self.low is not None and self.high is not None:
+            return f"{self.low:g} to {self.high:g}"
+        return f">= {self.low:g}" if self.low is not None else f"<= {self.high:g}"
+
+    def met(self, value: Any) -> bool:
+        if self.low is None and self.high is None:  # a flag the experiment computed
+            return value is True
+        if value is None or isinstance(value, bool) or (isinstance(value, float) and math.isnan(value)):
+            return False
+        return (self.low is None or value >= self.low) and (self.high is None or value <= self.high)
+
+
 @dataclass(frozen=True)
 class Experiment:
     """One experiment of the suite: its run function, its figure and the report's text.
@@ -56,6 +102,7 @@ class Experiment:
     easier: str  # where this experiment is easier than the paper's (or differs), one sentence
     run: Callable[..., ExperimentResult]  # (controller, env_cfg, seed, **size knobs)
     plot: Callable[[ExperimentResult, Path], Path]  # draws <out_dir>/<name>.png, returns its path
+    targets: tuple[Target, ...] = ()  # what the benches judge it by (evaluation/targets.py)
 
     def result(self, *, definitions: str, summary: dict[str, Any], groups: list[dict[str, Any]],
                series: dict[str, np.ndarray], episodes: list[EpisodeLog], paper: str | None = None) -> ExperimentResult:

@@ -25,6 +25,7 @@ from agile_cli.evaluation.experiments.recovery import (
     RECOVERY_TILT_DEG, RESUME_S, resumed, wilson_share, wilson_share_keys,
 )
 from agile_cli.evaluation.experiments.result import (
+    Target,
     Experiment, ExperimentResult, finite_median, fraction_true, nanmedian_rows,
 )
 from agile_cli.evaluation.plots import new_figure, save_figure
@@ -38,7 +39,7 @@ ROLL_GAITS = ("stand", "trot")  # set from standing at zero command (the paper's
 ROLL_RECOVERED_DEG = RECOVERY_TILT_DEG  # recovered: tilt below this for RECOVERY_HOLD_S, from a moment ...
 ROLL_WITHIN_S = 1.5  # ... within this long of the start; no fall while watched; and `resumed` at the end
 ROLL_OBSERVE_S = 3.0  # s watched after the start
-ROLL_RECOVERY_TARGET = 0.9  # target: roll_recovery >= this
+ROLL_RECOVERY_TARGET = Target("roll_recovery", "roll_recovery", low=0.9, set="skills")
 
 
 def tilt_onto_one_foot(model: mujoco.MjModel, qpos: np.ndarray, roll: np.ndarray, pitch_deg: float = ROLL_PITCH_DEG,
@@ -142,7 +143,7 @@ def roll_recovery(controller: Controller, env_cfg: EnvConfig, seed: int = 0, *, 
                      f"{GAIT_TOLERANCE:.0%} of the command; standing robots balanced, horizontal speed below "
                      f"{RECOVERY_SPEED:g} m/s and tilt below {RECOVERY_TILT_DEG:g} deg); recovery time: until the tilt "
                      "stays below the bound. Shares with 95% Wilson intervals "
-                     f"(low, high); target roll_recovery >= {ROLL_RECOVERY_TARGET:g}. Second foot height: how far the "
+                     f"(low, high); target roll_recovery >= {ROLL_RECOVERY_TARGET.low:g}. Second foot height: how far the "
                      "second lowest foot is above the touching one at the start (smallest over the robots)."),
         summary=summary,
         groups=groups,
@@ -170,7 +171,7 @@ def plot_roll_recovery(r: ExperimentResult, out_dir: Path) -> Path:
     share, low, high = s["recovered"].T
     x = np.arange(len(s["case_labels"]))
     b.errorbar(x, share, yerr=[share - low, high - share], fmt="o", capsize=3)
-    b.axhline(ROLL_RECOVERY_TARGET, color="k", lw=0.8, ls="--", label="target")
+    b.axhline(ROLL_RECOVERY_TARGET.low, color="k", lw=0.8, ls="--", label="target")
     b.set_xticks(x, [str(c) for c in s["case_labels"]], fontsize=7)
     b.set(ylim=(-0.05, 1.05), ylabel="recovered (95% Wilson interval)", title="recovered within the window")
     b.legend(fontsize=7)
@@ -185,5 +186,5 @@ ROLL_RECOVERY = Experiment(
     easier=("The paper's robot reaches that state from a kick, still rolling outward; here the state is set directly "
             "with no roll rate, on the nominal model and flat ground (easier), but also mid-trot (beyond the paper), "
             "and a recovery must be upright within 1.5 s."),
-    run=roll_recovery, plot=plot_roll_recovery,
+    run=roll_recovery, plot=plot_roll_recovery, targets=(ROLL_RECOVERY_TARGET,),
 )

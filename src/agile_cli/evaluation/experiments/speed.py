@@ -14,6 +14,7 @@ from agile_cli.env.config import EnvConfig
 from agile_cli.evaluation.controllers import Controller
 from agile_cli.evaluation.experiments.protocol import SETTLE_S, forward_commands, settle_at_zero
 from agile_cli.evaluation.experiments.result import (
+    Target,
     Experiment, ExperimentResult, finite_mean, finite_median, fraction_true, masked_mean, masked_std,
 )
 from agile_cli.evaluation.plots import draw_identity, new_figure, note_if_empty, save_figure
@@ -29,7 +30,17 @@ FOOT_CLEARANCE = 0.05  # m; front and rear feet of one side closer than this = f
 KNEE_SHARE_UP_TO_MPS = 2.0  # the knee-contact share counts the stages up to this speed
 TOP_SPEED_ROBOTS = 32  # the top speed is a median over robots: one robot cannot carry it
 TOP_SPEED_WINDOW_S = 1.0  # top speed of a robot: its best window of this length (mean forward speed)
-LINEAR_FALL_TARGET = 0.05  # target: at most this share of the ramp's robots fall (32 robots: at most 1)
+# What the benches judge it by. The median robot's fastest stage, a robot that fell anywhere in
+# the ramp scoring 0 (issue 31; was the best of 32 robots, falls ignored).
+FASTEST_TARGET = Target("linear_speed", "fastest_measured_speed_median_mps", low=4.7)
+LINEAR_FALL_TARGET = Target("linear_speed", "fallen", high=0.05, set="skills")  # 32 robots: at most 1 falls
+LINEAR_SPEED_TARGETS = (
+    FASTEST_TARGET,
+    Target("linear_speed", "highest_tracked_command_median_mps", low=4.0),
+    Target("linear_speed", "knee_contact_step_share_up_to_2_mps", high=0.02),
+    Target("linear_speed", "top_speed_median_best_1s_mps", low=4.7, set="skills"),
+    LINEAR_FALL_TARGET,
+)
 _FRONT_REAR_PAIRS = ((LEGS.index("FR"), LEGS.index("RR")), (LEGS.index("FL"), LEGS.index("RL")))
 
 
@@ -130,7 +141,7 @@ def linear_speed_tracking(controller: Controller, env_cfg: EnvConfig, seed: int 
                      "speed before any leg collision; fastest_measured_speed_median_mps is the median over all robots, "
                      "_max the best robot. Falls: a robot that falls at any time of the ramp scores 0 on the highest "
                      "tracked, fastest and top speed figures (a sprint that ends in a fall is no top speed); fallen is "
-                     f"the share of robots that fell (target <= {LINEAR_FALL_TARGET:g}). Knee contact share: control steps with a thigh or calf on "
+                     f"the share of robots that fell (target <= {LINEAR_FALL_TARGET.high:g}). Knee contact share: control steps with a thigh or calf on "
                      f"the ground / control steps alive, over the stages up to {KNEE_SHARE_UP_TO_MPS:g} m/s. Feet too "
                      f"close: a front foot within {FOOT_CLEARANCE * 100:g} cm of the rear foot on its side (a second, "
                      f"geometric indicator). Top speed of a robot: its highest mean forward speed over {window_s:g} s "
@@ -189,5 +200,5 @@ LINEAR_SPEED = Experiment(
     easier=("No sensor noise, latency or model error, and a perfectly flat floor; the paper's robot ran on a real "
             "track with onboard estimation. Harder in one way: the top speed here is the median over robots of "
             "each one's best 1 s, so one lucky robot or one fast stage cannot carry it."),
-    run=linear_speed_tracking, plot=plot_linear_speed,
+    run=linear_speed_tracking, plot=plot_linear_speed, targets=LINEAR_SPEED_TARGETS,
 )

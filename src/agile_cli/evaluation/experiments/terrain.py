@@ -29,6 +29,7 @@ from agile_cli.env.terrain import EVALUATION_TERRAIN_SEEDS, EVALUATION_TERRAINS,
 from agile_cli.evaluation.controllers import Controller
 from agile_cli.evaluation.experiments.protocol import SETTLE_S, forward_commands
 from agile_cli.evaluation.experiments.result import (
+    Target,
     Experiment, ExperimentResult, finite_mean, finite_median, fraction_true, masked_mean,
 )
 from agile_cli.evaluation.experiments.traversal import (
@@ -145,7 +146,7 @@ def terrain_traversal(controller: Controller, env_cfg: EnvConfig, seed: int = 0,
             series[f"{terrain}/{key}"] = r[key]  # per robot
     by_name = {row["terrain"]: row for row in groups}
     unseen = [row for row in groups if not row["seen_in_training"]]
-    summary = {  # v1 (bench/pipeline_bench.py reads them)
+    summary = {  # the paper set's keys (TERRAIN_TARGETS)
         "survival_unseen_terrains": finite_mean([row["survived"] for row in unseen]),
         "tracking_error_unseen_mps": finite_mean([row["tracking_error_mps"] for row in unseen]),
         # provenance: what the run trained on, on which map, and which maps were evaluated
@@ -207,7 +208,7 @@ def _terrain_definitions(env_cfg: EnvConfig, envs_per_terrain: int | None, terra
             f"mean horizontal speed of the feet while in contact. This run trained on {', '.join(trained_on)} (its "
             f"own config: these get the training bar, on other maps); {', '.join(unseen) or 'none'} were never seen "
             "in training (the unseen bar; survival_unseen_terrains averages them). Provenance per terrain: map_seeds "
-            "(the maps evaluated) and in_sample_maps (those the run also trained on). v1 keys (survival_unseen_terrains: the mean survival of the unseen terrains, ..._survived, "
+            "(the maps evaluated) and in_sample_maps (those the run also trained on). paper-set keys (survival_unseen_terrains: the mean survival of the unseen terrains, ..._survived, "
             "..._tracking_error_mps) come from the same rollouts.")
 
 
@@ -243,6 +244,17 @@ def plot_terrains(r: ExperimentResult, out_dir: Path) -> Path:
     return save_figure(fig, out_dir, r.name)
 
 
+# The paper set reads survival and flat tracking; the skills set each terrain's skill flag
+# (TRAINING_SKILL or UNSEEN_SKILL by the Wilson lower bounds, decided above).
+TERRAIN_TARGETS = (
+    Target("terrains", "slopes_survived", low=0.95),
+    Target("terrains", "steps_survived", low=0.95),
+    Target("terrains", "survival_unseen_terrains", low=0.8),
+    Target("terrains", "flat_tracking_error_mps", high=0.1),
+    *(Target("terrains", f"{terrain}_skill_met", set="skills") for terrain in TERRAIN_SET),
+)
+
+
 TERRAINS = Experiment(
     name="terrains", title="Movie S5 and unseen terrains: slippery floor, rough, soft, tiles, 20-degree slopes",
     paper=("On a wet, slippery floor the controller adjusts cadence and footfalls when a foot slips and crosses "
@@ -254,5 +266,5 @@ TERRAINS = Experiment(
             "tops within +-2 cm; the paper's outdoor ground was real and varied. Every robot starts from a level "
             "spot or a plane, walks straight ahead at one speed on a nominal model (no pushes, noise or "
             "randomization) and the ramps and steps come from the training generators (other draws, same kinds)."),
-    run=terrain_traversal, plot=plot_terrains,
+    run=terrain_traversal, plot=plot_terrains, targets=TERRAIN_TARGETS,
 )

@@ -17,6 +17,7 @@ from agile_cli.evaluation.experiments.protocol import (
     SETTLE_S, WALK_START_MPS, constant_command_trace, switch_command_trace,
 )
 from agile_cli.evaluation.experiments.result import (
+    Target,
     Experiment, ExperimentResult, finite_mean, fraction_true, wilson_interval,
 )
 from agile_cli.evaluation.plots import new_figure, note_if_empty, save_figure
@@ -82,6 +83,7 @@ OMNIDIRECTIONAL = Experiment(
            "speed experiments of Fig. 1; this experiment checks all directions at once)."),
     easier="Not an experiment of the paper: a check of the training objective, on the nominal model.",
     run=omnidirectional_tracking, plot=plot_omnidirectional,
+    targets=(Target("omnidirectional", "xy_error_mps", high=0.25), Target("omnidirectional", "fall_rate", high=0.05)),
 )
 
 
@@ -92,11 +94,12 @@ GRID_STARTS = ("rest", "walking")  # walking: at WALK_START_MPS forward for walk
 GRID_WALK_S = 1.0
 GRID_HOLD_S = 4.0  # s at the cell's command
 GRID_ACCELERATE_S = 1.0  # after the switch, excluded from the tracking error
-GRID_FALL_TARGET = 0.05  # no cell with more falls than this
-GRID_ERROR_TARGET = 0.5  # m/s; no cell with a larger mean |v_xy - c_xy| (proposed: 2x the omnidirectional mean)
+GRID_FALL_TARGET = Target("command_grid", "grid_worst_fall_rate", high=0.05, set="skills")  # no cell with more falls
+# m/s; no cell with a larger mean |v_xy - c_xy| (proposed: 2x the omnidirectional mean)
+GRID_ERROR_TARGET = Target("command_grid", "grid_worst_tracking_error_mps", high=0.5, set="skills")
 # rad/s; no cell with a larger mean |w_z - c_wz|: the yaw half of the command is gated too (a robot that
-# ignores yaw errs by |c_wz|, up to 3.14 in the grid's outer cells); the xy bound's number, in rad/s
-GRID_WZ_ERROR_TARGET = 0.5
+# ignores yaw errs by |c_wz|, up to 3.14 in the grid's outer cells); the xy bound's number, in rad/s (issue 31)
+GRID_WZ_ERROR_TARGET = Target("command_grid", "grid_worst_wz_error_radps", high=0.5, set="skills")
 
 
 def _cell_name(start: str, command: np.ndarray) -> str:
@@ -155,13 +158,13 @@ def command_grid(controller: Controller, env_cfg: EnvConfig, seed: int = 0, *,
         "grid_worst_tracking_error_mps": float(cell_xy[worst_tracking]),
         "grid_worst_tracking_cell": _cell_name(starts[worst_tracking[0]], cells[worst_tracking[1]]),
         "grid_worst_wz_error_radps": float(cell_wz.max()),
-        "grid_cells_over_5pct_falls": int((fall_rate > GRID_FALL_TARGET).sum()), "grid_cells": int(fall_rate.size),
+        "grid_cells_over_5pct_falls": int((fall_rate > GRID_FALL_TARGET.high).sum()), "grid_cells": int(fall_rate.size),
         "grid_fall_rate": pooled_falls / robots, "grid_fall_rate_upper95": wilson_interval(pooled_falls, robots)[1],
         "grid_tracking_error_mean_mps": float(cell_xy.mean()),
         **{f"grid_worst_fall_rate_{start}": float(fall_rate[s].max()) for s, start in enumerate(starts)},
         "grid_robots_per_cell": envs_per_cell,
-        "grid_targets_met": bool(fall_rate.max() <= GRID_FALL_TARGET and cell_xy.max() <= GRID_ERROR_TARGET
-                                 and cell_wz.max() <= GRID_WZ_ERROR_TARGET),
+        "grid_targets_met": bool(fall_rate.max() <= GRID_FALL_TARGET.high and cell_xy.max() <= GRID_ERROR_TARGET.high
+                                 and cell_wz.max() <= GRID_WZ_ERROR_TARGET.high),
     }
     zero_of_n = wilson_interval(0, envs_per_cell)[1]
     detect = lambda p: 1 - (1 - p) ** envs_per_cell  # noqa: E731  (chance that a cell at fall rate p shows a fall)
@@ -178,9 +181,9 @@ def command_grid(controller: Controller, env_cfg: EnvConfig, seed: int = 0, *,
                      f"Tracking error: mean |v_xy - c_xy| (body frame) over the last {hold_s - accelerate_s:g} s, a "
                      "fallen robot's samples after its fall counting as standing still (error |c_xy|), averaged over "
                      "the cell's robots; wz error likewise. The worst cell has the most falls, then the largest error. "
-                     f"Targets: no cell above {GRID_FALL_TARGET:.0%} falls, no cell above {GRID_ERROR_TARGET:g} m/s "
-                     f"and no cell above {GRID_WZ_ERROR_TARGET:g} rad/s (grid_targets_met). Resolution: with {envs_per_cell} robots a cell reads in steps of "
-                     f"1/{envs_per_cell}, so above {GRID_FALL_TARGET:.0%} means any fall in the cell; a cell that truly "
+                     f"Targets: no cell above {GRID_FALL_TARGET.high:.0%} falls, no cell above {GRID_ERROR_TARGET.high:g} m/s "
+                     f"and no cell above {GRID_WZ_ERROR_TARGET.high:g} rad/s (grid_targets_met). Resolution: with {envs_per_cell} robots a cell reads in steps of "
+                     f"1/{envs_per_cell}, so above {GRID_FALL_TARGET.high:.0%} means any fall in the cell; a cell that truly "
                      f"falls 5% / 10% / 25% of the time shows a fall with probability {detect(0.05):.0%} / "
                      f"{detect(0.1):.0%} / {detect(0.25):.0%}, no fall in {envs_per_cell} bounds a cell below "
                      f"{zero_of_n:.0%} (Wilson 95%, fall_rate_upper95), and the pooled rate over {robots} robots "
@@ -200,8 +203,8 @@ def plot_command_grid(r: ExperimentResult, out_dir: Path) -> Path:
     starts = list(s["starts"])
     fig, axes = new_figure(2 * len(starts))
     vx, vy = s["axes_vx"], s["axes_vy"]
-    panels = [(s["fall_rate"], "fall rate", GRID_FALL_TARGET, 1.0), (s["xy_error_mps"], "|v_xy - c_xy| (m/s)",
-                                                                      GRID_ERROR_TARGET, None)]
+    panels = [(s["fall_rate"], "fall rate", GRID_FALL_TARGET.high, 1.0), (s["xy_error_mps"], "|v_xy - c_xy| (m/s)",
+                                                                      GRID_ERROR_TARGET.high, None)]
     k = 0
     for values, label, target, top in panels:
         for i, start in enumerate(starts):
@@ -230,5 +233,5 @@ COMMAND_GRID = Experiment(
            "here every corner and edge of those ranges is tried, and the worst command is reported, not the average."),
     easier=("The nominal model on flat ground, with at most one command switch per robot; the robots per cell "
             "resolve a cell's fall rate coarsely (see the definitions), the pooled rate finely."),
-    run=command_grid, plot=plot_command_grid,
+    run=command_grid, plot=plot_command_grid, targets=(GRID_FALL_TARGET, GRID_ERROR_TARGET, GRID_WZ_ERROR_TARGET),
 )

@@ -14,6 +14,7 @@ from agile_cli.env.config import EnvConfig
 from agile_cli.evaluation.controllers import Controller
 from agile_cli.evaluation.experiments.protocol import SETTLE_S, forward_commands, in_start_frame, settle_at_zero
 from agile_cli.evaluation.experiments.result import (
+    Target,
     Experiment, ExperimentResult, finite_median, fraction_true, group_slices,
 )
 from agile_cli.evaluation.plots import draw_identity, new_figure, note_if_empty, save_figure
@@ -24,9 +25,16 @@ from agile_cli.evaluation.signals import net_yaw_change, turn_time
 # rad/s, 12 groups, both turning directions, up to the training range's 3.14 (the paper's 8 groups reach 2)
 YAW_RATES = (-3.14, -2.5, -2.0, -1.5, -1.0, -0.5, 0.5, 1.0, 1.5, 2.0, 2.5, 3.14)
 YAW_ROBOTS_PER_RATE = 10  # a completed share reads in steps of 0.1: 0.9 = at most one of ten fails
-V1_MAX_YAW_RATE = 2.0  # rad/s; the earlier (v1) figures keep their groups: up to 2 rad/s, completed turns only
-YAW_COMPLETED_TARGET = 0.9  # a group meets the target with this share of completed turns ...
-YAW_RATIO_BAND = (0.8, 1.2)  # ... and its median ratio to the command in this band
+PAPER_SET_MAX_YAW_RATE = 2.0  # rad/s; the paper set's figures keep their groups: up to 2 rad/s, completed turns only
+# A group of turns meets the target with a share of completed turns of at least ...
+YAW_COMPLETED_TARGET = Target("angular_speed", "yaw_completed_share_min", low=0.9, set="skills")
+# ... and its median ratio to the command in this band
+YAW_RATIO_MIN_TARGET = Target("angular_speed", "yaw_ratio_group_median_min", low=0.8, set="skills")
+YAW_RATIO_MAX_TARGET = Target("angular_speed", "yaw_ratio_group_median_max", high=1.2, set="skills")
+ANGULAR_SPEED_TARGETS = (
+    Target("angular_speed", "ratio_to_command_median", low=0.9, high=1.1),
+    YAW_COMPLETED_TARGET, YAW_RATIO_MIN_TARGET, YAW_RATIO_MAX_TARGET,
+)
 TURN_FORWARD_SPEED = 1.0  # m/s (paper)
 TURN_TIME_ALLOWANCE = 1.5  # run for this multiple of the slowest group's ideal 360-degree time
 WRONG_TURN_MIN_RAD = 0.5  # a net heading change against the command beyond this is a wrong-way turn
@@ -75,11 +83,11 @@ def angular_speed_tracking(controller: Controller, env_cfg: EnvConfig, seed: int
     completed, turn_s, wrong = turns["completed"], turns["turn_time_s"], turns["wrong_direction"]
     done_index = start + np.round(np.where(completed, turn_s, 0.0) / trace.dt).astype(int)
     mean_rate = 2 * np.pi / turn_s
-    ratio = mean_rate / np.abs(rate)  # completed turns only (NaN otherwise): the v1 figures
+    ratio = mean_rate / np.abs(rate)  # completed turns only (NaN otherwise): the paper set's figures
     achieved = turns["achieved_rate_radps"]  # every robot, see analyse_turns
     ratio_all = achieved / np.abs(rate)
     groups_idx = group_slices(len(rates_arr), envs_per_rate)
-    lo, hi = YAW_RATIO_BAND
+    lo, hi = YAW_RATIO_MIN_TARGET.low, YAW_RATIO_MAX_TARGET.high
     groups = []
     for r, g in zip(rates_arr, groups_idx):
         share, group_ratio = fraction_true(completed[g]), finite_median(ratio_all[g])
@@ -88,13 +96,13 @@ def angular_speed_tracking(controller: Controller, env_cfg: EnvConfig, seed: int
             "turn_time_s": finite_median(turn_s[g]), "mean_angular_speed_radps": finite_median(mean_rate[g]),
             "ratio_to_command": finite_median(ratio[g]), "ratio_all_robots": group_ratio,
             "wrong_direction": fraction_true(wrong[g]), "fallen": fraction_true(~trace.survived[g]),
-            "met": bool(share >= YAW_COMPLETED_TARGET and lo <= group_ratio <= hi),
+            "met": bool(share >= YAW_COMPLETED_TARGET.low and lo <= group_ratio <= hi),
         })
     shares = np.array([g["completed"] for g in groups])
     group_ratios = np.array([g["ratio_all_robots"] for g in groups])
     # the worst group: the lowest completed share, then the median ratio farthest from 1
     worst = min(range(len(groups)), key=lambda k: (shares[k], -abs(group_ratios[k] - 1.0)))
-    v1 = np.abs(rate) <= V1_MAX_YAW_RATE + 1e-9
+    paper_set = np.abs(rate) <= PAPER_SET_MAX_YAW_RATE + 1e-9
     paths = in_start_frame(trace.position[start:], trace.position[start, :, :2], trace.yaw[start])
     after_turn = completed & (np.arange(len(paths))[:, None] > done_index - start)
     paths[after_turn] = np.nan  # a robot is drawn until its turn is complete
@@ -109,16 +117,16 @@ def angular_speed_tracking(controller: Controller, env_cfg: EnvConfig, seed: int
                      "that ends in a fall is not completed). A robot that completes turns at 2*pi/t; one that stalls, falls or turns the wrong way turns at its net heading "
                      f"change in the commanded direction (0 if negative, up to its fall) / {max_turn_s:.1f} s, which is "
                      "below 2*pi over that time: every robot counts, none drops out. Ratio: that rate / |command|. A group "
-                     f"meets the target with a completed share >= {YAW_COMPLETED_TARGET:g} and a median ratio within "
+                     f"meets the target with a completed share >= {YAW_COMPLETED_TARGET.low:g} and a median ratio within "
                      f"{lo:g}-{hi:g}; yaw_ratio_median_left / _right: medians over all robots of the left / right turns. "
-                     "The v1 figures (ratio_to_command_median, ratio_left/right_turns_median, completed, wrong_direction, "
-                     f"fallen) keep their earlier definition: groups up to {V1_MAX_YAW_RATE:g} rad/s, ratios of "
+                     "The paper set's figures (ratio_to_command_median, ratio_left/right_turns_median, completed, wrong_direction, "
+                     f"fallen) keep their earlier definition: groups up to {PAPER_SET_MAX_YAW_RATE:g} rad/s, ratios of "
                      "completed turns only. Wrong direction: the net heading change (to the end, or to a fall) opposes "
                      f"the command by more than {WRONG_TURN_MIN_RAD:g} rad."),
         summary={
-            "ratio_to_command_median": finite_median(ratio[v1]), "ratio_left_turns_median": finite_median(ratio[left & v1]),
-            "ratio_right_turns_median": finite_median(ratio[right & v1]), "completed": fraction_true(completed[v1]),
-            "wrong_direction": fraction_true(wrong[v1]), "fallen": fraction_true(~trace.survived[v1]),
+            "ratio_to_command_median": finite_median(ratio[paper_set]), "ratio_left_turns_median": finite_median(ratio[left & paper_set]),
+            "ratio_right_turns_median": finite_median(ratio[right & paper_set]), "completed": fraction_true(completed[paper_set]),
+            "wrong_direction": fraction_true(wrong[paper_set]), "fallen": fraction_true(~trace.survived[paper_set]),
             "yaw_completed_share_min": float(shares.min()),
             "yaw_ratio_median_left": finite_median(ratio_all[left]), "yaw_ratio_median_right": finite_median(ratio_all[right]),
             "yaw_ratio_group_median_min": float(np.nanmin(group_ratios)) if np.isfinite(group_ratios).any() else math.nan,
@@ -167,5 +175,5 @@ ANGULAR_SPEED = Experiment(
     easier=("The heading is the simulator's exact trunk yaw; the paper timed the turns on video. Harder here: the "
             "groups go on to the training range's 3.14 rad/s, and a robot that stalls or falls counts as not "
             "completed (with the rate it achieved) instead of dropping out of the median."),
-    run=angular_speed_tracking, plot=plot_angular_speed,
+    run=angular_speed_tracking, plot=plot_angular_speed, targets=ANGULAR_SPEED_TARGETS,
 )
