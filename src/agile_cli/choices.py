@@ -8,9 +8,11 @@ reads it without loading the simulator or torch.
 """
 
 PRESETS: tuple[str, ...] = ("smoke", "small", "paper")
-TRAINING_TERRAINS: tuple[str, ...] = ("flat", "slopes", "steps")
+TRAINING_TERRAINS: tuple[str, ...] = ("flat", "slopes", "steps")  # the paper's (Fig. 5C)
+# beyond the paper, for training only: cobbles (25 cm stones, tops +-4 cm; env/terrain.py)
+EXTRA_TRAINING_TERRAINS: tuple[str, ...] = ("cobbles",)
 EVALUATION_TERRAINS: tuple[str, ...] = ("rough", "tiles", "soft", "slopes20", "slippery")
-TERRAINS: tuple[str, ...] = TRAINING_TERRAINS + EVALUATION_TERRAINS
+TERRAINS: tuple[str, ...] = TRAINING_TERRAINS + EXTRA_TRAINING_TERRAINS + EVALUATION_TERRAINS
 CONTROLLERS: tuple[str, ...] = ("policy", "composite")  # the trained network; with the mirror world (Fig. 5E)
 EXPORT_FORMATS: tuple[str, ...] = ("onnx", "pt2")
 SYMMETRY_MODES: tuple[str, ...] = ("none", "augment", "loss")

@@ -120,3 +120,20 @@ def test_rough_terrain_is_a_periodic_grid_of_stones():
     assert repeats == 2 * 20 * cells  # 20 columns (and rows) of stones repeat, in x and in y
     centre = np.array([x[0], x[1234]]), np.array([y[0], y[1234]])  # at stone centres (edges are shared)
     np.testing.assert_allclose(ground_height(ground, *centre), top[[0, 1234]], atol=1e-12)
+
+
+def test_cobbles_are_a_training_ground_unlike_the_evaluations_rough():
+    """The training cobbles come from the rough generator with other settings (larger stones,
+    a wider height spread), so the evaluation's rough stays a ground the policy never met."""
+    from agile_cli.choices import EVALUATION_TERRAINS, EXTRA_TRAINING_TERRAINS
+    from agile_cli.env.terrain import COBBLE_CELL, ROUGH_CELL
+
+    assert "cobbles" in EXTRA_TRAINING_TERRAINS and "cobbles" not in EVALUATION_TERRAINS
+    params = TerrainParams()
+    cobbles, rough = make_ground("cobbles", 0), make_ground("rough", 0)
+    (cx, _, cz, chx, _, chz), (_, _, rz, rhx, _, rhz) = (np.asarray(g.boxes)[:, :6].T for g in (cobbles, rough))
+    np.testing.assert_allclose(chx, COBBLE_CELL / 2)
+    assert COBBLE_CELL > ROUGH_CELL and len(cx) < len(rz) / 3  # larger stones, fewer boxes
+    c_top, r_top = cz + chz, rz + rhz
+    assert np.abs(c_top).max() <= params.cobble_amplitude and np.abs(c_top).max() > params.rough_amplitude
+    assert c_top.std() > 1.5 * r_top.std()

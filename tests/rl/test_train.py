@@ -359,3 +359,25 @@ def test_bf16_on_a_cpu_without_it_is_warned_once_at_start(tmp_path, monkeypatch,
     monkeypatch.setattr(runner, "cpu_supports_bf16", lambda: True)
     runner.Trainer(smoke(epochs=1, extra=["network.bf16=true"]), tmp_path / "c").close()
     assert "bf16" not in caplog.text
+
+
+def test_the_curriculum_stage_draws_its_own_ground_friction():
+    from agile_cli.rl.curriculum import curriculum_schedule
+
+    cfg = resolve_config("smoke", overrides=["curriculum.friction=[0.25, 1.25]"])
+    stage_cfg, _ = curriculum_schedule(cfg)
+    assert stage_cfg.env.randomization.friction.range == (0.25, 1.25)
+    assert cfg.env.randomization.friction.range == (0.5, 1.25)  # the train stage's, untouched
+    levels_cfg, _ = curriculum_schedule(resolve_config("smoke", overrides=["curriculum.friction=[0.3, 1.0]",
+                                                                           'curriculum.mode="levels"']))
+    assert levels_cfg.env.randomization.friction.range == (0.3, 1.0)
+    with pytest.raises(ConfigError, match="curriculum.friction"):
+        resolve_config("smoke", overrides=["curriculum.friction=[0.0, 1.0]"])
+
+
+def test_a_partial_table_keeps_the_rest_of_its_fields_default():
+    """--set on one key of a randomization item keeps the item's own range (it got (0, 0))."""
+    cfg = resolve_config("smoke", overrides=["env.randomization.latency.enabled=true"])
+    assert cfg.env.randomization.latency.range == (0.0, 0.02)
+    cfg = resolve_config("smoke", overrides=["env.randomization.friction.range=[0.3, 1.0]"])
+    assert cfg.env.randomization.friction.enabled and cfg.env.randomization.friction.range == (0.3, 1.0)

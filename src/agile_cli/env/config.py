@@ -8,7 +8,7 @@ Defaults follow the paper where it gives a figure and legged_gym's A1 task elsew
 from __future__ import annotations
 
 import os
-from typing import Annotated, Literal
+from typing import Annotated, Any, Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, PositiveFloat, PositiveInt, field_validator, model_validator
@@ -23,6 +23,20 @@ Range = tuple[float, float]
 class Strict(BaseModel):
     # an unknown key is a typo, and inf / nan are never a setting (ppo.learning_rate=inf)
     model_config = ConfigDict(extra="forbid", validate_assignment=True, frozen=False, allow_inf_nan=False)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _partial_tables_keep_the_fields_defaults(cls, data: Any) -> Any:
+        """A sub-table given in part keeps the rest of its field's default, not its class's:
+        `--set env.randomization.latency.enabled=true` keeps latency's 0-20 ms range (it used
+        to get RandomItem's (0, 0), and no latency, without a word)."""
+        if not isinstance(data, dict):
+            return data
+        data = dict(data)
+        for name, field in cls.model_fields.items():
+            if isinstance(data.get(name), dict) and isinstance(field.default, BaseModel):
+                data[name] = {**field.default.model_dump(), **data[name]}
+        return data
 
 
 def _check_range(value: Range) -> Range:

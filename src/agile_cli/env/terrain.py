@@ -8,7 +8,9 @@ extends `MARGIN` beyond the period so feet never reach its edge. Every uneven gr
 static boxes, never a MuJoCo height field (see `robot.a1.Ground`).
 
 Training terrains (paper Fig. 5C): flat, slopes (ramps with inclinations spread evenly over
-0-15 deg), steps (every rise 5 cm).
+0-15 deg), steps (every rise 5 cm); beyond the paper, cobbles (uneven ground for training:
+25 cm stones, tops +-4 cm; the rough generator with other stone sizes and height spreads, so
+that the evaluation's rough stays out of distribution).
 Evaluation-only terrains, never used in training: rough (gravel-like: 10 cm stones, tops
 +-2 cm), tiles (low friction), soft, slopes20 (every ramp 15-20 deg: steeper than training's
 steepest), slippery.
@@ -32,6 +34,7 @@ from agile_cli.robot.a1 import Ground
 PERIOD = 8.0  # m
 MARGIN = 1.0  # m beyond the period on every side
 ROUGH_CELL = 0.1  # m, side of a stone of the rough terrain
+COBBLE_CELL = 0.25  # m, side of a stone of the cobbles (training) terrain: 1,600 boxes, not rough's 10,000
 SAMPLE_RESOLUTION = 0.05  # m, spacing of the surface samples in `Ground.heights` (spawn heights)
 BELOW = 0.05  # m, how far blocks and stones reach below their lowest surface: nothing slips under an edge
 
@@ -58,6 +61,7 @@ class TerrainParams:
     step_height: float = 0.05
     step_size: tuple[float, float] = (0.4, 1.0)  # m, side length of a step block
     rough_amplitude: float = 0.02  # m, gravel-like bumps (tops of 10 cm stones, see `_rough`)
+    cobble_amplitude: float = 0.04  # m, the cobbles' bumps (tops of 25 cm stones)
     tile_size: float = 1.0
     tile_friction: tuple[float, float] = (0.15, 0.35)
     slippery_friction: float = 0.2
@@ -243,6 +247,9 @@ def make_ground(name: str, seed: int, params: TerrainParams = TerrainParams()) -
     if name == "steps":
         heights, boxes = _periodic_blocks(rng, params.step_size, params.step_height, SAMPLE_RESOLUTION)
         return Ground(kind="boxes", heights=heights, boxes=boxes, with_plane=True, half_x=half, half_y=half)
+    if name == "cobbles":  # a training ground: the rough generator with larger stones and spread
+        heights, boxes = _rough(rng, params.cobble_amplitude, COBBLE_CELL)
+        return Ground(kind="boxes", heights=heights, boxes=boxes, half_x=half, half_y=half)
     if name == "rough":
         heights, boxes = _rough(rng, params.rough_amplitude)
         return Ground(kind="boxes", heights=heights, boxes=boxes, half_x=half, half_y=half)

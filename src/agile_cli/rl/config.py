@@ -77,6 +77,10 @@ class CurriculumConfig(Strict):
     relative_threshold: float = Field(0.8, gt=0)
     patience_epochs: PositiveInt = 20
     epochs_per_terrain: PositiveInt = 300  # budget of `agile curriculum` per terrain
+    # The ground friction range the stage draws from (env.randomization.friction), None: the
+    # train stage's. Wider than training's flat ground so that low friction is met where the
+    # policy already walks (issue 32); the evaluation's tiles and slippery floor stay unseen.
+    friction: tuple[float, float] | None = None
 
     @field_validator("terrains")
     @classmethod
@@ -90,6 +94,13 @@ class CurriculumConfig(Strict):
         """The curriculum stage's terrains, in order: `terrains` without "flat" (the train
         stage's ground), or all of them if that leaves none."""
         return tuple(t for t in self.terrains if t != "flat") or self.terrains
+
+    @field_validator("friction")
+    @classmethod
+    def _friction_range(cls, friction: tuple[float, float] | None) -> tuple[float, float] | None:
+        if friction is not None and not 0 < friction[0] <= friction[1]:
+            raise ValueError(f"needs 0 < low <= high, got {friction[0]:g}, {friction[1]:g}")
+        return friction
 
     @model_validator(mode="after")
     def _levels_of_graded_terrains(self) -> "CurriculumConfig":

@@ -28,8 +28,13 @@ def curriculum_terrains(cfg: TrainConfig) -> tuple[str, ...]:
 def curriculum_schedule(cfg: TrainConfig) -> tuple[TrainConfig, tuple[str, ...]]:
     """The curriculum stage's config and terrain schedule. Sequential: `cfg` and its terrains.
     Levels: the terrains mixed in one batch (`EnvConfig.terrain_levels`), a schedule of one
-    entry named after them ("slopes+steps"), so there is nothing to move on to."""
+    entry named after them ("slopes+steps"), so there is nothing to move on to. Either way with
+    the stage's ground friction range (`CurriculumConfig.friction`) where it sets one."""
     terrains = curriculum_terrains(cfg)
+    if cfg.curriculum.friction is not None:
+        randomization = cfg.env.randomization.model_copy(deep=True)
+        randomization.friction.range = cfg.curriculum.friction
+        cfg = cfg.model_copy(update={"env": cfg.env.model_copy(update={"randomization": randomization})})
     if cfg.curriculum.mode == "sequential":
         return cfg, terrains
     levels = TerrainLevels(terrains=terrains, levels=cfg.curriculum.levels)
