@@ -8,6 +8,9 @@ reads it without loading the simulator or torch.
 """
 
 PRESETS: tuple[str, ...] = ("smoke", "small", "paper")
+# A run's stages, in their order (run/stages.py marks them, pipeline/registry.py runs them)
+STAGES: tuple[str, ...] = ("train", "curriculum", "impact-test", "mirror", "evaluate", "export")
+TRAINING_STAGES: tuple[str, ...] = STAGES[:2]  # the stages that train (env/seeding.py numbers their env seeds)
 TRAINING_TERRAINS: tuple[str, ...] = ("flat", "slopes", "steps")  # the paper's (Fig. 5C)
 # beyond the paper, for training only: cobbles (25 cm stones, tops +-4 cm; env/terrain.py)
 EXTRA_TRAINING_TERRAINS: tuple[str, ...] = ("cobbles",)

@@ -19,8 +19,8 @@ def small_grid(monkeypatch):
 
 
 def smoke_cfg():
-    return resolve_config("smoke", overrides=["env.threads=2", "torch_threads=1", "env.commands.curriculum=true",
-                                              "env.commands.curriculum_threshold=0.01"], seed=0)
+    return resolve_config("smoke", overrides=["env.threads=2", "torch_threads=1", "env.commands.grow_ranges=true",
+                                              "env.commands.scale_threshold=0.01"], seed=0)
 
 
 def test_adapter_steps_resets_and_runs_the_command_curriculum():

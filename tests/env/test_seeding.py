@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from agile_cli.env.seeding import STAGES, STREAMS, rng, seed_sequence, stage_seed
+from agile_cli.env.seeding import STAGE_STREAMS as STAGES, STREAMS, rng, seed_sequence, stage_seed
 from agile_cli.rl.config import resolve_config
 from agile_cli.rl.runner import Trainer
 from agile_cli.tracking.manifest import MetricsLog
@@ -64,7 +64,7 @@ def _draws(trainer: Trainer) -> dict[str, np.ndarray]:
 def test_a_new_terrain_does_not_replay_the_first_envs_streams(tmp_path):
     # same terrain twice: before per-terrain seeds the second env was a replay of the first
     cfg = _cfg(epochs="1")
-    trainer = Trainer(cfg, tmp_path, terrains=("flat", "flat"), stage="curriculum", curriculum_threshold=-1e9)
+    trainer = Trainer(cfg, tmp_path, terrains=("flat", "flat"), stage="curriculum", terrain_reward_threshold=-1e9)
     try:
         first = _draws(trainer)
         assert trainer.env_seed == stage_seed(3, "curriculum", 0) != cfg.seed  # not the train stage's env
@@ -94,7 +94,7 @@ def _weights(trainer: Trainer) -> dict:
 
 
 def _curriculum_trainer(run: Path, resume: bool) -> Trainer:
-    return Trainer(_cfg(), run, terrains=("flat", "slopes"), stage="curriculum", curriculum_threshold=-1e9,
+    return Trainer(_cfg(), run, terrains=("flat", "slopes"), stage="curriculum", terrain_reward_threshold=-1e9,
                    resume=resume)
 
 

@@ -297,15 +297,15 @@ def test_the_curriculum_continues_the_train_stages_optimizer(tmp_path):
     assert {int(s["step"]) for s in ckpt["ppo"]["optimizer"]["state"].values()} == {4}
 
 
-def test_curriculum_threshold_defaults_to_a_share_of_the_trained_reward(tmp_path):
+def test_terrain_reward_threshold_defaults_to_a_share_of_the_trained_reward(tmp_path):
     run = tmp_path / "r"
     runs.start_training(smoke(epochs=3), run)
     cfg = runs.read_run_config(run)
     rewards = [r["mean_reward"] for r in MetricsLog.read(run / "metrics.jsonl")]
     assert cfg.curriculum.reward_threshold is None
-    assert runs.curriculum_threshold(run, cfg) == pytest.approx(0.8 * sum(rewards) / 3)
+    assert runs.terrain_reward_threshold(run, cfg) == pytest.approx(0.8 * sum(rewards) / 3)
     fixed = cfg.model_copy(update={"curriculum": cfg.curriculum.model_copy(update={"reward_threshold": 0.25})})
-    assert runs.curriculum_threshold(run, fixed) == 0.25
+    assert runs.terrain_reward_threshold(run, fixed) == 0.25
 
 
 def _interrupted_run_with_checkpoints(root: Path, count: int) -> Path:
@@ -381,3 +381,38 @@ def test_a_partial_table_keeps_the_rest_of_its_fields_default():
     assert cfg.env.randomization.latency.range == (0.0, 0.02)
     cfg = resolve_config("smoke", overrides=["env.randomization.friction.range=[0.3, 1.0]"])
     assert cfg.env.randomization.friction.enabled and cfg.env.randomization.friction.range == (0.3, 1.0)
+
+
+def test_a_run_written_with_the_old_key_names_loads_and_resumes_with_a_notice(tmp_path, caplog):
+    """ppo.epochs and env.commands.curriculum* were renamed (one word, one meaning); a run
+    directory written before reads them under the new names, one notice line each, and resumes
+    as the same config."""
+    import tomllib
+
+    import tomli_w
+
+    from agile_cli.rl import config as config_module
+    from agile_cli.run.run import read_run_config
+
+    run = tmp_path / "run"
+    cfg = smoke(epochs=2, extra=["env.commands.grow_ranges=true", "env.commands.scale_step=0.3"])
+    runs.start_training(cfg, run)
+    stored = tomllib.loads((run / "config.toml").read_text())
+    stored["ppo"]["epochs"] = stored["ppo"].pop("learning_epochs")
+    commands = stored["env"]["commands"]
+    commands["curriculum"], commands["curriculum_step"] = commands.pop("grow_ranges"), commands.pop("scale_step")
+    (run / "config.toml").write_text(tomli_w.dumps(stored))
+    config_module._noticed.clear()
+    with caplog.at_level("WARNING"):
+        old = read_run_config(run)
+    assert old == cfg
+    notices = [r.getMessage() for r in caplog.records if r.getMessage().startswith("notice:")]
+    assert "notice: config key ppo.epochs is now ppo.learning_epochs; read as ppo.learning_epochs" in notices
+    assert len(notices) == 3
+    assert runs.continue_or_refuse(run, cfg).get("skipped")  # the same config: its finished run is not redone
+
+
+def test_an_old_key_beside_its_new_name_is_refused_naming_both():
+    with pytest.raises(ConfigError, match="ppo.epochs and ppo.learning_epochs both given"):
+        resolve_config("smoke", overrides=["ppo={epochs=3, learning_epochs=4}"])
+    assert resolve_config("smoke", overrides=["ppo.epochs=3"]).ppo.learning_epochs == 3  # over the preset's new name

@@ -97,7 +97,7 @@ def learner_differences(cfg: TrainConfig) -> list[dict[str, Any]]:
          "minibatch" if p.normalize_advantage else "none"),
         ("matmul precision", RSL_RL_FIXED["precision"], "bf16" if bf16 else "fp32"),
         ("entropy coefficient", f"{alg['entropy_coef']:g}", f"{p.entropy_coef:g}"),
-        ("epochs x minibatches", f"{alg['num_learning_epochs']} x {alg['num_mini_batches']}", f"{p.epochs} x {p.minibatches}"),
+        ("epochs x minibatches", f"{alg['num_learning_epochs']} x {alg['num_mini_batches']}", f"{p.learning_epochs} x {p.minibatches}"),
     ]
     return [{"setting": name, "rsl_rl": theirs, "agile": ours} for name, theirs, ours in rows if theirs != ours]
 

@@ -132,5 +132,5 @@ def bench_update(num_envs: int = 4096, steps: int = 24, repeats: int = 2, seed: 
         trainer.ppo.update(batch.clone(), epoch=0)
         times.append(time.perf_counter() - t0)
     trainer.close()
-    return {"samples": int(batch.numel()), "epochs": cfg.ppo.epochs, "minibatches": cfg.ppo.minibatches,
+    return {"samples": int(batch.numel()), "learning_epochs": cfg.ppo.learning_epochs, "minibatches": cfg.ppo.minibatches,
             "update_s": min(times), "torch_threads": torch.get_num_threads(), "cpus": os.cpu_count()}

@@ -79,7 +79,7 @@ def bench_train_cmd(
     preset: Annotated[Preset, typer.Option(help="Preset to train.")] = "small",
     seed: Annotated[int, typer.Option(min=0)] = 0,
     run_dir: Annotated[Optional[Path], typer.Option(help="Fresh run directory (replaced).")] = None,
-    set_: Annotated[list[str], typer.Option("--set", help="Override one field, e.g. --set ppo.epochs=3 (repeatable): "
+    set_: Annotated[list[str], typer.Option("--set", help="Override one field, e.g. --set ppo.learning_epochs=3 (repeatable): "
                                                           "a change measured against the preset at equal wall-clock.")] = [],
     as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object on stdout (epoch lines go to stderr).")] = False,
 ) -> None:

@@ -95,7 +95,7 @@ class A1Batch:
         self.resample_every = int(round(interval / cfg.control_dt)) if interval else 0
 
         # batch state
-        self.command_scale = cfg.commands.curriculum_start if cfg.commands.curriculum else 1.0
+        self.command_scale = cfg.commands.scale_start if cfg.commands.grow_ranges else 1.0
         self.steps_since_scale_change = 0
         self.state = np.zeros((n, STATE_SIZE))
         self.command = np.zeros((n, 3))

@@ -22,9 +22,9 @@ def curriculum_grows(c: CommandConfig, scale: float, lin_vel_tracking: float, st
     """Whether the scale grows after an epoch whose mean linear-velocity tracking term is
     `lin_vel_tracking`: it is below 1, the epoch tracked well enough, and every robot has drawn
     its command at the current scale (`command_lifetime` steps since the last change)."""
-    return (c.curriculum and scale < 1.0 and lin_vel_tracking >= c.curriculum_threshold
+    return (c.grow_ranges and scale < 1.0 and lin_vel_tracking >= c.scale_threshold
             and steps_since_change >= command_lifetime)
 
 
 def grown_scale(c: CommandConfig, scale: float) -> float:
-    return min(1.0, scale + c.curriculum_step)
+    return min(1.0, scale + c.scale_step)

@@ -35,7 +35,8 @@ class Strict(BaseModel):
         data = dict(data)
         for name, field in cls.model_fields.items():
             if isinstance(data.get(name), dict) and isinstance(field.default, BaseModel):
-                data[name] = {**field.default.model_dump(), **data[name]}
+                # only what the field's default sets beyond its class's defaults (a RandomItem's range)
+                data[name] = {**field.default.model_dump(exclude_defaults=True), **data[name]}
         return data
 
 
@@ -54,17 +55,17 @@ class CommandConfig(Strict):
     wz: Range = (-3.14, 3.14)
     resample_interval_s: Annotated[float, Field(ge=0.0)] = 0.0  # 0: only at reset, as in the paper
     side_deadband: Annotated[float, Field(ge=0.0)] = 0.0  # |vy| <= deadband counts as side "none"
-    # Command curriculum (legged_gym's): commands are drawn from the ranges scaled by a factor
-    # that starts at `curriculum_start` and grows by `curriculum_step` after an epoch whose
-    # mean linear-velocity tracking term reaches `curriculum_threshold`, at most once per
+    # Growing command ranges (legged_gym's command curriculum): commands are drawn from the ranges
+    # scaled by a factor that starts at `scale_start` and grows by `scale_step` after an epoch whose
+    # mean linear-velocity tracking term reaches `scale_threshold`, at most once per
     # command lifetime (resample interval, else episode length): robots still hold commands
     # of the old scale until then, so earlier growth would be judged on stale commands (measured:
     # without this wait the scale ran from 0.2 to 0.7 in 5 epochs and falls rose to 80%).
     # Off = the paper's protocol (full ranges from the start); the laptop preset turns it on.
-    curriculum: bool = False
-    curriculum_start: Annotated[float, Field(gt=0.0, le=1.0)] = 0.2
-    curriculum_step: Annotated[float, Field(gt=0.0, le=1.0)] = 0.1
-    curriculum_threshold: Annotated[float, Field(gt=0.0, le=1.0)] = 0.5
+    grow_ranges: bool = False
+    scale_start: Annotated[float, Field(gt=0.0, le=1.0)] = 0.2
+    scale_step: Annotated[float, Field(gt=0.0, le=1.0)] = 0.1
+    scale_threshold: Annotated[float, Field(gt=0.0, le=1.0)] = 0.5
 
     _ranges = field_validator("vx", "vy", "wz")(_check_range)
 

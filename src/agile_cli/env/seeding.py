@@ -28,6 +28,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from agile_cli.choices import TRAINING_STAGES
+
 # name -> sub-stream number under the seed; None: the seed itself (`default_rng(seed)`).
 STREAMS: dict[str, int | None] = {
     "sim": None,  # an env's resets, commands, observation/action noise, push velocities
@@ -40,8 +42,8 @@ STREAMS: dict[str, int | None] = {
     "latency": 5,  # an env's randomized control latency (drawn once, at construction)
 }
 
-# training stage -> number in the "stage_env" stream (a stage's terrains are numbered by index).
-STAGES: dict[str, int] = {"train": 0, "curriculum": 1}
+# training stage -> its number in the "stage_env" stream (a stage's terrains are numbered by index)
+STAGE_STREAMS: dict[str, int] = {stage: number for number, stage in enumerate(TRAINING_STAGES)}
 
 
 def seed_sequence(seed: int, stream: str, *path: int) -> np.random.SeedSequence:
@@ -66,11 +68,11 @@ def stage_seed(seed: int, stage: str, index: int) -> int:
 
     ("train", 0) is the run seed itself, so the train stage's env draws what it always
     has; every other (stage, index) gets its own 63-bit seed from the "stage_env" stream."""
-    if stage not in STAGES:
-        raise KeyError(f"unknown training stage {stage!r}; stages are {', '.join(STAGES)}")
+    if stage not in STAGE_STREAMS:
+        raise KeyError(f"unknown training stage {stage!r}; stages are {', '.join(STAGE_STREAMS)}")
     if index < 0:
         raise ValueError(f"terrain index must be >= 0, got {index}")
     if (stage, index) == ("train", 0):
         return int(seed)
-    word = seed_sequence(seed, "stage_env", STAGES[stage], index).generate_state(1, np.uint64)[0]
+    word = seed_sequence(seed, "stage_env", STAGE_STREAMS[stage], index).generate_state(1, np.uint64)[0]
     return int(word) >> 1  # 63 bits: stays a valid int64 wherever it is stored

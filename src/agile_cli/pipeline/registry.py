@@ -146,7 +146,7 @@ STAGES: dict[str, Stage] = {stage.name: stage for stage in (
           writes=lambda options: not options.evaluate_quick),
     Stage("export", (), "the format, the policy, the composite (if any), the manifest, the code", _export),
 )}
-assert tuple(STAGES) == STAGE_ORDER  # one order: the markers' (run.stages) and the registry's
+assert tuple(STAGES) == STAGE_ORDER  # every stage named in choices.STAGES has its definition here, in that order
 
 
 def run_stage(name: str, run_dir: Path, options: StageOptions | None = None, *, force: bool = False,

@@ -215,14 +215,14 @@ def _run_curriculum(run_dir: Path, *, force: bool, reporter: Reporter | None, ep
         log.warning(f"warning: {policy_file} carries no optimizer state (written by an older version): the curriculum "
                     "starts Adam afresh, whose first steps cut the learning rate to its floor for ~15 epochs")
     last = MetricsLog.read(run_dir / "metrics.jsonl")[-1]
-    threshold = curriculum_threshold(run_dir, cfg)
+    threshold = terrain_reward_threshold(run_dir, cfg)
     # The stage continues the train stage's optimizer (Adam's moments, the learning rate): a fresh
     # Adam on a trained policy takes full-size sign steps, the KL-adaptive rule answers by cutting
     # the rate to its floor, and the first ~15 epochs on slopes learned at 1e-6 (measured, seed 4).
     trainer = Trainer(stage_cfg, out, terrains=terrains, init_weights=weights, init_optimizer=weights.get("ppo"),
                       resume=resume, stage="curriculum",
                       reporter=reporter,
-                      curriculum_threshold=threshold, initial_command_scale=last.get("command_scale"))
+                      terrain_reward_threshold=threshold, initial_command_scale=last.get("command_scale"))
     try:
         record = trainer.train()
         budget_spent = record.get("epoch") == total - 1 or trainer.start_epoch >= total
@@ -257,7 +257,7 @@ def _record_stage_in_manifest(run_dir: Path, stage: str, entry: dict) -> None:
     manifest.save(path)
 
 
-def curriculum_threshold(run_dir: Path, cfg: TrainConfig) -> float:
+def terrain_reward_threshold(run_dir: Path, cfg: TrainConfig) -> float:
     """The reward per step the curriculum asks for on each terrain (see CurriculumConfig)."""
     if cfg.curriculum.reward_threshold is not None:
         return cfg.curriculum.reward_threshold

@@ -7,7 +7,7 @@ that differ in a few overrides (e.g. domain randomization off / on for Fig. 6):
     name = "fig6"                 # runs go to <runs root>/fig6/<group>-s<seed>
     preset = "small"
     seeds = [0, 1, 2, 3, 4]
-    set = ["env.commands.curriculum=false", "epochs=80"]    # every run
+    set = ["env.commands.grow_ranges=false", "epochs=80"]    # every run
     # config = "flat.toml"        # optional TOML applied on top of the preset,
     #                             # relative to the sweep file
 

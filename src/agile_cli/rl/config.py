@@ -10,6 +10,7 @@ preset, in that order.
 
 from __future__ import annotations
 
+import logging
 import tomllib
 from pathlib import Path
 from typing import Any, Literal
@@ -21,6 +22,8 @@ from agile_cli.choices import SYMMETRY_MODES
 from agile_cli.env.config import EnvConfig, LevelCount, Strict
 from agile_cli.env.terrain import GRADED_TERRAINS, TRAINING_TERRAINS, parse_terrain
 from agile_cli.errors import AgileError
+
+log = logging.getLogger(__name__)  # unconfigured, warnings reach stderr as bare lines
 
 
 class PPOConfig(Strict):
@@ -37,7 +40,7 @@ class PPOConfig(Strict):
     clip: PositiveFloat = 0.2
     gamma: float = Field(0.99, gt=0, le=1)
     lam: float = Field(0.95, ge=0, le=1)
-    epochs: PositiveInt = 5
+    learning_epochs: PositiveInt = 5  # passes over an epoch's samples per update (rsl_rl's num_learning_epochs)
     minibatches: PositiveInt = 4
     entropy_coef: float = Field(0.01, ge=0)
     value_coef: float = Field(1.0, ge=0)
@@ -117,10 +120,52 @@ class LogConfig(Strict):
     tensorboard: bool = False  # scalars under <run>/tb/ (needs the `tensorboard` extra)
 
 
+# Config keys renamed since runs were written with them (issue 33: one word, one meaning): an
+# old run directory, config file or --set still loads, with one notice line per key.
+RENAMED_KEYS: dict[str, str] = {
+    "ppo.epochs": "ppo.learning_epochs",  # passes per update, not the training's epochs
+    "env.commands.curriculum": "env.commands.grow_ranges",  # the command ranges' growth, not the terrain curriculum
+    "env.commands.curriculum_start": "env.commands.scale_start",
+    "env.commands.curriculum_step": "env.commands.scale_step",
+    "env.commands.curriculum_threshold": "env.commands.scale_threshold",
+}
+_noticed: set[str] = set()
+
+
+def rename_old_keys(data: dict) -> dict:
+    """`data` with every key of RENAMED_KEYS under its new name (a notice on stderr, once per
+    key and process); a key given under both names is refused, naming both."""
+    out = deep_merge({}, data)
+    for old, new in RENAMED_KEYS.items():
+        *path, old_leaf = old.split(".")
+        node = out
+        for part in path:
+            node = node.get(part) if isinstance(node, dict) else None
+        if not isinstance(node, dict) or old_leaf not in node:
+            continue
+        new_leaf = new.rsplit(".", 1)[1]
+        if new_leaf in node:
+            raise ValueError(f"{old} and {new} both given: {old} is the old name of {new}; keep {new}")
+        node[new_leaf] = node.pop(old_leaf)
+        if old not in _noticed:
+            _noticed.add(old)
+            log.warning(f"notice: config key {old} is now {new}; read as {new}")
+    return out
+
+
+def _renamed(data: dict, source: str) -> dict:
+    """One source's keys under their new names, before it is merged over the others (an old name
+    on the command line then overrides the preset's new one)."""
+    try:
+        return rename_old_keys(data)
+    except ValueError as e:
+        raise ConfigError(f"{source}: {e}") from None
+
+
 class TrainConfig(Strict):
     preset: Literal[PRESET_NAMES] = "small"
     seed: int = Field(0, ge=0, lt=2**63)  # numpy seeds are non-negative
-    epochs: PositiveInt = 150
+    epochs: PositiveInt = 150  # training iterations (collect, then update): rsl_rl's iterations
     steps_per_env: PositiveInt = 24  # Table S3: 4096 x 24 = 98,304 per epoch
     torch_threads: PositiveInt = 2
     symmetry: Literal[SYMMETRY_MODES] = "none"
@@ -130,6 +175,11 @@ class TrainConfig(Strict):
     network: NetworkConfig = NetworkConfig()
     curriculum: CurriculumConfig = CurriculumConfig()
     log: LogConfig = LogConfig()
+
+    @model_validator(mode="before")
+    @classmethod
+    def _old_key_names(cls, data: Any) -> Any:
+        return rename_old_keys(data) if isinstance(data, dict) else data
 
     @model_validator(mode="after")
     def _resolve_auto(self) -> "TrainConfig":
@@ -156,16 +206,16 @@ PRESETS: dict[str, dict[str, Any]] = {
     "smoke": {
         "epochs": 3, "steps_per_env": 8,
         "env": {"num_envs": 32, "episode_length_s": 2.0},
-        "ppo": {"epochs": 2, "minibatches": 2},
+        "ppo": {"learning_epochs": 2, "minibatches": 2},
         "network": {"hidden": [64, 64]},
     },
     "small": {
         "epochs": 350, "steps_per_env": 24,
-        "env": {"num_envs": 1024, "commands": {"curriculum": True, "resample_interval_s": 5.0}},
+        "env": {"num_envs": 1024, "commands": {"grow_ranges": True, "resample_interval_s": 5.0}},
         # desired_kl 0.01 (rsl_rl's) instead of Table S3's 0.008: with 0.008 the rate collapsed to
         # ~1e-5 once the command ranges widened (mean omnidirectional error of seeds 0-2: 0.250 ->
         # 0.127 m/s with 0.01; docs/measurements.md).
-        "ppo": {"epochs": 5, "minibatches": 4, "desired_kl": 0.01},
+        "ppo": {"learning_epochs": 5, "minibatches": 4, "desired_kl": 0.01},
         # 0.55, not 0.8: on slopes the flat policy's reward settles at ~0.6 of its flat reward, so
         # 0.8 was never held and the stage never reached steps (docs/measurements.md).
         "curriculum": {"relative_threshold": 0.55},
@@ -173,7 +223,7 @@ PRESETS: dict[str, dict[str, Any]] = {
     "paper": {
         "epochs": 1500, "steps_per_env": 24,
         "env": {"num_envs": 4096},
-        "ppo": {"epochs": 5, "minibatches": 4},
+        "ppo": {"learning_epochs": 5, "minibatches": 4},
     },
 }
 
@@ -258,10 +308,10 @@ def resolve_config(
             if file_data["preset"] not in PRESETS:
                 raise ConfigError(f"{path}: preset: unknown preset {file_data['preset']!r}")
             data = deep_merge({"preset": file_data["preset"]}, PRESETS[file_data["preset"]])
-        data = deep_merge(data, file_data)
+        data = deep_merge(data, _renamed(file_data, str(path)))
         source = str(path)
     for text in overrides:
-        data = deep_merge(data, parse_override(text))
+        data = deep_merge(data, _renamed(parse_override(text), f"--set {text}"))
         source += f" + --set {text}"
     if seed is not None:
         data["seed"] = seed

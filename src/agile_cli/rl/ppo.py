@@ -100,7 +100,7 @@ class PPO:
         mb_size = minibatch_size(n, p.minibatches)
         sums = {"loss_policy": 0.0, "loss_value": 0.0, "entropy": 0.0, "kl": 0.0, "clip_fraction": 0.0, "sym": 0.0}
         count = 0
-        for _ in range(p.epochs):
+        for _ in range(p.learning_epochs):
             order = torch.randperm(n)
             for k in range(p.minibatches):
                 mb = flat[order[k * mb_size : (k + 1) * mb_size]]

@@ -80,7 +80,7 @@ def seed_everything(seed: int, torch_threads: int) -> None:
 class Trainer:
     """Trains (or continues) one policy in `out_dir`; see the module docstring.
 
-    `stage` names the training stage ("train", "curriculum"; `env.seeding.STAGES`): the env
+    `stage` names the training stage ("train", "curriculum"; `choices.TRAINING_STAGES`): the env
     of terrain i is seeded from (cfg.seed, stage, i), so no stage or terrain replays another's
     resets, commands and randomization draws; ("train", 0) is cfg.seed itself.
     `init_weights` / `init_optimizer` start it from an earlier stage's networks and PPO
@@ -97,7 +97,7 @@ class Trainer:
         resume: bool = False,
         stage: str = "train",
         reporter: Reporter | None = None,
-        curriculum_threshold: float | None = None,
+        terrain_reward_threshold: float | None = None,
         initial_command_scale: float | None = None,
     ):
         self.cfg = cfg
@@ -113,7 +113,7 @@ class Trainer:
             # (2-core AMD EPYC, 2026-12-18)
             log.warning(f"warning: network.bf16 = true on a CPU without bf16 matmuls ({cpu_model()}): its matmuls "
                         "run emulated, ~8x slower than float32 here; network.bf16 = \"auto\" chooses per CPU")
-        self.curriculum = CurriculumState.for_training(cfg, terrains, curriculum_threshold)
+        self.curriculum = CurriculumState.for_training(cfg, terrains, terrain_reward_threshold)
         self.actor, self.critic, self.actor_net, self.critic_net = build_actor_critic(
             OBS_SIZE, ACTION_SIZE, cfg.network.hidden, cfg.ppo.init_noise_std, cfg.network.bf16 is True
         )

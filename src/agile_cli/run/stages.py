@@ -29,10 +29,10 @@ from typing import Any, Literal
 
 from pydantic import BaseModel
 
+from agile_cli.choices import STAGES
 from agile_cli.errors import AgileError
 from agile_cli.tracking.manifest import canonical_json, utc_now_iso, write_json_atomic
 
-STAGES = ("train", "curriculum", "impact-test", "mirror", "evaluate", "export")
 MARKER_NAME = "COMPLETE.json"
 
 StageStatus = Literal["missing", "complete", "stale"]
