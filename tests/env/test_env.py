@@ -5,10 +5,11 @@ import pytest
 import torch
 from torchrl.envs.utils import check_env_specs
 
+from agile_cli.choices import TERRAINS
 from agile_cli.env.batched import A1Batch
 from agile_cli.env.config import EnvConfig
 from agile_cli.env.observation import OBS_LAYOUT, OBS_SIZE
-from agile_cli.env.terrain import TERRAINS, make_ground, wrap_xy, PERIOD
+from agile_cli.env.terrain import make_ground, wrap_xy, PERIOD
 from agile_cli.env.torchrl_env import AgileEnv
 from agile_cli.robot import a1
 

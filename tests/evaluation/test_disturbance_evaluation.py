@@ -16,22 +16,13 @@ from agile_cli.evaluation.signals import tilt_deg
 from agile_cli.env.core import body_frame_quantities, quat_to_rotmat, yaw_of
 from agile_cli.robot import a1
 from agile_cli.robot.layout import LEGS
+from scripted_controllers import StandStill
 
 SHORT = dict(accelerate_s=0.5, window_s=0.2, settle_s=0.5)  # the moving gaits need longer with a trained policy
 # The suite-test size of the new experiment (TINY in test_evaluation_suite.py, once it is registered) ...
 TINY_ROLL_RECOVERY = dict(envs_per_case=2, observe_s=1.5, **SHORT)
 # ... and what TINY["disturbance"] may add to stay small.
 TINY_DISTURBANCE_EXTRA = dict(SHORT)
-
-
-class StandStill:
-    """Zero actions: the drive holds the standing pose, whatever the command."""
-
-    def act(self, obs: np.ndarray) -> np.ndarray:
-        return np.zeros((obs.shape[0], ACTION_SIZE))
-
-    def reset(self, mask: np.ndarray) -> None:
-        pass
 
 
 def _cfg() -> EnvConfig:

@@ -24,13 +24,15 @@ from agile_cli.evaluation.report import write_report
 from agile_cli.evaluation.signals import first_sustained, slip_speed, stepping_frequency, touchdown_speeds, touchdowns, turn_time
 from agile_cli.evaluation.suite import EXPERIMENTS, SuiteError, run_experiments, run_suite
 from agile_cli.evaluation.video import render_clips
-from agile_cli.pipeline.runs import resolved_dict, write_config_toml
+from agile_cli.pipeline.runs import write_config_toml
 from agile_cli.rl.actor_critic import ActorMean
 from agile_cli.rl.checkpoint import save_checkpoint
 from agile_cli.rl.config import resolve_config
 from agile_cli.robot import a1
 from agile_cli.robot.layout import LEGS, joint_index
-from agile_cli.run.run import COMPOSITE_FILE
+from agile_cli.run.layout import COMPOSITE_FILE
+from agile_cli.run.run import resolved_dict
+from scripted_controllers import StandStill
 
 PHYSICS_DT = 0.005
 SETTLE = dict(settle_s=0.5)
@@ -50,19 +52,6 @@ TINY = {
     "energy": dict(envs_per_speed=1, speeds=(0.0, 1.0), ramp_s=1.0, hold_s=0.5, measure_s=0.5, window_s=0.5, **SETTLE),
     "rope": dict(envs_per_turn=1, straight_s=2.0, turn_s=1.0, rest_s=1.0, **SETTLE),
 }
-
-
-class StandStill:
-    """Zero actions: the drive holds the standing pose, whatever the command."""
-
-    def __init__(self):
-        self.resets: list[int] = []
-
-    def act(self, obs: np.ndarray) -> np.ndarray:
-        return np.zeros((obs.shape[0], ACTION_SIZE))
-
-    def reset(self, mask: np.ndarray) -> None:
-        self.resets.append(len(mask))
 
 
 @pytest.fixture(scope="module")
@@ -395,7 +384,7 @@ def test_composite_controller_errors_and_loading(tmp_path):
         make_controller(run, "mpc")
 
     from agile_cli.run.stages import mark_complete
-    from agile_cli.symmetry.mirror_world import composite_payload
+    from agile_cli.control.composite import composite_payload
 
     composite_file = run / "mirror" / COMPOSITE_FILE
     composite_file.parent.mkdir()
@@ -417,7 +406,6 @@ def test_composite_controller_errors_and_loading(tmp_path):
         actions = composite.act(upright[:n])
         assert actions.shape == (n, 12)
         np.testing.assert_allclose(actions, policy.act(upright[:n]), atol=1e-5)
-
 
 
 def test_run_suite_writes_the_evaluate_folder(tmp_path):

@@ -14,18 +14,9 @@ from agile_cli.env.observation import ACTION_SIZE
 from agile_cli.env.terrain import EVALUATION_TERRAIN_SEEDS, make_ground
 from agile_cli.evaluation import experiments as ex
 from agile_cli.evaluation.experiments import disturbance, protocol, recovery, roll, speed, terrain, tracking, traversal
+from scripted_controllers import StandStill
 
 SETTLE = dict(settle_s=0.5)
-
-
-class StandStill:
-    """Zero actions: the drive holds the standing pose, whatever the command."""
-
-    def act(self, obs: np.ndarray) -> np.ndarray:
-        return np.zeros((obs.shape[0], ACTION_SIZE))
-
-    def reset(self, mask: np.ndarray) -> None:
-        pass
 
 
 @pytest.fixture(scope="module")

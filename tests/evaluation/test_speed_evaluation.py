@@ -12,22 +12,13 @@ from agile_cli.env.observation import ACTION_SIZE, OBS_LAYOUT
 from agile_cli.evaluation import experiments as ex
 from agile_cli.evaluation.experiments import speed, tracking, turning
 from agile_cli.robot.layout import joint_index
+from scripted_controllers import StandStill
 
 SETTLE = dict(settle_s=0.5)
 TINY_LINEAR = dict(envs=2, speeds=(1.0, 2.0), stage_s=0.5, **SETTLE)  # as TINY in test_evaluation_suite.py
 TINY_YAW = dict(envs_per_rate=1, rates=(-3.14, -1.0, 1.0, 3.14), max_turn_s=1.0, **SETTLE)
 TINY_GRID = dict(points=2, envs_per_cell=1, walk_s=0.5, hold_s=1.0, accelerate_s=0.5, **SETTLE)
 COMMAND = OBS_LAYOUT.slice("command")
-
-
-class StandStill:
-    """Zero actions: the drive holds the standing pose, whatever the command."""
-
-    def act(self, obs: np.ndarray) -> np.ndarray:
-        return np.zeros((obs.shape[0], ACTION_SIZE))
-
-    def reset(self, mask: np.ndarray) -> None:
-        pass
 
 
 class FallWhenTurningLeft(StandStill):

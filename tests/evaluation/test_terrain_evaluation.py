@@ -9,31 +9,21 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
+from agile_cli.choices import EVALUATION_TERRAINS, TRAINING_TERRAINS
 from agile_cli.env.config import EnvConfig
-from agile_cli.env.observation import ACTION_SIZE
-from agile_cli.env.terrain import (
-    EVALUATION_TERRAIN_SEEDS, EVALUATION_TERRAINS, PERIOD, TRAINING_TERRAINS, TerrainParams, _step_blocks, make_ground,
-)
+
+from agile_cli.env.terrain import EVALUATION_TERRAIN_SEEDS, PERIOD, TerrainParams, _step_blocks, make_ground
 from agile_cli.evaluation.experiments import ladders as b
 from agile_cli.evaluation.experiments import terrain as t
 from agile_cli.evaluation.experiments.traversal import features_crossed
 from agile_cli.evaluation.experiments.result import wilson_interval
+from scripted_controllers import StandStill
 
 SETTLE = dict(settle_s=0.5)
 # Tiny sizes (the suite's TINY overrides in tests/evaluation/test_evaluation_suite.py work the same way).
 TINY_TERRAINS = dict(envs_per_terrain=4, duration_s=1.0, accelerate_s=0.5, **SETTLE)
 TINY_BREAKING = dict(robots_per_speed=2, step_rises=(0.05, 0.15), slope_angles=(15.0, 30.0), speeds=(1.0, 2.0),
                      terrain_seeds=(101,), duration_s=1.0, accelerate_s=0.5, **SETTLE)
-
-
-class StandStill:
-    """Zero actions: the drive holds the standing pose, whatever the command."""
-
-    def act(self, obs: np.ndarray) -> np.ndarray:
-        return np.zeros((obs.shape[0], ACTION_SIZE))
-
-    def reset(self, mask: np.ndarray) -> None:
-        pass
 
 
 @pytest.fixture(scope="module")

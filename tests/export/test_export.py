@@ -14,6 +14,7 @@ from typer.testing import CliRunner
 
 from agile_cli.cli.export_cmds import register
 from agile_cli.cli.app import AgileGroup
+from agile_cli.control.composite import MirrorWorldPolicy, composite_payload, deterministic_policy
 from agile_cli.env.observation import ACTION_SIZE, OBS_LAYOUT, OBS_SIZE
 from agile_cli.export.controller import (
     INPUT_NAMES,
@@ -26,12 +27,13 @@ from agile_cli.export.controller import (
     export_controller,
 )
 from agile_cli.export.parity import PARITY_TOLERANCE, ExportedController, load_exported, verify_export
-from agile_cli.pipeline.runs import load_policy, read_run_config, resolved_dict, start_training
+from agile_cli.pipeline.runs import start_training
 from agile_cli.rl.config import resolve_config
 from agile_cli.robot import a1
 from agile_cli.robot.layout import JOINT_NAMES
+from agile_cli.run.layout import COMPOSITE_FILE
+from agile_cli.run.run import load_policy, read_run_config, resolved_dict
 from agile_cli.run.stages import mark_complete, marker_path, stage_dir
-from agile_cli.symmetry.mirror_world import COMPOSITE_FILE, MirrorWorldPolicy, composite_payload, deterministic_policy
 from agile_cli.tracking.manifest import RunManifest
 
 ADVANTAGE = "right"  # chosen by the test: the weak side is then "left side down" (roll < 0)

@@ -14,6 +14,8 @@ import torch
 from agile_cli.pipeline import runs
 from agile_cli.rl.checkpoint import load_checkpoint, save_checkpoint
 from agile_cli.rl.config import ConfigError, resolve_config
+from agile_cli.run.layout import RunError
+from agile_cli.run.run import load_policy, read_run_config
 from agile_cli.run.stages import StageError, require_complete
 from agile_cli.tracking.manifest import MetricsLog, RunManifest
 from agile_cli.tracking.mcap_log import read_run_log
@@ -70,7 +72,7 @@ def test_finished_stage_is_skipped_and_force_redoes_it(tmp_path):
     assert runs.start_training(cfg, tmp_path / "r")["skipped"] is False
     assert runs.start_training(cfg, tmp_path / "r")["skipped"] is True
     assert runs.start_training(cfg, tmp_path / "r", force=True)["skipped"] is False
-    with pytest.raises(runs.RunError, match="already exists"):
+    with pytest.raises(RunError, match="already exists"):
         runs.start_training(smoke(epochs=2), tmp_path / "r")  # different config, same dir
 
 
@@ -139,7 +141,7 @@ def test_resume_refuses_a_changed_config(tmp_path):
     runs.start_training(smoke(epochs=1), run)
     text = (run / "config.toml").read_text().replace("epochs = 1", "epochs = 3", 1)
     (run / "config.toml").write_text(text)
-    with pytest.raises(runs.RunError, match="differs"):
+    with pytest.raises(RunError, match="differs"):
         runs.resume_training(run)
 
 
@@ -151,7 +153,7 @@ def test_truncated_checkpoint_is_a_clear_error(tmp_path):
     policy = run / "train" / "policy.pt"
     policy.write_bytes(policy.read_bytes()[: policy.stat().st_size // 2])
     with pytest.raises(CheckpointError, match="policy.pt"):
-        runs.load_policy(run)
+        load_policy(run)
 
 
 def test_smoke_training_improves_reward_on_a_tiny_task(tmp_path):
@@ -188,7 +190,7 @@ def test_curriculum_stage_moves_through_terrains_and_records_transitions(tmp_pat
     assert [(m["from_terrain"], m["to_terrain"], m["epoch"]) for m in moves] == [("slopes", "steps", 1)]
     assert require_complete(run, "curriculum")["stage"] == "curriculum"
     assert runs.run_curriculum(run)["skipped"] is True
-    _, _, source = runs.load_policy(run)
+    _, _, source = load_policy(run)
     assert source.endswith("curriculum/policy.pt")
     redone = runs.run_curriculum(run, force=True)  # from the flat policy again: nothing of the old stage is kept
     assert redone["transitions"] == [{"epoch": 1, "from": "slopes", "to": "steps"}]
@@ -206,7 +208,7 @@ def test_curriculum_that_runs_out_of_budget_is_incomplete_and_not_served_as_fini
     assert (run / "curriculum" / "policy-incomplete.pt").exists()
     assert json.loads((run / "curriculum" / "INCOMPLETE.json").read_text())["terrain_reached"] == "slopes"
     assert RunManifest.load(run / "manifest.json").stages["curriculum"]["status"] == "incomplete"
-    _, _, source = runs.load_policy(run)
+    _, _, source = load_policy(run)
     assert source.endswith("train/policy.pt")
     assert "curriculum stage is incomplete (it reached slopes of slopes, steps)" in caplog.text
     with pytest.raises(StageError):
@@ -300,7 +302,7 @@ def test_the_curriculum_continues_the_train_stages_optimizer(tmp_path):
 def test_terrain_reward_threshold_defaults_to_a_share_of_the_trained_reward(tmp_path):
     run = tmp_path / "r"
     runs.start_training(smoke(epochs=3), run)
-    cfg = runs.read_run_config(run)
+    cfg = read_run_config(run)
     rewards = [r["mean_reward"] for r in MetricsLog.read(run / "metrics.jsonl")]
     assert cfg.curriculum.reward_threshold is None
     assert runs.terrain_reward_threshold(run, cfg) == pytest.approx(0.8 * sum(rewards) / 3)

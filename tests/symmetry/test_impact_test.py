@@ -16,6 +16,7 @@ from typer.testing import CliRunner
 from agile_cli.cli import symmetry_stage_cmds
 from agile_cli.cli.app import AgileGroup
 from agile_cli.cli.symmetry_stage_cmds import register
+from agile_cli.control.composite import DEFAULT_BAND
 from agile_cli.env.batched import A1Batch
 from agile_cli.env.config import EnvConfig
 from agile_cli.env.core import body_frame_quantities
@@ -31,7 +32,6 @@ from agile_cli.symmetry.impact_test import (
     round_push_signs,
     set_lateral_velocity,
 )
-from agile_cli.symmetry.mirror_world import DEFAULT_BAND
 from agile_cli.tracking.mcap_log import read_messages
 
 # A few seconds of simulation per command: 1 push of 0.5 s per test, few tests.

@@ -12,7 +12,7 @@ from agile_cli.rl.actor_critic import ActorMean
 from agile_cli.robot import a1
 from agile_cli.symmetry.impact_test import set_lateral_velocity
 from agile_cli.env.mirror import ACTION_MIRROR, OBS_MIRROR
-from agile_cli.symmetry.mirror_world import (
+from agile_cli.control.composite import (
     CompositeController,
     MirrorWorldPolicy,
     deterministic_policy,

@@ -190,13 +190,14 @@ def train_rsl_rl(cfg: TrainConfig, budget_s: float) -> tuple[RslRlActor, dict[st
 
 def train_agile(cfg: TrainConfig, budget_s: float, run_dir: Path) -> tuple[Any, dict[str, Any]]:
     from agile_cli.pipeline import runs
+    from agile_cli.run.run import load_policy
 
     if run_dir.exists():
         shutil.rmtree(run_dir)
     started = time.perf_counter()
     runs.start_training(cfg, run_dir, time_budget_s=budget_s)
     wall = time.perf_counter() - started
-    actor, _, _ = runs.load_policy(run_dir)
+    actor, _, _ = load_policy(run_dir)
     from agile_cli.tracking.manifest import MetricsLog
 
     records = MetricsLog.read(run_dir / "metrics.jsonl")

@@ -32,6 +32,7 @@ from agile_cli.evaluation.quick import quick_evaluate
 from agile_cli.pipeline import runs
 from agile_cli.rl.config import TrainConfig, resolve_config
 from agile_cli.rl.runner import Trainer
+from agile_cli.run.run import load_policy
 from agile_cli.tracking.manifest import MetricsLog
 
 
@@ -65,7 +66,7 @@ def bench_train(preset: str, seed: int, budget_s: float, run_dir: Path, epochs: 
         raise KeyboardInterrupt
     recs = MetricsLog.read(run_dir / "metrics.jsonl")
     raw_s = raw_epoch_seconds(cfg)
-    actor, _, _ = runs.load_policy(run_dir)
+    actor, _, _ = load_policy(run_dir)
     quick = quick_evaluate(PolicyController(actor), cfg.env)
     samples = cfg.samples_per_epoch
     collect = float(np.mean([r["time_collect"] for r in recs]))

@@ -118,11 +118,12 @@ def curriculum(
     path = resolve_run(run)
     with interrupts_held():
         from agile_cli.cli.display import TrainDisplay
-        from agile_cli.pipeline import runs
+        from agile_cli.pipeline import runs  # noqa: F401  (the training side, torch with it, imported under the hold)
         from agile_cli.pipeline.registry import StageOptions, run_stage
         from agile_cli.rl.curriculum import curriculum_epochs
+        from agile_cli.run.run import read_run_config
 
-    cfg = runs.read_run_config(path)
+    cfg = read_run_config(path)
     total = curriculum_epochs(cfg, epochs)
     try:
         with TrainDisplay(total, 0, quiet) as display:

@@ -28,7 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from agile_cli.choices import EVALUATION_TERRAINS, TERRAINS, TRAINING_TERRAINS  # noqa: F401  (re-exported; the names live in choices)
+from agile_cli.choices import TERRAINS
 from agile_cli.robot.a1 import Ground
 
 PERIOD = 8.0  # m

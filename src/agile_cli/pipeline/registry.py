@@ -20,9 +20,8 @@ from pathlib import Path
 from typing import Any
 
 from agile_cli.rl.config import TrainConfig
-from agile_cli.run.layout import MANIFEST_FILE
+from agile_cli.run.layout import MANIFEST_FILE, RunError
 from agile_cli.run.lock import run_lock
-from agile_cli.run.run import RunError
 from agile_cli.run.stages import STAGES as STAGE_ORDER
 from agile_cli.run.stages import StageOutcome, require_complete
 from agile_cli.tracking.manifest import RunManifest

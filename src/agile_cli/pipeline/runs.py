@@ -1,6 +1,6 @@
 """Run directories, written: create, resume and continue training runs (the train and
-curriculum stages). Reading a run (config, policy, markers) is `agile_cli.run`'s job;
-its names are imported here so `pipeline.runs` stays one place for the training side.
+curriculum stages). Reading a run (config, policy, markers) is `agile_cli.run`'s job:
+import those names from `run.run` and `run.layout`, where they are defined.
 """
 
 from __future__ import annotations
@@ -20,12 +20,11 @@ from agile_cli.rl.config import TrainConfig
 from agile_cli.rl.curriculum import curriculum_epochs, curriculum_schedule, relative_threshold
 from agile_cli.rl.runner import Reporter, Trainer
 from agile_cli.run.compare import config_differences
-from agile_cli.run.layout import CONFIG_FILE, LOCK_FILE, MANIFEST_FILE
-from agile_cli.run.lock import run_lock
-from agile_cli.run.run import (  # noqa: F401  (re-exported: the read side of a run, for callers of pipeline.runs)
-    INCOMPLETE_FILE, INCOMPLETE_POLICY_FILE, POLICY_FILE, Run, RunError, load_policy,
-    read_run_config, resolved_dict,
+from agile_cli.run.layout import (
+    CONFIG_FILE, INCOMPLETE_FILE, INCOMPLETE_POLICY_FILE, LOCK_FILE, MANIFEST_FILE, POLICY_FILE, RunError,
 )
+from agile_cli.run.lock import run_lock
+from agile_cli.run.run import read_run_config, resolved_dict
 from agile_cli.run.stages import clear_stage, inputs_hash, mark_complete, require_complete, stage_dir, stage_status
 from agile_cli.tracking.manifest import MetricsLog, RunManifest, code_version, config_hash, write_json_atomic
 

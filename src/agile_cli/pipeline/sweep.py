@@ -146,7 +146,7 @@ def plan_sweep(spec: SweepSpec, runs_root: Path, groups: Sequence[str] | None = 
     Resolving here checks every override before any training starts; a bad one is a
     SweepError naming the group.
     """
-    from agile_cli.pipeline.runs import resolved_dict  # same serialization as the manifest's
+    from agile_cli.run.run import resolved_dict  # same serialization as the manifest's
 
     names = [g.name for g in spec.groups]
     unknown = [g for g in (groups or []) if g not in names]

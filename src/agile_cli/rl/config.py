@@ -18,9 +18,9 @@ from typing import Any, Literal
 from pydantic import Field, PositiveFloat, PositiveInt, ValidationError, field_validator, model_validator
 
 from agile_cli.choices import PRESETS as PRESET_NAMES
-from agile_cli.choices import SYMMETRY_MODES
+from agile_cli.choices import SYMMETRY_MODES, TRAINING_TERRAINS
 from agile_cli.env.config import EnvConfig, LevelCount, Strict
-from agile_cli.env.terrain import GRADED_TERRAINS, TRAINING_TERRAINS, parse_terrain
+from agile_cli.env.terrain import GRADED_TERRAINS, parse_terrain
 from agile_cli.errors import AgileError
 
 log = logging.getLogger(__name__)  # unconfigured, warnings reach stderr as bare lines

@@ -27,13 +27,11 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from agile_cli.rl.config import TrainConfig
+from agile_cli.run.layout import (
+    COMPOSITE_FILE, CONFIG_FILE, INCOMPLETE_FILE, MANIFEST_FILE, POLICY_FILE, RunError, require_run_dir,
+)
 from agile_cli.run.stages import marker_path, require_complete, stage_dir
 from agile_cli.tracking.manifest import RunManifest
-
-from agile_cli.run.layout import (  # noqa: F401  (re-exported)
-    COMPOSITE_FILE, CONFIG_FILE, INCOMPLETE_FILE, INCOMPLETE_POLICY_FILE, MANIFEST_FILE, POLICY_FILE, RunError,
-    require_run_dir,
-)
 
 if TYPE_CHECKING:  # torch is imported by the methods that load weights: reading a config stays light
     from agile_cli.rl.actor_critic import ActorMean

@@ -3,7 +3,7 @@ controller, `RUN/mirror/composite.pt` (the trained policy, its mirror-world netw
 roll selector, run on the advantage side and the other side respectively).
 
 The controller itself, with its roll convention, advantage mapping and hysteresis, is
-`control.composite`; its names are importable from here too.
+`control.composite`; import its names from there.
 """
 
 from __future__ import annotations
@@ -15,11 +15,9 @@ from typing import Any
 
 import torch
 
-from agile_cli.control.composite import (  # noqa: F401  (the controller's modules, named here too)
-    DEFAULT_BAND, SIDE_SIGN, CompositeController, MirrorWorldPolicy, Side, composite_from_payload, composite_payload,
-    deterministic_policy, load_composite, mirror_layer, roll_from_gravity, select,
-)
-from agile_cli.run.run import COMPOSITE_FILE, load_policy, resolved_dict
+from agile_cli.control.composite import DEFAULT_BAND, composite_payload
+from agile_cli.run.layout import COMPOSITE_FILE
+from agile_cli.run.run import load_policy, resolved_dict
 from agile_cli.run.stages import StageError, inputs_hash, require_complete, run_checkpointed, stage_dir
 from agile_cli.symmetry.impact_test import RESULT_FILE, read_result
 from agile_cli.tracking.manifest import atomic_write_bytes, code_version, config_hash
