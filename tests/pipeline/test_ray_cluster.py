@@ -34,7 +34,6 @@ pytest.importorskip("ray", reason="the ray extra is not installed (make test ins
 REPO = Path(__file__).resolve().parents[2]
 ADDRESS = "127.0.0.1:6379"
 RAY = str(Path(sys.executable).with_name("ray"))
-pytestmark = pytest.mark.slow
 
 
 class LoopbackNamespace:

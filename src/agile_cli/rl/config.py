@@ -202,6 +202,26 @@ class TrainConfig(Strict):
         return self.env.num_envs * self.steps_per_env
 
 
+# The small preset's randomization of the hardware (issue 32): ranges real A1-class joints and
+# motors have, so that the controller transfers to another description of the A1 and to the A1
+# motor with latency (evaluation/transfer.py). The paper preset keeps Table S2's (env/config.py's
+# defaults). Chosen on train-stage runs of seed 3 (docs/measurements.md, "Hardware randomization"):
+# joint damping log-uniform 0.05-2.5 against uniform 0.05-2.5, everything else equal.
+HARDWARE_RANDOMIZATION: dict[str, Any] = {
+    # the joint's losses beyond the motor's back-EMF: from the training model's 0.1 to above the
+    # 1-2 N*m*s/rad common MuJoCo A1 models write; log-uniform, as many draws below 0.35 as above
+    # (uniform kept the second description better, 0.20 against 0.29 m/s omnidirectional, but
+    # cost the training model 0.21 against 0.11 m/s and the A1 motor 0.34 against 0.13 m/s)
+    "joint_damping": {"range": (0.05, 2.5), "distribution": "log_uniform"},
+    "joint_friction": {"range": (0.0, 0.3)},  # N*m friction loss, to above common models' 0.2
+    "armature": {"enabled": True, "range": (0.005, 0.02)},  # kg*m^2 reflected rotor inertia, nominal 0.01
+    "link_mass": {"enabled": True, "range": (0.9, 1.1)},  # scale of each leg link's mass and inertia
+    # N*m*s/rad torque-speed slope: the ideal motor (0, the paper's simulation) to the A1 motor (1.595)
+    "motor_back_emf": {"enabled": True, "range": (0.0, 1.595)},
+    "latency": {"enabled": True, "range": (0.0, 0.02)},  # s, whole physics steps 0-20 ms
+}
+
+
 PRESETS: dict[str, dict[str, Any]] = {
     "smoke": {
         "epochs": 3, "steps_per_env": 8,
@@ -211,14 +231,19 @@ PRESETS: dict[str, dict[str, Any]] = {
     },
     "small": {
         "epochs": 350, "steps_per_env": 24,
-        "env": {"num_envs": 1024, "commands": {"grow_ranges": True, "resample_interval_s": 5.0}},
+        "env": {"num_envs": 1024, "commands": {"grow_ranges": True, "resample_interval_s": 5.0},
+                "randomization": HARDWARE_RANDOMIZATION},
         # desired_kl 0.01 (rsl_rl's) instead of Table S3's 0.008: with 0.008 the rate collapsed to
         # ~1e-5 once the command ranges widened (mean omnidirectional error of seeds 0-2: 0.250 ->
         # 0.127 m/s with 0.01; docs/measurements.md).
         "ppo": {"learning_epochs": 5, "minibatches": 4, "desired_kl": 0.01},
         # 0.55, not 0.8: on slopes the flat policy's reward settles at ~0.6 of its flat reward, so
         # 0.8 was never held and the stage never reached steps (docs/measurements.md).
-        "curriculum": {"relative_threshold": 0.55},
+        "curriculum": {"relative_threshold": 0.55,
+                       # cobbles after steps and lower ground friction: uneven and slippery ground
+                       # where training can teach them; 200 epochs per terrain keep the stage's 600
+                       "terrains": ("flat", "slopes", "steps", "cobbles"), "epochs_per_terrain": 200,
+                       "friction": (0.25, 1.25)},
     },
     "paper": {
         "epochs": 1500, "steps_per_env": 24,
