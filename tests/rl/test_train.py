@@ -418,3 +418,38 @@ def test_an_old_key_beside_its_new_name_is_refused_naming_both():
     with pytest.raises(ConfigError, match="ppo.epochs and ppo.learning_epochs both given"):
         resolve_config("smoke", overrides=["ppo={epochs=3, learning_epochs=4}"])
     assert resolve_config("smoke", overrides=["ppo.epochs=3"]).ppo.learning_epochs == 3  # over the preset's new name
+
+
+def test_the_small_preset_randomizes_the_hardware_and_the_paper_preset_keeps_table_s2():
+    from agile_cli.env.config import RandomizationConfig
+
+    small, paper = resolve_config("small").env.randomization, resolve_config("paper").env.randomization
+    for item in ("armature", "link_mass", "motor_back_emf", "latency"):
+        assert small.active(item) and not paper.active(item), item
+    assert small.joint_damping.range == (0.05, 2.5) and small.joint_damping.distribution == "log_uniform"
+    assert small.motor_back_emf.range == (0.0, 1.595)  # ideal to the A1 motor's slope
+    assert paper == RandomizationConfig()  # the class defaults: Table S2's items at legged_gym's ranges
+    assert resolve_config("small").curriculum.stage_terrains == ("slopes", "steps", "cobbles")
+    assert resolve_config("paper").curriculum.stage_terrains == ("slopes", "steps")
+
+
+def test_fig6_trains_what_it_trained_before_the_small_preset_widened_its_randomization():
+    """experiments/fig6.toml moved to the paper preset so that its "dr" group keeps Table S2's
+    randomization; with its settings the training is the small preset's of before."""
+    import tomllib
+
+    from agile_cli.pipeline.sweep import load_sweep
+
+    sweep = load_sweep(Path(__file__).resolve().parents[2] / "experiments" / "fig6.toml")
+    sets = sweep.set + next(g.set for g in sweep.groups if g.name == "dr")
+    fig6 = resolve_config(sweep.preset, overrides=sets, seed=0)
+    before = resolve_config("small", overrides=[*sets, "env.randomization.joint_damping.range=[0.05, 0.2]",
+                                                "env.randomization.joint_damping.distribution=\"uniform\"",
+                                                "env.randomization.joint_friction.range=[0.0, 0.05]",
+                                                *(f"env.randomization.{i}.enabled=false"
+                                                  for i in ("armature", "link_mass", "motor_back_emf", "latency"))],
+                            seed=0)
+    a, b = fig6.model_dump(), before.model_dump()
+    for cfg in (a, b):
+        cfg.pop("preset"), cfg.pop("curriculum")  # acts in the curriculum stage only, which a sweep does not run
+    assert a == b
