@@ -148,3 +148,28 @@ def test_a_bench_cut_short_leaves_no_result_and_a_held_folder_is_not_cleared(tmp
     finally:
         holder.kill()
         holder.wait()
+
+
+def test_bench_targets_reads_every_set_of_a_run_and_names_where_each_was_evaluated(tmp_path):
+    from typer.testing import CliRunner
+
+    from agile_cli.cli.main import app
+
+    run = tmp_path / "run"
+    (run / "evaluate").mkdir(parents=True)
+    (run / "config.toml").write_text('preset = "smoke"\n')  # what makes a folder a run directory
+    missing = CliRunner().invoke(app, ["bench", "targets", str(run)])
+    assert missing.exit_code != 0 and "no evaluation yet" in missing.output
+    _metrics(run, "evaluate", {"omnidirectional": {"xy_error_mps": 0.1, "fall_rate": 0.0}})
+    _metrics(run, "evaluate", {"omnidirectional": {"xy_error_mps": 0.4, "fall_rate": 0.0}},
+             variant="robot-a1_independent-ideal-20ms")
+    out = CliRunner().invoke(app, ["bench", "targets", str(run), "--json"])
+    assert out.exit_code == 0, out.output
+    rows = {r["target"]: r for r in json.loads(out.stdout)["targets"]}
+    assert len(rows) == len(TARGETS)
+    assert rows["omnidirectional.xy_error_mps"]["met"]
+    assert not rows["robot-a1_independent-ideal-20ms/omnidirectional.xy_error_mps"]["met"]  # 0.4 > 0.3
+    assert rows["robot-a1_independent-ideal-20ms/omnidirectional.fall_rate"]["met"]
+    assert rows["a1-20ms/omnidirectional.fall_rate"]["value"] is None  # not evaluated there: not met
+    table = CliRunner().invoke(app, ["bench", "targets", str(run)], env={"COLUMNS": "200"})
+    assert "robot-a1_independent-ideal-20ms" in table.output and "training model" in table.output

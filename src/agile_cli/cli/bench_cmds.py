@@ -169,7 +169,7 @@ def bench_pipeline_cmd(
     several = "runs" in r
     targets = Table(title=f"targets met{' on every seed' if several else ''}: {r['targets_met']} of {len(r['targets'])}",
                     header_style="bold cyan")
-    for col in ("", "metric", "target", *(["per seed", "mean", "range"] if several else ["measured"]), ""):
+    for col in ("set", "evaluated on", "metric", "target", *(["per seed", "mean", "range"] if several else ["measured"]), ""):
         targets.add_column(col)
     for row in r["targets"]:
         if several and row["mean"] is None:  # a flag (a terrain skill): how many seeds have it
@@ -181,9 +181,16 @@ def bench_pipeline_cmd(
                      f"{number(row['min'], '{:.3g}')}-{number(row['max'], '{:.3g}')}"]
         else:
             cells = [number(row["value"], "{:.3g}")]
-        targets.add_row(row_set(row), row["target"], row["bound"], *cells,
+        targets.add_row(row_set(row), *evaluation_and_metric(row["target"]), row["bound"], *cells,
                         "[green]met[/]" if row["met"] else "[red]not met[/]")
     console.print(targets)
+
+
+def evaluation_and_metric(target: str) -> tuple[str, str]:
+    """'a1-20ms/omnidirectional.xy_error_mps' -> ('a1-20ms', 'omnidirectional.xy_error_mps'); a target
+    of the nominal suite is evaluated on the training model."""
+    variant, _, metric = target.rpartition("/")
+    return variant or "training model", metric
 
 
 @bench_app.command("targets")
@@ -204,10 +211,10 @@ def bench_targets_cmd(
         print(json_text({"run": str(path), "targets": rows, "targets_met": sum(r["met"] for r in rows)}))
         return
     table = Table(title=f"{path}: targets met {sum(r['met'] for r in rows)} of {len(rows)}", header_style="bold cyan")
-    for col in ("", "metric", "target", "measured", ""):
+    for col in ("set", "evaluated on", "metric", "target", "measured", ""):
         table.add_column(col)
     for row in rows:
-        table.add_row(row["set"], row["target"], row["bound"], number(row["value"], "{:.3g}"),
+        table.add_row(row["set"], *evaluation_and_metric(row["target"]), row["bound"], number(row["value"], "{:.3g}"),
                       "[green]met[/]" if row["met"] else "[red]not met[/]")
     console.print(table)
 
