@@ -519,7 +519,8 @@ def test_the_transfer_conditions_write_the_folders_their_targets_read(tmp_path):
     targets that ask for speed or tracking (the negative control)."""
     from agile_cli.evaluation.suite import variant_label, with_variant
     from agile_cli.evaluation.targets import read_targets, targets_of
-    from agile_cli.evaluation.transfer import CONDITIONS, FLAT_SPEEDS, run_transfer
+    from agile_cli.evaluation.suite import run_transfer
+    from agile_cli.evaluation.transfer import CONDITIONS, FLAT_SPEEDS
 
     run, _, _ = make_run(tmp_path)
     env = make_controller(run, "policy")[1]

@@ -26,6 +26,7 @@ from agile_cli.env.config import EnvConfig
 from agile_cli.errors import AgileError
 from agile_cli.evaluation.controllers import Controller, ControllerKind, make_controller
 from agile_cli.evaluation.experiments import EXPERIMENTS, ExperimentResult
+from agile_cli.evaluation.transfer import CONDITIONS, FLAT_SPEEDS
 from agile_cli.evaluation.report import CLIPS_DIR, write_report
 from agile_cli.evaluation.video import render_clips
 
@@ -170,8 +171,6 @@ def run_suite(run_dir: Path, controller_kind: ControllerKind = "policy", only: S
                         "metrics": {r.name: r.metrics() for r in results}, "seconds": seconds})
         outputs = [paths["report"], paths["metrics"], paths["mcap"]]
         if transfer and complete_suite:
-            from agile_cli.evaluation.transfer import run_transfer
-
             outputs += [Path(p) / "metrics.json" for p in run_transfer(run_dir, controller_kind, seed=seed, overrides=overrides,
                                                                                log=log).values()]
         return outputs
@@ -301,3 +300,20 @@ def read_metrics(run_dir: Path) -> dict[str, Any]:
         return json.loads(path.read_text())["experiments"]
     except (FileNotFoundError, ValueError, KeyError):
         raise SuiteError(f"{path}: no readable evaluation metrics; rerun `agile evaluate --force`") from None
+
+
+def run_transfer(run_dir: Path, controller_kind: str, *, seed: int, overrides: dict[str, Any] | None = None,
+                 log: Callable[[str], None] = print) -> dict[str, Path]:
+    """Every transfer condition's evaluation (evaluation/transfer.py) into its folder; returns
+    {folder: its path}. `overrides`: the experiments' size knobs, as the suite's (the flat
+    check's commands stay the conditions' FLAT_SPEEDS)."""
+    overrides = dict(overrides or {})
+    overrides["flat_check"] = {**dict(overrides.get("flat_check", {})), "speeds": FLAT_SPEEDS}
+    written = {}
+    for condition in CONDITIONS:
+        log(f"evaluate: transfer, {condition.folder}")
+        result = run_suite(run_dir, controller_kind, only=condition.experiments,  # type: ignore[arg-type]
+                           actuator=condition.actuator, robot=condition.robot, seed=seed,
+                           overrides=overrides, log=log)
+        written[condition.folder] = result["out_dir"]
+    return written

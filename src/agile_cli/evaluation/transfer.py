@@ -1,8 +1,9 @@
 """The transfer evaluation (issue 32): the run's controller on an A1 it did not train on, and the
 `transfer` targets it is judged by, declared beside the conditions that measure them.
 
-Two conditions, each an evaluation of its own under `RUN/evaluate/<folder>/` (`suite.run_suite`
-with other motors or another robot description; the evaluate stage runs them with `transfer`):
+Two conditions, each an evaluation of its own under `RUN/evaluate/<folder>/` (`suite.run_transfer`:
+`suite.run_suite` with other motors or another robot description; the evaluate stage runs them
+with `transfer`):
   the second description  `robot/descriptions/a1_independent.xml` (joint damping 2 N*m*s/rad,
                           friction loss 0.2, its own contacts and 2 ms steps, as common MuJoCo A1
                           models have) with ideal motors and 20 ms latency: its damping already
@@ -17,7 +18,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 from agile_cli.evaluation.experiments.result import Target
 from agile_cli.robot.description import SECOND_DESCRIPTION
@@ -58,21 +59,3 @@ TRANSFER_TARGETS = (
     _on(A1_MOTOR, "omnidirectional", "xy_error_mps", high=0.15),
     _on(A1_MOTOR, "omnidirectional", "fall_rate", high=0.0),
 )
-
-
-def run_transfer(run_dir: Path, controller_kind: str, *, seed: int, overrides: dict[str, Any] | None = None,
-                 log: Callable[[str], None] = print) -> dict[str, Path]:
-    """Every condition's evaluation into its folder; returns {folder: its path}. `overrides`: the
-    experiments' size knobs, as the suite's (the flat check's commands stay FLAT_SPEEDS)."""
-    overrides = dict(overrides or {})
-    overrides["flat_check"] = {**dict(overrides.get("flat_check", {})), "speeds": FLAT_SPEEDS}
-    from agile_cli.evaluation.suite import run_suite
-
-    written = {}
-    for condition in CONDITIONS:
-        log(f"evaluate: transfer, {condition.folder}")
-        result = run_suite(run_dir, controller_kind, only=condition.experiments,  # type: ignore[arg-type]
-                           actuator=condition.actuator, robot=condition.robot, seed=seed,
-                           overrides=overrides, log=log)
-        written[condition.folder] = result["out_dir"]
-    return written
