@@ -453,3 +453,16 @@ def test_fig6_trains_what_it_trained_before_the_small_preset_widened_its_randomi
     for cfg in (a, b):
         cfg.pop("preset"), cfg.pop("curriculum")  # acts in the curriculum stage only, which a sweep does not run
     assert a == b
+
+
+def test_terrain_levels_are_set_by_the_curriculum_only():
+    """One knob for one concept: env.terrain_levels is what curriculum.mode = "levels" builds for
+    the curriculum stage; given as a setting it is refused, naming the knob to use."""
+    from agile_cli.rl.curriculum import curriculum_schedule
+
+    with pytest.raises(ConfigError, match='env.terrain_levels is not a setting.*curriculum.mode = "levels"'):
+        resolve_config("smoke", overrides=["env.terrain_levels={levels=2}"])
+    cfg = resolve_config("smoke", overrides=['curriculum.mode="levels"', "curriculum.levels=2"])
+    assert cfg.env.terrain_levels is None  # the train stage walks one ground
+    stage_cfg, schedule = curriculum_schedule(cfg)
+    assert stage_cfg.env.terrain_levels.levels == 2 and schedule == ("slopes+steps",)

@@ -340,6 +340,10 @@ def resolve_config(
         source += f" + --set {text}"
     if seed is not None:
         data["seed"] = seed
+    if isinstance(data.get("env"), dict) and data["env"].get("terrain_levels") is not None:
+        # one knob for one concept: the curriculum stage builds env.terrain_levels from these
+        raise ConfigError(f"{source}: env.terrain_levels is not a setting: terrain levels are the curriculum "
+                          "stage's, set with curriculum.mode = \"levels\" (and curriculum.levels, curriculum.terrains)")
     try:
         cfg = TrainConfig.model_validate(data)
     except ValidationError as err:
