@@ -49,6 +49,7 @@ from mcap.writer import CompressionType, Writer
 
 from agile_cli.errors import AgileError
 from agile_cli.jsonable import plain_json
+from agile_cli.tracking.manifest import atomic_output
 from agile_cli.tracking.schemas import TOPICS, check_message
 
 ROLLOUT_LOG_NAME = "rollouts.mcap"
@@ -388,41 +389,33 @@ def recover(path: str | os.PathLike[str], out_path: str | os.PathLike[str]) -> i
     never left half-written. Raises McapLogError like ``read_messages``.
     """
     path, out_path = Path(path), Path(out_path)
-    tmp_path = out_path.with_name(f".{out_path.name}.recovering")
-    try:
-        with _open_log(path) as source, open(tmp_path, "wb") as out:
-            writer = Writer(out)
-            writer.start()
-            # The new file numbers schemas and channels itself; map the old ids.
-            schema_ids = {0: 0}
-            channel_ids: dict[int, int] = {}
-            count = 0
-            for record in _scan_records(source):
-                if isinstance(record, Schema):
-                    schema_ids[record.id] = writer.register_schema(
-                        record.name, record.encoding, record.data
-                    )
-                elif isinstance(record, Channel):
-                    channel_ids[record.id] = writer.register_channel(
-                        record.topic,
-                        record.message_encoding,
-                        schema_ids[record.schema_id],
-                        record.metadata,
-                    )
-                else:
-                    writer.add_message(
-                        channel_ids[record.channel_id],
-                        log_time=record.log_time,
-                        data=record.data,
-                        publish_time=record.publish_time,
-                        sequence=record.sequence,
-                    )
-                    count += 1
-            writer.finish()
-            out.flush()
-            os.fsync(out.fileno())
-        os.replace(tmp_path, out_path)
-    except BaseException:
-        tmp_path.unlink(missing_ok=True)
-        raise
+    with _open_log(path) as source, atomic_output(out_path) as out:
+        writer = Writer(out)
+        writer.start()
+        # The new file numbers schemas and channels itself; map the old ids.
+        schema_ids = {0: 0}
+        channel_ids: dict[int, int] = {}
+        count = 0
+        for record in _scan_records(source):
+            if isinstance(record, Schema):
+                schema_ids[record.id] = writer.register_schema(
+                    record.name, record.encoding, record.data
+                )
+            elif isinstance(record, Channel):
+                channel_ids[record.id] = writer.register_channel(
+                    record.topic,
+                    record.message_encoding,
+                    schema_ids[record.schema_id],
+                    record.metadata,
+                )
+            else:
+                writer.add_message(
+                    channel_ids[record.channel_id],
+                    log_time=record.log_time,
+                    data=record.data,
+                    publish_time=record.publish_time,
+                    sequence=record.sequence,
+                )
+                count += 1
+        writer.finish()
     return count
