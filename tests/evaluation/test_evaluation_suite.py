@@ -17,7 +17,7 @@ from agile_cli.env.observation import ACTION_SIZE, OBS_LAYOUT, OBS_SIZE
 from agile_cli.errors import AgileError
 from agile_cli.choices import TERRAINS as TERRAIN_NAMES
 from agile_cli.evaluation import experiments as ex
-from agile_cli.evaluation.controllers import make_controller
+from agile_cli.evaluation.suite import make_controller
 from agile_cli.run.controller import ControllerError
 from agile_cli.evaluation.foxglove import SCHEMAS
 from agile_cli.evaluation.report import write_report

@@ -100,10 +100,12 @@ class Cluster:
         self.ns, self.base, self.env = ns, base, env
 
     def agile(self, *args: str, **kw) -> subprocess.Popen:
-        """`agile ARGS` as a driver inside the namespace, output (stdout and stderr) piped."""
+        """`agile ARGS` as a driver inside the namespace, output (stdout and stderr) piped. SIGINT
+        as a terminal's Ctrl-C sends it: a test run in the background (CI) ignores SIGINT, and a
+        child would inherit that (Python then installs no KeyboardInterrupt handler)."""
         return subprocess.Popen(self.ns.command(sys.executable, "-m", "agile_cli.cli.main", *args), cwd=REPO,
                                 env=self.env, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                                text=True, **kw)
+                                text=True, preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL), **kw)
 
     def sweep(self, sweep_file: Path, runs_root: Path, timeout: float = 240) -> tuple[int, str, str]:
         proc = self.agile("sweep", str(sweep_file), "--ray-address", ADDRESS, "--runs-root", str(runs_root))
@@ -227,7 +229,7 @@ def test_the_ray_sweep_equals_the_local_one_run_by_run_and_reports(cluster, loca
 
 
 def test_a_killed_worker_fails_its_run_alone_and_a_rerun_resumes_it_bit_identically(cluster, tmp_path):
-    sweep_file = write_sweep(tmp_path / "kill.toml", "kill", ["a", "b"], epochs=10)
+    sweep_file = write_sweep(tmp_path / "kill.toml", "kill", ["a", "b"], epochs=6)
     runs = cluster.base / "shared"
     killed = runs / "kill" / "a-s0"
     driver = cluster.agile("sweep", str(sweep_file), "--ray-address", ADDRESS, "--runs-root", str(runs))
@@ -252,21 +254,23 @@ def test_a_killed_worker_fails_its_run_alone_and_a_rerun_resumes_it_bit_identica
     assert_same_run(killed, runs / "kill" / "b-s0")  # bit-identical to the uninterrupted twin
 
 
-def test_sigterm_on_the_driver_cancels_every_task_and_the_trainings_checkpoint(cluster, tmp_path):
-    sweep_file = write_sweep(tmp_path / "stop.toml", "stop", ["a", "b", "c"], epochs=400)
+@pytest.mark.parametrize("signum, code", [(signal.SIGTERM, 143), (signal.SIGINT, 130)], ids=["SIGTERM", "Ctrl-C"])
+def test_stopping_the_driver_cancels_every_task_and_the_trainings_checkpoint(cluster, tmp_path, signum, code):
+    name = f"stop-{code}"
+    sweep_file = write_sweep(tmp_path / "stop.toml", name, ["a", "b", "c"], epochs=400)
     runs = cluster.base / "shared"
     driver = cluster.agile("sweep", str(sweep_file), "--ray-address", ADDRESS, "--runs-root", str(runs))
-    first_two = [runs / "stop" / f"{g}-s0" for g in ("a", "b")]  # c queues: the cluster has two CPUs
+    first_two = [runs / name / f"{g}-s0" for g in ("a", "b")]  # c queues: the cluster has two CPUs
     wait_for(lambda: all(checkpointed_epochs(r) >= 1 for r in first_two), what="a and b to checkpoint")
-    driver.send_signal(signal.SIGTERM)
+    driver.send_signal(signum)
     out, err = driver.communicate(timeout=120)
-    assert driver.returncode == 143, out + err
+    assert driver.returncode == code, out + err
     assert f"continue from their last checkpoints with: agile sweep {sweep_file} --ray-address {ADDRESS}" in err
     assert "Traceback" not in err
     for run in first_two:
         assert RunManifest.load(run / "manifest.json").status == "interrupted"  # stopped after a checkpoint
         assert training_pid(run) is None
-    assert not (runs / "stop" / "c-s0").exists()  # cancelled while queued: never started
+    assert not (runs / name / "c-s0").exists()  # cancelled while queued: never started
 
 
 @pytest.mark.parametrize("folder, problem", [("hidden", "does not see"), ("ro", "cannot write")])

@@ -22,7 +22,7 @@ from agile_cli.env import core
 from agile_cli.env.batched import A1Batch, StepResult
 from agile_cli.env.config import EnvConfig
 from agile_cli.env.core import yaw_of
-from agile_cli.evaluation.controllers import Controller
+from agile_cli.control.batched import Controller
 from agile_cli.evaluation.signals import tilt_deg
 from agile_cli.robot import a1
 from agile_cli.robot.layout import LEGS

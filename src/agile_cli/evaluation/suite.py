@@ -18,17 +18,19 @@ from __future__ import annotations
 import time
 from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 from pydantic import ValidationError
 
+from agile_cli.choices import CONTROLLERS
+from agile_cli.control.batched import Controller
 from agile_cli.env.config import EnvConfig
 from agile_cli.errors import AgileError
-from agile_cli.evaluation.controllers import Controller, ControllerKind, make_controller
 from agile_cli.evaluation.experiments import EXPERIMENTS, ExperimentResult
 from agile_cli.evaluation.transfer import CONDITIONS, FLAT_SPEEDS
 from agile_cli.evaluation.report import CLIPS_DIR, write_report
 from agile_cli.evaluation.video import render_clips
+from agile_cli.run.controller import load_controller
 
 STAGE = "evaluate"
 DEFAULT_SEED = 0
@@ -36,6 +38,16 @@ DEFAULT_SEED = 0
 
 class SuiteError(AgileError):
     """The suite cannot run as asked; the message says why."""
+
+
+ControllerKind = Literal[CONTROLLERS]
+
+
+def make_controller(run_dir: Path, kind: ControllerKind = "policy") -> tuple[Controller, EnvConfig, str]:
+    """The run's controller of `kind` (`run.controller.load_controller`, the one way every command
+    gets it), the run's environment config and the file it came from."""
+    controller = load_controller(run_dir, kind)
+    return controller, controller.cfg.env, controller.source
 
 
 ROBOT_EXPERIMENTS = ("linear_speed", "omnidirectional", "disturbance")

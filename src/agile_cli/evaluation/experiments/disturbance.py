@@ -19,7 +19,7 @@ import numpy as np
 from agile_cli.env.config import EnvConfig
 from agile_cli.env.seeding import rng as seeded_rng
 from agile_cli.env.state_edits import add_roll_rate, add_trunk_velocity
-from agile_cli.evaluation.controllers import Controller
+from agile_cli.control.batched import Controller
 from agile_cli.evaluation.experiments.protocol import (
     SETTLE_S, aligned_windows, draw_steps, ramped_commands, settle_at_zero,
 )

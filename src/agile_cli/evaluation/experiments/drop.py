@@ -15,7 +15,7 @@ import numpy as np
 from agile_cli.env.config import EnvConfig
 from agile_cli.env.seeding import rng as seeded_rng
 from agile_cli.env.state_edits import hold_trunk, set_attitude
-from agile_cli.evaluation.controllers import Controller
+from agile_cli.control.batched import Controller
 from agile_cli.evaluation.experiments.protocol import SETTLE_S, forward_commands, settle_at_zero
 from agile_cli.evaluation.experiments.recovery import (
     RECOVERY_HOLD_S, RECOVERY_MIN_CONTACTS, RECOVERY_SPEED, RECOVERY_TILT_DEG, wilson_share, wilson_share_keys,

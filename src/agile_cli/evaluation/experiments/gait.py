@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 
 from agile_cli.env.config import EnvConfig
-from agile_cli.evaluation.controllers import Controller
+from agile_cli.control.batched import Controller
 from agile_cli.evaluation.experiments.protocol import SETTLE_S, forward_commands, settle_at_zero
 from agile_cli.evaluation.experiments.result import (
     Experiment, ExperimentResult, finite_median, fraction_true, group_slices,

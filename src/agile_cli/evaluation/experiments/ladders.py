@@ -12,7 +12,7 @@ import numpy as np
 
 from agile_cli.env.config import EnvConfig
 from agile_cli.env.terrain import EVALUATION_TERRAIN_SEEDS
-from agile_cli.evaluation.controllers import Controller
+from agile_cli.control.batched import Controller
 from agile_cli.evaluation.experiments.protocol import SETTLE_S, forward_commands
 from agile_cli.evaluation.experiments.result import Experiment, ExperimentResult, finite_mean, finite_median
 from agile_cli.evaluation.experiments.terrain import TERRAIN_ACCELERATE_S

@@ -7,6 +7,11 @@ robot that falls (trunk or hip touches the ground, or it tips past the training
 termination angle) is not reset; it counts as fallen and its later samples are ignored.
 The definitions of derived numbers are in each experiment's `definitions` text (shown in
 the report) and in `evaluation.signals`.
+
+The robots are driven by any `control.batched.Controller` (`act(obs)`, `reset(mask)`): a run's
+own (`run.controller.load_controller`) or a test's scripted one. Each experiment calls `reset`
+once with an all-True mask of its batch size before its first step, so a controller can size
+its per-robot state there.
 """
 
 from __future__ import annotations
@@ -14,7 +19,7 @@ from __future__ import annotations
 import numpy as np
 
 from agile_cli.env.config import EnvConfig
-from agile_cli.evaluation.controllers import Controller
+from agile_cli.control.batched import Controller
 from agile_cli.evaluation.rollout import Rollout, Trace
 
 SETTLE_S = 1.0  # s at zero command after the spawn, before every experiment

@@ -16,7 +16,7 @@ from agile_cli.env.config import EnvConfig
 from agile_cli.env.core import yaw_of
 from agile_cli.env.seeding import rng as seeded_rng
 from agile_cli.env.state_edits import forward_speed, gravity_body, ground_contacts, set_attitude
-from agile_cli.evaluation.controllers import Controller
+from agile_cli.control.batched import Controller
 from agile_cli.evaluation.experiments.protocol import (
     SETTLE_S, aligned_windows, draw_steps, ramped_commands, settle_at_zero,
 )

@@ -19,7 +19,7 @@ import numpy as np
 
 from agile_cli.env.config import EnvConfig
 from agile_cli.env.observation import OBS_LAYOUT
-from agile_cli.evaluation.controllers import Controller
+from agile_cli.control.batched import Controller
 from agile_cli.evaluation.experiments.protocol import SETTLE_S, in_start_frame, settle_at_zero
 from agile_cli.evaluation.experiments.recovery import RECOVERY_HOLD_S
 from agile_cli.evaluation.experiments.result import (

@@ -27,7 +27,7 @@ import numpy as np
 from agile_cli.choices import EVALUATION_TERRAINS, TRAINING_TERRAINS
 from agile_cli.env.config import EnvConfig
 from agile_cli.env.terrain import EVALUATION_TERRAIN_SEEDS, parse_terrain
-from agile_cli.evaluation.controllers import Controller
+from agile_cli.control.batched import Controller
 from agile_cli.evaluation.experiments.protocol import SETTLE_S, forward_commands
 from agile_cli.evaluation.experiments.result import (
     Target,

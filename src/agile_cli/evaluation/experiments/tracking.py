@@ -12,7 +12,7 @@ import numpy as np
 
 from agile_cli.env.config import EnvConfig
 from agile_cli.env.seeding import rng as seeded_rng
-from agile_cli.evaluation.controllers import Controller
+from agile_cli.control.batched import Controller
 from agile_cli.evaluation.experiments.protocol import (
     SETTLE_S, WALK_START_MPS, constant_command_trace, switch_command_trace,
 )

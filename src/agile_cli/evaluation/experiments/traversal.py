@@ -13,7 +13,7 @@ import numpy as np
 from agile_cli.env.config import EnvConfig
 from agile_cli.env.state_edits import hold_trunk
 from agile_cli.env.terrain import PERIOD, SAMPLE_RESOLUTION, ground_height, make_ground, parse_terrain, wrap_xy
-from agile_cli.evaluation.controllers import Controller
+from agile_cli.control.batched import Controller
 from agile_cli.evaluation.experiments.protocol import in_start_frame, settle_at_zero
 from agile_cli.evaluation.experiments.result import fraction_true, masked_mean, wilson_interval
 from agile_cli.evaluation.rollout import Rollout, Trace
