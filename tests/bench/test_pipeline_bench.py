@@ -171,5 +171,7 @@ def test_bench_targets_reads_every_set_of_a_run_and_names_where_each_was_evaluat
     assert not rows["robot-a1_independent-ideal-20ms/omnidirectional.xy_error_mps"]["met"]  # 0.4 > 0.3
     assert rows["robot-a1_independent-ideal-20ms/omnidirectional.fall_rate"]["met"]
     assert rows["a1-20ms/omnidirectional.fall_rate"]["value"] is None  # not evaluated there: not met
-    table = CliRunner().invoke(app, ["bench", "targets", str(run)], env={"COLUMNS": "200"})
-    assert "robot-a1_independent-ideal-20ms" in table.output and "training model" in table.output
+    from agile_cli.cli.bench_cmds import evaluation_and_metric  # the table's "evaluated on" column
+
+    assert evaluation_and_metric("a1-20ms/omnidirectional.fall_rate") == ("a1-20ms", "omnidirectional.fall_rate")
+    assert evaluation_and_metric("omnidirectional.fall_rate") == ("training model", "omnidirectional.fall_rate")
