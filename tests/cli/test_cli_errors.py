@@ -541,3 +541,10 @@ def test_runs_show_names_the_cpu_and_reads_older_manifests_without_it():
 
     assert _host({"hostname": "h", "cpu_count": 2, "cpu_model": "AMD EPYC 7B13"}) == "h (2 cpus, AMD EPYC 7B13)"
     assert _host({"hostname": "h", "cpu_count": 2}) == "h (2 cpus)"  # written before the model was recorded
+
+
+@pytest.mark.parametrize("extra", [["--quick"], ["--only", "rope"], ["--motor", "a1"], ["--latency-ms", "5"]])
+def test_transfer_with_a_part_of_the_suite_is_one_error_line(tmp_path, extra):
+    result = CliRunner().invoke(app, ["evaluate", str(tmp_path / "missing-run"), "--transfer", *extra])
+    assert result.exit_code == 2 and result.output.startswith("error: --transfer:") and "Traceback" not in result.output
+    assert len(result.output.strip().splitlines()) == 1

@@ -54,6 +54,9 @@ def evaluate(
                                              "or replace another controller's results.")] = False,
 ) -> None:
     """Replay the paper's experiments in simulation; writes RUN/evaluate/report.md, plots, metrics.json, episodes.mcap."""
+    if transfer and (quick or only or motor or latency_ms is not None or robot):
+        fail("--transfer: the transfer conditions go with the whole suite on the run's own model and motors; "
+             "leave out --quick, --only, --motor, --latency-ms and --robot")
     path = resolve_run(run)
     with interrupts_held():
         from agile_cli.pipeline.registry import StageOptions, run_stage
