@@ -101,3 +101,12 @@ def test_the_evaluation_models_are_nominal():
     nominal = A1Batch(cfg.nominal(2), seed=0)
     assert nominal.model.nu == 12  # the ideal motor: the back-EMF is randomized in training only
     nominal.close()
+
+
+@pytest.mark.parametrize("item, low", [("motor_back_emf", -1e9), ("armature", -0.01), ("joint_damping", -0.1),
+                                       ("link_mass", 0.0), ("friction", -0.5)])
+def test_a_range_no_hardware_has_is_refused_naming_the_item(item, low):
+    from agile_cli.rl.config import ConfigError, resolve_config
+
+    with pytest.raises(ConfigError, match=f"randomization: {item}.range: must"):
+        resolve_config("smoke", overrides=[f"env.randomization.{item}.range=[{low}, 1.0]"])

@@ -199,6 +199,18 @@ class RandomizationConfig(Strict):
     def active(self, item: str) -> bool:
         return self.enabled and getattr(self, item).enabled
 
+    @model_validator(mode="after")
+    def _physical_ranges(self) -> "RandomizationConfig":
+        # a negative damping, armature, friction, latency or slope is no hardware; a scale or a
+        # friction coefficient of 0 none either (a negative one makes MuJoCo's model unstable)
+        for item in ("joint_damping", "joint_friction", "armature", "motor_back_emf", "latency"):
+            if getattr(self, item).range[0] < 0:
+                raise ValueError(f"{item}.range: must not go below 0, got {getattr(self, item).range[0]:g}")
+        for item in ("friction", "motor_strength", "link_mass"):
+            if getattr(self, item).range[0] <= 0:
+                raise ValueError(f"{item}.range: must stay above 0, got {getattr(self, item).range[0]:g}")
+        return self
+
 
 class TerminationConfig(Strict):
     """An episode ends early when the trunk or a hip touches the ground, or the body tilts
