@@ -15,7 +15,7 @@ import tomllib
 from pathlib import Path
 from typing import Any, Literal
 
-from pydantic import Field, PositiveFloat, PositiveInt, ValidationError, field_validator, model_validator
+from pydantic import Field, NonNegativeInt, PositiveFloat, PositiveInt, ValidationError, field_validator, model_validator
 
 from agile_cli.choices import PRESETS as PRESET_NAMES
 from agile_cli.choices import SYMMETRY_MODES, TRAINING_TERRAINS
@@ -79,6 +79,10 @@ class CurriculumConfig(Strict):
     reward_threshold: float | None = None
     relative_threshold: float = Field(0.8, gt=0)
     patience_epochs: PositiveInt = 20
+    # A floor on the epochs spent on each terrain before moving on (0: none, the paper's rule).
+    # With cobbles after steps the threshold was held on steps after 42 epochs (seed 3), and the
+    # slopes and steps skills were lost; docs/measurements.md (issue 32).
+    min_epochs_per_terrain: NonNegativeInt = 0
     epochs_per_terrain: PositiveInt = 300  # budget of `agile curriculum` per terrain
     # The ground friction range the stage draws from (env.randomization.friction), None: the
     # train stage's. Wider than training's flat ground so that low friction is met where the
@@ -104,6 +108,13 @@ class CurriculumConfig(Strict):
         if friction is not None and not 0 < friction[0] <= friction[1]:
             raise ValueError(f"needs 0 < low <= high, got {friction[0]:g}, {friction[1]:g}")
         return friction
+
+    @model_validator(mode="after")
+    def _floor_within_budget(self) -> "CurriculumConfig":
+        if self.min_epochs_per_terrain > self.epochs_per_terrain:
+            raise ValueError(f"min_epochs_per_terrain ({self.min_epochs_per_terrain}) exceeds epochs_per_terrain "
+                             f"({self.epochs_per_terrain}): the stage budget could end before the last terrain")
+        return self
 
     @model_validator(mode="after")
     def _levels_of_graded_terrains(self) -> "CurriculumConfig":
@@ -241,8 +252,10 @@ PRESETS: dict[str, dict[str, Any]] = {
         # 0.8 was never held and the stage never reached steps (docs/measurements.md).
         "curriculum": {"relative_threshold": 0.55,
                        # cobbles after steps and lower ground friction: uneven and slippery ground
-                       # where training can teach them; 200 epochs per terrain keep the stage's 600
+                       # where training can teach them; 200 epochs per terrain keep the stage's 600,
+                       # at least 150 on each (steps got 42 without the floor, and its skill was lost)
                        "terrains": ("flat", "slopes", "steps", "cobbles"), "epochs_per_terrain": 200,
+                       "min_epochs_per_terrain": 150,
                        "friction": (0.25, 1.25)},
     },
     "paper": {

@@ -2,8 +2,8 @@
 
 The curriculum stage continues the flat-ground policy over `cfg.curriculum.terrains` without
 "flat" (it was the train stage's ground), moving to the next terrain once the mean reward per
-step has stayed at or above a threshold for `patience_epochs` consecutive epochs
-(`CurriculumState`). The threshold is `reward_threshold` if set, else `relative_threshold` x
+step has stayed at or above a threshold for `patience_epochs` consecutive epochs, and not before
+`min_epochs_per_terrain` epochs on it (`CurriculumState`). The threshold is `reward_threshold` if set, else `relative_threshold` x
 the mean reward of the train stage's last `THRESHOLD_EPOCHS` epochs (`relative_threshold`).
 The stage's budget is `epochs_per_terrain` per terrain unless given (`curriculum_epochs`).
 With `mode = "levels"` the stage mixes its terrains in one batch instead, every robot with
@@ -56,11 +56,13 @@ def relative_threshold(cfg: CurriculumConfig, train_rewards: Sequence[float]) ->
 
 
 class CurriculumState:
-    """Fig. 5C schedule: index into the terrain list and the run of good epochs."""
+    """Fig. 5C schedule: index into the terrain list, the run of good epochs and the epochs
+    spent on the current terrain (moving on needs both: `patience` good epochs in a row and
+    at least `min_epochs` on the terrain)."""
 
-    def __init__(self, terrains: tuple[str, ...], threshold: float, patience: int):
-        self.terrains, self.threshold, self.patience = terrains, threshold, patience
-        self.index, self.streak = 0, 0
+    def __init__(self, terrains: tuple[str, ...], threshold: float, patience: int, min_epochs: int = 0):
+        self.terrains, self.threshold, self.patience, self.min_epochs = terrains, threshold, patience, min_epochs
+        self.index, self.streak, self.epochs_on_terrain = 0, 0, 0
 
     @classmethod
     def for_training(cls, cfg: TrainConfig, terrains: tuple[str, ...] | None = None,
@@ -70,7 +72,7 @@ class CurriculumState:
         if threshold is None:
             threshold = cfg.curriculum.reward_threshold
         return cls(terrains or (cfg.env.terrain,), float("inf") if threshold is None else threshold,
-                   cfg.curriculum.patience_epochs)
+                   cfg.curriculum.patience_epochs, cfg.curriculum.min_epochs_per_terrain)
 
     @property
     def terrain(self) -> str:
@@ -79,19 +81,24 @@ class CurriculumState:
     @property
     def reason(self) -> str:
         """Why the schedule moves on, for the `/curriculum` message."""
-        return f"reward >= {self.threshold:.4g} for {self.patience} epochs"
+        floor = f", after at least {self.min_epochs} epochs on it" if self.min_epochs else ""
+        return f"reward >= {self.threshold:.4g} for {self.patience} epochs{floor}"
 
     def observe(self, mean_reward: float) -> str | None:
         """Feed one epoch's reward; returns the next terrain when it is time to move on."""
         self.streak = self.streak + 1 if mean_reward >= self.threshold else 0
-        if self.streak >= self.patience and self.index + 1 < len(self.terrains):
+        self.epochs_on_terrain += 1
+        ready = self.streak >= self.patience and self.epochs_on_terrain >= self.min_epochs
+        if ready and self.index + 1 < len(self.terrains):
             self.index += 1
-            self.streak = 0
+            self.streak = self.epochs_on_terrain = 0
             return self.terrain
         return None
 
     def state_dict(self) -> dict:
-        return {"index": self.index, "streak": self.streak}
+        return {"index": self.index, "streak": self.streak, "epochs_on_terrain": self.epochs_on_terrain}
 
     def load_state_dict(self, d: dict) -> None:
         self.index, self.streak = int(d["index"]), int(d["streak"])
+        # checkpoints before the floor existed: their runs have none, so the count never decides
+        self.epochs_on_terrain = int(d.get("epochs_on_terrain", 0))
