@@ -254,23 +254,32 @@ def test_a_killed_worker_fails_its_run_alone_and_a_rerun_resumes_it_bit_identica
     assert_same_run(killed, runs / "kill" / "b-s0")  # bit-identical to the uninterrupted twin
 
 
-@pytest.mark.parametrize("signum, code", [(signal.SIGTERM, 143), (signal.SIGINT, 130)], ids=["SIGTERM", "Ctrl-C"])
-def test_stopping_the_driver_cancels_every_task_and_the_trainings_checkpoint(cluster, tmp_path, signum, code):
-    name = f"stop-{code}"
-    sweep_file = write_sweep(tmp_path / "stop.toml", name, ["a", "b", "c"], epochs=400)
+def test_stopping_the_driver_cancels_every_task_and_the_trainings_checkpoint(cluster, tmp_path):
+    """Both signals in one go, on two drivers sharing the cluster's two CPUs: the SIGTERM
+    driver's one run takes a CPU, one of the Ctrl-C driver's two runs the other, and its
+    second queues. Ctrl-C first (so the CPU that SIGTERM frees cannot start the queued run)."""
     runs = cluster.base / "shared"
-    driver = cluster.agile("sweep", str(sweep_file), "--ray-address", ADDRESS, "--runs-root", str(runs))
-    first_two = [runs / name / f"{g}-s0" for g in ("a", "b")]  # c queues: the cluster has two CPUs
-    wait_for(lambda: all(checkpointed_epochs(r) >= 1 for r in first_two), what="a and b to checkpoint")
-    driver.send_signal(signum)
-    out, err = driver.communicate(timeout=120)
-    assert driver.returncode == code, out + err
-    assert f"continue from their last checkpoints with: agile sweep {sweep_file} --ray-address {ADDRESS}" in err
-    assert "Traceback" not in err
-    for run in first_two:
+    sweeps = {code: write_sweep(tmp_path / f"stop-{code}.toml", f"stop-{code}", groups, epochs=400)
+              for code, groups in ((143, ["a"]), (130, ["a", "b"]))}
+    drivers = {}
+    for code in (143, 130):  # one after the other: the SIGTERM driver's run holds its CPU first
+        drivers[code] = cluster.agile("sweep", str(sweeps[code]), "--ray-address", ADDRESS, "--runs-root", str(runs))
+        wait_for(lambda: any(checkpointed_epochs(r) >= 1 for r in (runs / f"stop-{code}").glob("*-s0")),
+                 what=f"a run of stop-{code} to checkpoint")
+    started = {code: sorted((runs / f"stop-{code}").glob("*-s0")) for code in drivers}
+    assert len(started[143]) == 1 and len(started[130]) == 1, started  # two CPUs: the third run queues
+    for code, signum in ((130, signal.SIGINT), (143, signal.SIGTERM)):
+        driver = drivers[code]
+        driver.send_signal(signum)
+        out, err = driver.communicate(timeout=120)
+        assert driver.returncode == code, out + err
+        assert (f"continue from their last checkpoints with: agile sweep {sweeps[code]} --ray-address {ADDRESS}"
+                in err), err
+        assert "Traceback" not in err
+        run = started[code][0]
         assert RunManifest.load(run / "manifest.json").status == "interrupted"  # stopped after a checkpoint
         assert training_pid(run) is None
-    assert not (runs / name / "c-s0").exists()  # cancelled while queued: never started
+    assert sorted((runs / "stop-130").glob("*-s0")) == started[130]  # the queued run was cancelled, never started
 
 
 @pytest.mark.parametrize("folder, problem", [("hidden", "does not see"), ("ro", "cannot write")])
