@@ -7,6 +7,7 @@ import pytest
 from agile_cli.env.batched import LIN_VEL_TERM, A1Batch
 from agile_cli.env.config import EnvConfig, TerrainLevels
 from agile_cli.env.terrain import level_terrain
+from agile_cli.env.terrain_levels import ground_names
 from agile_cli.pipeline import runs
 from agile_cli.robot import a1
 from agile_cli.rl.config import ConfigError, resolve_config
@@ -167,3 +168,32 @@ def test_the_levels_are_tensorboard_scalars_of_their_own_and_plotted_with_titles
 
     assert scalars({"level_slopes": 0.5, "terrain": "slopes+steps"}) == {"curriculum/level_slopes": 0.5}
     assert "level_steps" in TITLES
+
+
+def test_one_level_mixes_any_terrains_at_their_full_difficulty():
+    with pytest.raises(ValueError, match="has no levels"):
+        TerrainLevels(terrains=("slopes", "cobbles"), levels=2)
+    cfg = resolve_config("smoke", overrides=["curriculum.mode=levels", "curriculum.levels=1",
+                                             "curriculum.terrains=[\"flat\", \"slopes\", \"steps\", \"cobbles\"]"])
+    assert cfg.curriculum.stage_terrains == ("slopes", "steps", "cobbles")
+    nominal = {"random_initial_episode_step": False, "randomization": {"enabled": False}}
+    mixed = A1Batch(EnvConfig(num_envs=3, threads=1, terrain="cobbles", **nominal,
+                              terrain_levels=TerrainLevels(terrains=("slopes", "steps", "cobbles"), levels=1)), seed=4)
+    assert ground_names(mixed.cfg) == ["slopes", "steps", "cobbles"] and mixed.env_ground.tolist() == [0, 1, 2]
+    action = np.random.default_rng(0).normal(0, 0.3, (3, 12))
+    for _ in range(5):
+        mixed.step(action)
+    start, targets = mixed.state.copy(), mixed.joint_targets.copy()
+    after = mixed.step(action).obs
+    for i, name in enumerate(("slopes", "steps", "cobbles")):  # each the paper's (or the training) ground itself
+        alone = A1Batch(EnvConfig(num_envs=1, threads=1, terrain=name, **nominal), seed=4)
+        alone.state[:], alone.joint_targets[:], alone.last_action[:] = start[i], targets[i], action[i]
+        alone.command[:] = mixed.command[i]
+        np.testing.assert_array_equal(alone.step(action[i:i + 1]).obs[0], after[i])
+        alone.close()
+    mixed.episode_step[:] = 100
+    mixed._terminated[:] = [True, False, False]
+    mixed.episode_terms[:, LIN_VEL_TERM] = 100.0  # promoted, were there a level above
+    mixed._update_levels(np.arange(3))
+    assert mixed.env_level.tolist() == [0, 0, 0] and mixed.terrain_levels() == {n: 1.0 for n in ("slopes", "steps", "cobbles")}
+    mixed.close()

@@ -239,7 +239,9 @@ class TerrainLevels(Strict):
     easy ones). Every robot starts at level 0.
     legged_gym promotes on distance walked; here commands turn and resample within an episode,
     so the term that scores the command (r_lv) judges instead: a robot standing still is
-    promoted only if standing was its command (tests/env/test_terrain_levels.py)."""
+    promoted only if standing was its command (tests/env/test_terrain_levels.py).
+    With `levels = 1` there is nothing to grade: every robot walks its terrain as it is, which
+    may then be any terrain (cobbles too), a mixed batch that keeps every terrain in view."""
 
     terrains: tuple[str, ...] = ("slopes", "steps")
     levels: LevelCount = 4
@@ -247,13 +249,21 @@ class TerrainLevels(Strict):
 
     @field_validator("terrains")
     @classmethod
-    def _graded_terrains(cls, terrains: tuple[str, ...]) -> tuple[str, ...]:
+    def _some_terrains(cls, terrains: tuple[str, ...]) -> tuple[str, ...]:
         if not terrains:
             raise ValueError("needs at least one terrain")
         for name in terrains:
-            if name not in GRADED_TERRAINS:
-                raise ValueError(f"terrain {name!r} has no levels; choose from {', '.join(GRADED_TERRAINS)}")
+            parse_terrain(name)  # ValueError naming the problem
         return terrains
+
+    @model_validator(mode="after")
+    def _graded_terrains(self) -> "TerrainLevels":
+        # one level is every terrain at its full difficulty: a mixed batch, which any terrain can join
+        ungraded = [t for t in self.terrains if t not in GRADED_TERRAINS]
+        if self.levels > 1 and ungraded:
+            raise ValueError(f"terrain {ungraded[0]!r} has no levels; choose from {', '.join(GRADED_TERRAINS)} "
+                             "(or levels = 1: every terrain at its full difficulty, mixed)")
+        return self
 
 
 class EnvConfig(Strict):

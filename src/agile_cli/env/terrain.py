@@ -212,7 +212,9 @@ def parse_terrain(name: str) -> tuple[str, float | None]:
 def level_terrain(name: str, level: int, levels: int, params: TerrainParams = TerrainParams()) -> str:
     """The graded ground of level `level` (0-based) of `levels` of terrain `name`: its full
     difficulty (the paper's 15 deg, 5 cm) times (level + 1) / levels, e.g. ("steps", 1, 4)
-    -> "steps:0.025" (see `env.config.TerrainLevels`)."""
+    -> "steps:0.025" (see `env.config.TerrainLevels`). One level: the terrain as it is, any terrain."""
+    if levels == 1:
+        return name
     top = {"slopes": params.max_slope_deg, "steps": params.step_height}[name]
     return f"{name}:{top * (level + 1) / levels:g}"
 

@@ -75,7 +75,7 @@ class CurriculumConfig(Strict):
     # "levels": every curriculum terrain at once, a difficulty level per robot
     # (`env.config.TerrainLevels`, legged_gym's terrain levels) for the stage's whole budget
     mode: Literal["sequential", "levels"] = "sequential"
-    levels: LevelCount = 4  # with mode "levels": levels per terrain, the top one the paper's
+    levels: LevelCount = 4  # with mode "levels": levels per terrain, the top one the paper's; 1: mixed, ungraded
     reward_threshold: float | None = None
     relative_threshold: float = Field(0.8, gt=0)
     patience_epochs: PositiveInt = 20
@@ -119,8 +119,9 @@ class CurriculumConfig(Strict):
     @model_validator(mode="after")
     def _levels_of_graded_terrains(self) -> "CurriculumConfig":
         ungraded = [t for t in self.stage_terrains if t not in GRADED_TERRAINS]
-        if self.mode == "levels" and ungraded:
-            raise ValueError(f"mode \"levels\" grades {' and '.join(GRADED_TERRAINS)} only, not {', '.join(ungraded)}")
+        if self.mode == "levels" and self.levels > 1 and ungraded:
+            raise ValueError(f"mode \"levels\" grades {' and '.join(GRADED_TERRAINS)} only, not {', '.join(ungraded)} "
+                             "(levels = 1 mixes any terrains at their full difficulty)")
         return self
 
 
@@ -243,7 +244,11 @@ PRESETS: dict[str, dict[str, Any]] = {
     "small": {
         "epochs": 350, "steps_per_env": 24,
         "env": {"num_envs": 1024, "commands": {"grow_ranges": True, "resample_interval_s": 5.0},
-                "randomization": HARDWARE_RANDOMIZATION},
+                "randomization": {**HARDWARE_RANDOMIZATION,
+                                  # +-1.5 m/s per axis, not legged_gym's 1.0: on the second description the
+                                  # trot pushes inside +-1 (0.5, 1 m/s) were all survived, those of 1.5 and
+                                  # 2 m/s 0.69 and 0.41 (seed 3; docs/measurements.md, issue 32)
+                                  "push": {"max_velocity": 1.5}}},
         # desired_kl 0.01 (rsl_rl's) instead of Table S3's 0.008: with 0.008 the rate collapsed to
         # ~1e-5 once the command ranges widened (mean omnidirectional error of seeds 0-2: 0.250 ->
         # 0.127 m/s with 0.01; docs/measurements.md).
