@@ -428,7 +428,6 @@ def test_the_small_preset_randomizes_the_hardware_and_the_paper_preset_keeps_tab
         assert small.active(item) and not paper.active(item), item
     assert small.joint_damping.range == (0.05, 2.5) and small.joint_damping.distribution == "log_uniform"
     assert small.motor_back_emf.range == (0.0, 1.595)  # ideal to the A1 motor's slope
-    assert (small.push.max_velocity, paper.push.max_velocity) == (1.5, 1.0)  # wider pushes; legged_gym's
     assert paper == RandomizationConfig()  # the class defaults: Table S2's items at legged_gym's ranges
     assert resolve_config("small").curriculum.stage_terrains == ("slopes", "steps", "cobbles")
     assert resolve_config("paper").curriculum.stage_terrains == ("slopes", "steps")
@@ -447,7 +446,6 @@ def test_fig6_trains_what_it_trained_before_the_small_preset_widened_its_randomi
     before = resolve_config("small", overrides=[*sets, "env.randomization.joint_damping.range=[0.05, 0.2]",
                                                 "env.randomization.joint_damping.distribution=\"uniform\"",
                                                 "env.randomization.joint_friction.range=[0.0, 0.05]",
-                                                "env.randomization.push.max_velocity=1.0",
                                                 *(f"env.randomization.{i}.enabled=false"
                                                   for i in ("armature", "link_mass", "motor_back_emf", "latency"))],
                             seed=0)

@@ -244,11 +244,7 @@ PRESETS: dict[str, dict[str, Any]] = {
     "small": {
         "epochs": 350, "steps_per_env": 24,
         "env": {"num_envs": 1024, "commands": {"grow_ranges": True, "resample_interval_s": 5.0},
-                "randomization": {**HARDWARE_RANDOMIZATION,
-                                  # +-1.5 m/s per axis, not legged_gym's 1.0: on the second description the
-                                  # trot pushes inside +-1 (0.5, 1 m/s) were all survived, those of 1.5 and
-                                  # 2 m/s 0.69 and 0.41 (seed 3; docs/measurements.md, issue 32)
-                                  "push": {"max_velocity": 1.5}}},
+                "randomization": HARDWARE_RANDOMIZATION},
         # desired_kl 0.01 (rsl_rl's) instead of Table S3's 0.008: with 0.008 the rate collapsed to
         # ~1e-5 once the command ranges widened (mean omnidirectional error of seeds 0-2: 0.250 ->
         # 0.127 m/s with 0.01; docs/measurements.md).

@@ -38,8 +38,7 @@ from agile_cli.evaluation.signals import first_sustained
 
 
 PUSH_SPEEDS = (0.5, 1.0, 1.5, 2.0, 2.5)  # m/s, instant horizontal velocity changes. Training pushes are uniform
-# per axis (`env.config.PushConfig`): in +-1 m/s by default (up to 1.41 m/s in magnitude: 0.5 and 1.0 m/s
-# lie inside them), in +-1.5 m/s in the small preset (up to 2.12 m/s: 2 m/s lies inside diagonally only)
+# per axis in +-1 m/s (`env.config.PushConfig`), up to 1.41 m/s in magnitude: 0.5 and 1.0 m/s lie inside them
 PUSH_DIRECTIONS = ("front", "front-left", "left", "rear-left", "rear", "rear-right", "right", "front-right")
 # ... every 45 deg counter-clockwise from the robot's heading at the push (left = +y of the robot)
 PUSH_TARGET_UPTO_MPS = 2.0  # the headline push shares count the pushes up to this size
