@@ -225,6 +225,12 @@ class TerminationConfig(Strict):
 LevelCount = Annotated[int, Field(ge=1, le=10)]
 
 
+def ungradable(terrains: tuple[str, ...], levels: int) -> list[str]:
+    """The terrains that cannot have `levels` levels: none with one level (every terrain at its
+    full difficulty: a mixed batch, which any terrain can join), else those not graded."""
+    return [] if levels == 1 else [t for t in terrains if t not in GRADED_TERRAINS]
+
+
 class TerrainLevels(Strict):
     """Mixed terrains in one batch, with a difficulty level per robot (legged_gym's terrain
     levels), instead of the whole batch moving from one terrain to the next (Fig. 5C).
@@ -258,9 +264,7 @@ class TerrainLevels(Strict):
 
     @model_validator(mode="after")
     def _graded_terrains(self) -> "TerrainLevels":
-        # one level is every terrain at its full difficulty: a mixed batch, which any terrain can join
-        ungraded = [t for t in self.terrains if t not in GRADED_TERRAINS]
-        if self.levels > 1 and ungraded:
+        if ungraded := ungradable(self.terrains, self.levels):
             raise ValueError(f"terrain {ungraded[0]!r} has no levels; choose from {', '.join(GRADED_TERRAINS)} "
                              "(or levels = 1: every terrain at its full difficulty, mixed)")
         return self

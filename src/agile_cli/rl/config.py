@@ -19,7 +19,7 @@ from pydantic import Field, NonNegativeInt, PositiveFloat, PositiveInt, Validati
 
 from agile_cli.choices import PRESETS as PRESET_NAMES
 from agile_cli.choices import SYMMETRY_MODES, TRAINING_TERRAINS
-from agile_cli.env.config import EnvConfig, LevelCount, Strict
+from agile_cli.env.config import EnvConfig, LevelCount, Strict, ungradable
 from agile_cli.env.terrain import GRADED_TERRAINS, parse_terrain
 from agile_cli.errors import AgileError
 
@@ -118,8 +118,8 @@ class CurriculumConfig(Strict):
 
     @model_validator(mode="after")
     def _levels_of_graded_terrains(self) -> "CurriculumConfig":
-        ungraded = [t for t in self.stage_terrains if t not in GRADED_TERRAINS]
-        if self.mode == "levels" and self.levels > 1 and ungraded:
+        ungraded = ungradable(self.stage_terrains, self.levels)
+        if self.mode == "levels" and ungraded:
             raise ValueError(f"mode \"levels\" grades {' and '.join(GRADED_TERRAINS)} only, not {', '.join(ungraded)} "
                              "(levels = 1 mixes any terrains at their full difficulty)")
         return self
