@@ -381,6 +381,27 @@ def test_ctrl_c_while_the_cli_loads_is_exit_130_and_one_line(tmp_path):
     assert "Traceback" not in err and err.strip().splitlines()[-1] == "interrupted", err
 
 
+STOP_WHILE_TYPER_BUILDS = (
+    "import os, signal, typer.main\n"
+    "from agile_cli.cli.entry import main\n"
+    "build = typer.main.get_command\n"
+    "def stopped_while_building(app):\n"
+    "    os.kill(os.getpid(), signal.{sig})  # the stop lands after the imports, before the group's handling\n"
+    "    return build(app)\n"
+    "typer.main.get_command = stopped_while_building\n"
+    "main()\n")
+
+
+@pytest.mark.parametrize("sig, code", [("SIGINT", 130), ("SIGTERM", 143)])
+def test_a_stop_while_typer_builds_the_commands_is_one_line(tmp_path, sig, code):
+    """The moment CI once hit (a fast machine: the imports done within 0.4 s, Ctrl-C while Typer
+    builds its click commands, outside the group's handling): one line and 130 / 143."""
+    proc = subprocess.run([sys.executable, "-c", STOP_WHILE_TYPER_BUILDS.format(sig=sig), "runs", "list"],
+                          capture_output=True, text=True, timeout=60, preexec_fn=_terminal_sigint)
+    assert proc.returncode == code, proc.stderr
+    assert proc.stderr.strip().splitlines() == ["interrupted"], proc.stderr
+
+
 @contextlib.contextmanager
 def read_only(path: Path):
     """`path` made read-only for this process, also as root (who ignores permission bits):
