@@ -197,3 +197,43 @@ def test_one_level_mixes_any_terrains_at_their_full_difficulty():
     mixed._update_levels(np.arange(3))
     assert mixed.env_level.tolist() == [0, 0, 0] and mixed.terrain_levels() == {n: 1.0 for n in ("slopes", "steps", "cobbles")}
     mixed.close()
+
+
+def test_a_sequential_entry_may_be_a_mix_of_terrains_walked_after_the_others(tmp_path):
+    """curriculum.terrains = flat, slopes, "steps+cobbles": slopes alone, then one batch with
+    robot i on steps (i even) or cobbles (i odd), each at full difficulty; what the policy
+    trained on then names both parts."""
+    from agile_cli.rl.curriculum import entry_env
+    from agile_cli.run.controller import RunController
+
+    run = tmp_path / "r"
+    cfg = resolve_config("smoke", overrides=["env.threads=2", "torch_threads=1", "epochs=1", "env.episode_length_s=0.2",
+                                             "curriculum.terrains=[\"flat\", \"slopes\", \"steps+cobbles\"]",
+                                             "curriculum.epochs_per_terrain=2", "curriculum.reward_threshold=-100",
+                                             "curriculum.patience_epochs=1"], seed=3)
+    assert cfg.curriculum.stage_terrains == ("slopes", "steps+cobbles") and cfg.curriculum.grounds == ("slopes", "steps", "cobbles")
+    mix = entry_env(cfg.env, "steps+cobbles")
+    assert mix.terrain_levels == TerrainLevels(terrains=("steps", "cobbles"), levels=1) and entry_env(cfg.env, "slopes").terrain_levels is None
+    runs.start_training(cfg, run)
+    result = runs.run_curriculum(run)
+    assert result["status"] == "complete" and result["transitions"] == [{"epoch": 0, "from": "slopes", "to": "steps+cobbles"}]
+    recs = MetricsLog.read(run / "curriculum" / "metrics.jsonl")
+    assert [r["terrain"] for r in recs] == ["slopes", "steps+cobbles", "steps+cobbles", "steps+cobbles"]
+    batch = A1Batch(mix, seed=4)  # the grounds the mixed entry's robots walk
+    assert ground_names(batch.cfg) == ["steps", "cobbles"] and batch.env_ground.tolist() == [i % 2 for i in range(cfg.env.num_envs)]
+    batch.close()
+    stub = RunController.__new__(RunController)
+    stub.cfg, stub.policy_source = cfg, run / "curriculum" / "policy.pt"
+    assert stub.trained_on == ("flat", "slopes", "steps", "cobbles")  # none of them judged as unseen
+
+
+def test_a_mix_names_known_terrains_once_and_only_in_sequential_mode():
+    with pytest.raises(ConfigError, match="unknown terrain 'stepz'"):
+        resolve_config("smoke", overrides=["curriculum.terrains=[\"flat\", \"slopes+stepz\"]"])
+    with pytest.raises(ConfigError, match="names a terrain twice"):
+        resolve_config("smoke", overrides=["curriculum.terrains=[\"flat\", \"steps+steps\"]"])
+    with pytest.raises(ConfigError, match="name them one by one"):
+        resolve_config("smoke", overrides=["curriculum.mode=levels", "curriculum.levels=1",
+                                           "curriculum.terrains=[\"flat\", \"slopes+steps\"]"])
+    with pytest.raises(ValueError, match="unknown terrain"):  # the env itself takes single terrains
+        EnvConfig(terrain="slopes+steps")

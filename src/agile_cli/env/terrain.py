@@ -191,6 +191,20 @@ def _rough(rng: np.random.Generator, amplitude: float, cell: float = ROUGH_CELL)
     return tops[np.ix_(samples, samples)], boxes
 
 
+MIX = "+"  # "slopes+steps+cobbles": one batch of those terrains, each at its full difficulty
+
+
+def mixed_terrains(entry: str) -> tuple[str, ...]:
+    """The terrains of a curriculum entry: "slopes+steps" -> ("slopes", "steps"), "steps" ->
+    ("steps",). ValueError for a bad part (`parse_terrain`) or one named twice."""
+    parts = tuple(entry.split(MIX))
+    for part in parts:
+        parse_terrain(part)
+    if len(set(parts)) < len(parts):
+        raise ValueError(f"terrain mix {entry!r} names a terrain twice")
+    return parts
+
+
 def parse_terrain(name: str) -> tuple[str, float | None]:
     """"slopes:5" -> ("slopes", 5.0); "flat" -> ("flat", None). ValueError for a bad name."""
     base, sep, level = name.partition(":")

@@ -20,7 +20,7 @@ from pydantic import Field, NonNegativeInt, PositiveFloat, PositiveInt, Validati
 from agile_cli.choices import PRESETS as PRESET_NAMES
 from agile_cli.choices import SYMMETRY_MODES, TRAINING_TERRAINS
 from agile_cli.env.config import EnvConfig, LevelCount, Strict, ungradable
-from agile_cli.env.terrain import GRADED_TERRAINS, parse_terrain
+from agile_cli.env.terrain import GRADED_TERRAINS, MIX, mixed_terrains
 from agile_cli.errors import AgileError
 
 log = logging.getLogger(__name__)  # unconfigured, warnings reach stderr as bare lines
@@ -70,7 +70,10 @@ class CurriculumConfig(Strict):
     the last 10 epochs of the stage before (the paper: "after the robot reaches a stable
     reward"; an absolute number would depend on the reward scale of each preset)."""
 
-    terrains: tuple[str, ...] = TRAINING_TERRAINS  # graded steps allowed: "slopes:5", "steps:0.02"
+    # graded steps allowed: "slopes:5", "steps:0.02"; in sequential mode an entry may be a mix,
+    # "slopes+steps+cobbles": one batch of those terrains at full difficulty (robot i on the
+    # (i mod 3)-th), so a last entry can keep every earlier terrain in view
+    terrains: tuple[str, ...] = TRAINING_TERRAINS
     # "sequential": the batch moves terrain by terrain (Fig. 5C, the paper's protocol);
     # "levels": every curriculum terrain at once, a difficulty level per robot
     # (`env.config.TerrainLevels`, legged_gym's terrain levels) for the stage's whole budget
@@ -93,7 +96,7 @@ class CurriculumConfig(Strict):
     @classmethod
     def _known_terrains(cls, terrains: tuple[str, ...]) -> tuple[str, ...]:
         for name in terrains:
-            parse_terrain(name)  # ValueError naming the problem
+            mixed_terrains(name)  # ValueError naming the problem
         return terrains
 
     @property
@@ -101,6 +104,11 @@ class CurriculumConfig(Strict):
         """The curriculum stage's terrains, in order: `terrains` without "flat" (the train
         stage's ground), or all of them if that leaves none."""
         return tuple(t for t in self.terrains if t != "flat") or self.terrains
+
+    @property
+    def grounds(self) -> tuple[str, ...]:
+        """Every terrain the stage's entries walk on, each once (a mix's parts too)."""
+        return tuple(dict.fromkeys(t for entry in self.stage_terrains for t in mixed_terrains(entry)))
 
     @field_validator("friction")
     @classmethod
@@ -118,6 +126,8 @@ class CurriculumConfig(Strict):
 
     @model_validator(mode="after")
     def _levels_of_graded_terrains(self) -> "CurriculumConfig":
+        if self.mode == "levels" and (mixes := [t for t in self.stage_terrains if MIX in t]):
+            raise ValueError(f"mode \"levels\" mixes its terrains itself: name them one by one, not {mixes[0]!r}")
         ungraded = ungradable(self.stage_terrains, self.levels)
         if self.mode == "levels" and ungraded:
             raise ValueError(f"mode \"levels\" grades {' and '.join(GRADED_TERRAINS)} only, not {', '.join(ungraded)} "

@@ -6,6 +6,7 @@ step has stayed at or above a threshold for `patience_epochs` consecutive epochs
 `min_epochs_per_terrain` epochs on it (`CurriculumState`). The threshold is `reward_threshold` if set, else `relative_threshold` x
 the mean reward of the train stage's last `THRESHOLD_EPOCHS` epochs (`relative_threshold`).
 The stage's budget is `epochs_per_terrain` per terrain unless given (`curriculum_epochs`).
+An entry may be a mix, "slopes+steps+cobbles": those terrains in one batch (`entry_env`).
 With `mode = "levels"` the stage mixes its terrains in one batch instead, every robot with
 its own difficulty level (`curriculum_schedule`, `env.config.TerrainLevels`).
 """
@@ -14,7 +15,8 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
-from agile_cli.env.config import TerrainLevels
+from agile_cli.env.config import EnvConfig, TerrainLevels
+from agile_cli.env.terrain import mixed_terrains
 from agile_cli.rl.config import CurriculumConfig, TrainConfig
 
 THRESHOLD_EPOCHS = 10  # the train stage's last epochs whose mean reward a relative threshold scales
@@ -40,6 +42,16 @@ def curriculum_schedule(cfg: TrainConfig) -> tuple[TrainConfig, tuple[str, ...]]
     levels = TerrainLevels(terrains=terrains, levels=cfg.curriculum.levels)
     env = cfg.env.model_copy(update={"terrain": terrains[-1], "terrain_levels": levels})
     return cfg.model_copy(update={"env": env}), ("+".join(terrains),)
+
+
+def entry_env(env: EnvConfig, entry: str) -> EnvConfig:
+    """The env config of one entry of a sequential schedule: its terrain, or for a mix
+    ("slopes+steps+cobbles") those terrains in one batch at their full difficulty (terrain
+    levels with one level)."""
+    terrains = mixed_terrains(entry)
+    if len(terrains) == 1:
+        return env.model_copy(update={"terrain": entry})
+    return env.model_copy(update={"terrain": terrains[-1], "terrain_levels": TerrainLevels(terrains=terrains, levels=1)})
 
 
 def curriculum_epochs(cfg: TrainConfig, epochs: int | None = None) -> int:

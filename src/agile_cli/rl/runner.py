@@ -39,7 +39,7 @@ from agile_cli.rl.checkpoint import (
     rng_state_dict, save_checkpoint,
 )
 from agile_cli.rl.config import TrainConfig, cpu_supports_bf16
-from agile_cli.rl.curriculum import CurriculumState
+from agile_cli.rl.curriculum import CurriculumState, entry_env
 from agile_cli.rl.ppo import PPO
 from agile_cli.rl.training_log import TrainingLog, epoch_record
 from agile_cli.tracking.manifest import MetricsLog, cpu_model
@@ -145,7 +145,7 @@ class Trainer:
         unless `seed` (a resumed checkpoint's) is given."""
         env_cfg = self.cfg.env  # with terrain levels the env mixes its grounds itself
         if env_cfg.terrain_levels is None:
-            env_cfg = env_cfg.model_copy(update={"terrain": self.curriculum.terrains[index]})
+            env_cfg = entry_env(env_cfg, self.curriculum.terrains[index])
         self.env_seed = stage_seed(self.cfg.seed, self.stage, index) if seed is None else int(seed)
         env = AgileEnv(env_cfg, seed=self.env_seed)
         if sim_state is not None:
