@@ -211,7 +211,7 @@ def test_a_sequential_entry_may_be_a_mix_of_terrains_walked_after_the_others(tmp
                                              "curriculum.terrains=[\"flat\", \"slopes\", \"steps+cobbles\"]",
                                              "curriculum.epochs_per_terrain=2", "curriculum.reward_threshold=-100",
                                              "curriculum.patience_epochs=1"], seed=3)
-    assert cfg.curriculum.stage_terrains == ("slopes", "steps+cobbles") and cfg.curriculum.grounds == ("slopes", "steps", "cobbles")
+    assert cfg.curriculum.stage_terrains == ("slopes", "steps+cobbles") and cfg.curriculum.walked_terrains == ("slopes", "steps", "cobbles")
     mix = entry_env(cfg.env, "steps+cobbles")
     assert mix.terrain_levels == TerrainLevels(terrains=("steps", "cobbles"), levels=1) and entry_env(cfg.env, "slopes").terrain_levels is None
     runs.start_training(cfg, run)
@@ -219,6 +219,9 @@ def test_a_sequential_entry_may_be_a_mix_of_terrains_walked_after_the_others(tmp
     assert result["status"] == "complete" and result["transitions"] == [{"epoch": 0, "from": "slopes", "to": "steps+cobbles"}]
     recs = MetricsLog.read(run / "curriculum" / "metrics.jsonl")
     assert [r["terrain"] for r in recs] == ["slopes", "steps+cobbles", "steps+cobbles", "steps+cobbles"]
+    # the levels the trainer's own env reports: none on slopes alone, the mix's two after the switch
+    assert not any(k.startswith("level_") for k in recs[0])
+    assert all(r["level_steps"] == r["level_cobbles"] == 1.0 for r in recs[1:])
     batch = A1Batch(mix, seed=4)  # the grounds the mixed entry's robots walk
     assert ground_names(batch.cfg) == ["steps", "cobbles"] and batch.env_ground.tolist() == [i % 2 for i in range(cfg.env.num_envs)]
     batch.close()

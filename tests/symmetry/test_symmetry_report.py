@@ -368,7 +368,7 @@ def test_sweep_plan_and_actions(tmp_path):
     run = planned[0]
     assert run.log_path == run.run_dir.parent / "a-s0.log"
     start = train_command(run, "start")
-    assert start[1:4] == ["-m", "agile_cli.cli.main", "train"] and start[-3:] == ["--run-dir", str(run.run_dir), "--quiet"]
+    assert start[1:4] == ["-m", "agile_cli.cli.entry", "train"] and start[-3:] == ["--run-dir", str(run.run_dir), "--quiet"]
     assert start[start.index("--set", start.index("epochs=1")) + 1] == "env.randomization.enabled=false"
     assert next_action(run)[0] == "start"
     cfg = resolve_config("smoke", overrides=["epochs=1", "env.randomization.enabled=false"], seed=0).model_dump(mode="json")

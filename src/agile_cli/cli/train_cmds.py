@@ -108,7 +108,7 @@ def _last_epoch(run_dir: Path) -> int:
 
 def curriculum(
     run: Annotated[str, typer.Argument(help="A run whose train stage is complete.")],
-    epochs: Annotated[Optional[int], typer.Option(min=1, help="Total epochs of the stage (default: per-terrain budget x terrains).")] = None,
+    epochs: Annotated[Optional[int], typer.Option(min=1, help="Total epochs of the stage (default: curriculum.epochs_per_terrain x the entries of curriculum.terrains, a mix one entry).")] = None,
     force: Annotated[bool, typer.Option(help="Redo the stage from the trained flat policy.")] = False,
     quiet: Annotated[bool, typer.Option(help="Plain log lines (always so off a terminal).")] = False,
 ) -> None:

@@ -191,13 +191,14 @@ def _rough(rng: np.random.Generator, amplitude: float, cell: float = ROUGH_CELL)
     return tops[np.ix_(samples, samples)], boxes
 
 
-MIX = "+"  # "slopes+steps+cobbles": one batch of those terrains, each at its full difficulty
+MIX_SEPARATOR = "+"  # "slopes+steps+cobbles": one batch of those terrains (see `mixed_terrains`)
 
 
 def mixed_terrains(entry: str) -> tuple[str, ...]:
     """The terrains of a curriculum entry: "slopes+steps" -> ("slopes", "steps"), "steps" ->
-    ("steps",). ValueError for a bad part (`parse_terrain`) or one named twice."""
-    parts = tuple(entry.split(MIX))
+    ("steps",); each part as `parse_terrain` reads it ("slopes:5+steps": 5 deg slopes and the
+    full steps). ValueError for a bad part or one named twice."""
+    parts = tuple(entry.split(MIX_SEPARATOR))
     for part in parts:
         parse_terrain(part)
     if len(set(parts)) < len(parts):

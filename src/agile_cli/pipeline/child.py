@@ -29,7 +29,7 @@ _PR_SET_PDEATHSIG = 1  # <linux/prctl.h>
 
 def agile_command(*args: str) -> list[str]:
     """`agile ARGS` through this Python, so that a Ray worker runs its own environment's agile."""
-    return [sys.executable, "-m", "agile_cli.cli.main", *args]
+    return [sys.executable, "-m", "agile_cli.cli.entry", *args]
 
 
 def _die_with_parent() -> Callable[[], None] | None:

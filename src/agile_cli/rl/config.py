@@ -20,7 +20,7 @@ from pydantic import Field, NonNegativeInt, PositiveFloat, PositiveInt, Validati
 from agile_cli.choices import PRESETS as PRESET_NAMES
 from agile_cli.choices import SYMMETRY_MODES, TRAINING_TERRAINS
 from agile_cli.env.config import EnvConfig, LevelCount, Strict, ungradable
-from agile_cli.env.terrain import GRADED_TERRAINS, MIX, mixed_terrains
+from agile_cli.env.terrain import GRADED_TERRAINS, MIX_SEPARATOR, mixed_terrains
 from agile_cli.errors import AgileError
 
 log = logging.getLogger(__name__)  # unconfigured, warnings reach stderr as bare lines
@@ -71,8 +71,9 @@ class CurriculumConfig(Strict):
     reward"; an absolute number would depend on the reward scale of each preset)."""
 
     # graded steps allowed: "slopes:5", "steps:0.02"; in sequential mode an entry may be a mix,
-    # "slopes+steps+cobbles": one batch of those terrains at full difficulty (robot i on the
-    # (i mod 3)-th), so a last entry can keep every earlier terrain in view
+    # "slopes+steps+cobbles": one batch of its n terrains (robot i on the (i mod n)-th, each as
+    # written: the full difficulty unless graded), so a last entry can keep the earlier terrains
+    # in view. The epoch budget and floor below count a mix as one entry.
     terrains: tuple[str, ...] = TRAINING_TERRAINS
     # "sequential": the batch moves terrain by terrain (Fig. 5C, the paper's protocol);
     # "levels": every curriculum terrain at once, a difficulty level per robot
@@ -86,7 +87,7 @@ class CurriculumConfig(Strict):
     # With cobbles after steps the threshold was held on steps after 42 epochs (seed 3), and the
     # slopes and steps skills were lost; docs/measurements.md (issue 32).
     min_epochs_per_terrain: NonNegativeInt = 0
-    epochs_per_terrain: PositiveInt = 300  # budget of `agile curriculum` per terrain
+    epochs_per_terrain: PositiveInt = 300  # budget of `agile curriculum` per entry of `terrains`
     # The ground friction range the stage draws from (env.randomization.friction), None: the
     # train stage's. Wider than training's flat ground so that low friction is met where the
     # policy already walks (issue 32); the evaluation's tiles and slippery floor stay unseen.
@@ -106,7 +107,7 @@ class CurriculumConfig(Strict):
         return tuple(t for t in self.terrains if t != "flat") or self.terrains
 
     @property
-    def grounds(self) -> tuple[str, ...]:
+    def walked_terrains(self) -> tuple[str, ...]:
         """Every terrain the stage's entries walk on, each once (a mix's parts too)."""
         return tuple(dict.fromkeys(t for entry in self.stage_terrains for t in mixed_terrains(entry)))
 
@@ -125,8 +126,8 @@ class CurriculumConfig(Strict):
         return self
 
     @model_validator(mode="after")
-    def _levels_of_graded_terrains(self) -> "CurriculumConfig":
-        if self.mode == "levels" and (mixes := [t for t in self.stage_terrains if MIX in t]):
+    def _levels_mode_terrains(self) -> "CurriculumConfig":
+        if self.mode == "levels" and (mixes := [t for t in self.stage_terrains if MIX_SEPARATOR in t]):
             raise ValueError(f"mode \"levels\" mixes its terrains itself: name them one by one, not {mixes[0]!r}")
         ungraded = ungradable(self.stage_terrains, self.levels)
         if self.mode == "levels" and ungraded:

@@ -6,7 +6,8 @@ step has stayed at or above a threshold for `patience_epochs` consecutive epochs
 `min_epochs_per_terrain` epochs on it (`CurriculumState`). The threshold is `reward_threshold` if set, else `relative_threshold` x
 the mean reward of the train stage's last `THRESHOLD_EPOCHS` epochs (`relative_threshold`).
 The stage's budget is `epochs_per_terrain` per terrain unless given (`curriculum_epochs`).
-An entry may be a mix, "slopes+steps+cobbles": those terrains in one batch (`entry_env`).
+An entry may be a mix, "slopes+steps+cobbles": those terrains in one batch (`entry_env`), one
+entry to the budget and the floor.
 With `mode = "levels"` the stage mixes its terrains in one batch instead, every robot with
 its own difficulty level (`curriculum_schedule`, `env.config.TerrainLevels`).
 """
@@ -16,7 +17,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 from agile_cli.env.config import EnvConfig, TerrainLevels
-from agile_cli.env.terrain import mixed_terrains
+from agile_cli.env.terrain import MIX_SEPARATOR, mixed_terrains
 from agile_cli.rl.config import CurriculumConfig, TrainConfig
 
 THRESHOLD_EPOCHS = 10  # the train stage's last epochs whose mean reward a relative threshold scales
@@ -39,24 +40,29 @@ def curriculum_schedule(cfg: TrainConfig) -> tuple[TrainConfig, tuple[str, ...]]
         cfg = cfg.model_copy(update={"env": cfg.env.model_copy(update={"randomization": randomization})})
     if cfg.curriculum.mode == "sequential":
         return cfg, terrains
-    levels = TerrainLevels(terrains=terrains, levels=cfg.curriculum.levels)
-    env = cfg.env.model_copy(update={"terrain": terrains[-1], "terrain_levels": levels})
-    return cfg.model_copy(update={"env": env}), ("+".join(terrains),)
+    env = mixed_env(cfg.env, terrains, cfg.curriculum.levels)
+    return cfg.model_copy(update={"env": env}), (MIX_SEPARATOR.join(terrains),)
+
+
+def mixed_env(env: EnvConfig, terrains: tuple[str, ...], levels: int) -> EnvConfig:
+    """`env` with `terrains` in one batch at `levels` levels each (`TerrainLevels`); its
+    `terrain`, which only names the batch in logs, the last of them."""
+    return env.model_copy(update={"terrain": terrains[-1], "terrain_levels": TerrainLevels(terrains=terrains, levels=levels)})
 
 
 def entry_env(env: EnvConfig, entry: str) -> EnvConfig:
     """The env config of one entry of a sequential schedule: its terrain, or for a mix
-    ("slopes+steps+cobbles") those terrains in one batch at their full difficulty (terrain
-    levels with one level)."""
+    ("slopes+steps+cobbles") those terrains in one batch, each as written (terrain levels with
+    one level: nothing graded)."""
     terrains = mixed_terrains(entry)
     if len(terrains) == 1:
         return env.model_copy(update={"terrain": entry})
-    return env.model_copy(update={"terrain": terrains[-1], "terrain_levels": TerrainLevels(terrains=terrains, levels=1)})
+    return mixed_env(env, terrains, levels=1)
 
 
 def curriculum_epochs(cfg: TrainConfig, epochs: int | None = None) -> int:
     """The curriculum stage's epoch total: `epochs` if given, else the per-terrain budget
-    times the number of terrains."""
+    times the number of entries (a mix is one)."""
     return epochs or cfg.curriculum.epochs_per_terrain * len(curriculum_terrains(cfg))
 
 

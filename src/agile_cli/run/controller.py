@@ -60,7 +60,7 @@ class RunController:
         reached or not: a terrain it may have seen is not judged as unseen)."""
         terrains = [self.cfg.env.terrain]
         if self.policy_source.parent.name == "curriculum":
-            terrains += [t for t in self.cfg.curriculum.grounds if t not in terrains]
+            terrains += [t for t in self.cfg.curriculum.walked_terrains if t not in terrains]
         return tuple(terrains)
 
     def act(self, obs: np.ndarray) -> np.ndarray:
