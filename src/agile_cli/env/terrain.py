@@ -199,6 +199,8 @@ def mixed_terrains(entry: str) -> tuple[str, ...]:
     ("steps",); each part as `parse_terrain` reads it ("slopes:5+steps": 5 deg slopes and the
     full steps). ValueError for a bad part or one named twice."""
     parts = tuple(entry.split(MIX_SEPARATOR))
+    if len(parts) > 1 and not all(parts):
+        raise ValueError(f"terrain mix {entry!r} has an empty part")
     for part in parts:
         parse_terrain(part)
     if len(set(parts)) < len(parts):
