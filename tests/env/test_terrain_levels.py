@@ -233,7 +233,7 @@ def test_a_sequential_entry_may_be_a_mix_of_terrains_walked_after_the_others(tmp
 def test_a_mix_names_known_terrains_once_and_only_in_sequential_mode():
     with pytest.raises(ConfigError, match="unknown terrain 'stepz'"):
         resolve_config("smoke", overrides=["curriculum.terrains=[\"flat\", \"slopes+stepz\"]"])
-    with pytest.raises(ConfigError, match="'slopes\+' has an empty part"):
+    with pytest.raises(ConfigError, match=r"'slopes\+' has an empty part"):
         resolve_config("smoke", overrides=["curriculum.terrains=[\"flat\", \"slopes+\"]"])
     with pytest.raises(ConfigError, match="names a terrain twice"):
         resolve_config("smoke", overrides=["curriculum.terrains=[\"flat\", \"steps+steps\"]"])
