@@ -103,7 +103,7 @@ class Cluster:
         """`agile ARGS` as a driver inside the namespace, output (stdout and stderr) piped. SIGINT
         as a terminal's Ctrl-C sends it: a test run in the background (CI) ignores SIGINT, and a
         child would inherit that (Python then installs no KeyboardInterrupt handler)."""
-        return subprocess.Popen(self.ns.command(sys.executable, "-m", "agile_cli.cli.main", *args), cwd=REPO,
+        return subprocess.Popen(self.ns.command(sys.executable, "-m", "agile_cli.cli.entry", *args), cwd=REPO,
                                 env=self.env, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                                 text=True, preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL), **kw)
 

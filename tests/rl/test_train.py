@@ -107,7 +107,7 @@ def _agile(*args, **kw):
     # SIGINT at its default, as a terminal starts a command (a background test run would hand it ignored)
     kw.setdefault("preexec_fn", lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     kw.setdefault("stderr", subprocess.STDOUT)
-    return subprocess.Popen([sys.executable, "-m", "agile_cli.cli.main", *args], stdout=subprocess.PIPE,
+    return subprocess.Popen([sys.executable, "-m", "agile_cli.cli.entry", *args], stdout=subprocess.PIPE,
                             text=True, **kw)
 
 
@@ -214,7 +214,7 @@ def test_curriculum_that_runs_out_of_budget_is_incomplete_and_not_served_as_fini
     with pytest.raises(StageError):
         require_complete(run, "curriculum")
     assert runs.run_curriculum(run)["status"] == "incomplete"  # a rerun does not turn it complete
-    out = subprocess.run([sys.executable, "-m", "agile_cli.cli.main", "curriculum", str(run)], capture_output=True, text=True)
+    out = subprocess.run([sys.executable, "-m", "agile_cli.cli.entry", "curriculum", str(run)], capture_output=True, text=True)
     assert out.returncode == 0 and "curriculum stage incomplete" in out.stderr, out.stderr
 
 
@@ -250,7 +250,7 @@ def test_a_closed_output_pipe_stops_the_training_resumably_with_141(tmp_path):
     assert proc.wait(timeout=120) == 141, err
     assert err.strip().splitlines()[-1] == "stopped: the output pipe was closed" and "Traceback" not in err
     assert RunManifest.load(run / "manifest.json").status == "interrupted"
-    resumed = subprocess.run([sys.executable, "-m", "agile_cli.cli.main", "train", "--resume", str(run), "--quiet"],
+    resumed = subprocess.run([sys.executable, "-m", "agile_cli.cli.entry", "train", "--resume", str(run), "--quiet"],
                              capture_output=True, text=True, timeout=120)
     assert resumed.returncode == 0 and RunManifest.load(run / "manifest.json").status == "finished", resumed.stderr
 
@@ -344,7 +344,7 @@ def test_resume_with_no_intact_checkpoint_is_one_error_line(tmp_path):
     run = _interrupted_run_with_checkpoints(tmp_path, 1)
     only = run / "checkpoints" / "iter_000000.pt"
     only.write_bytes(only.read_bytes()[:100])
-    out = subprocess.run([sys.executable, "-m", "agile_cli.cli.main", "train", "--resume", str(run), "--quiet"],
+    out = subprocess.run([sys.executable, "-m", "agile_cli.cli.entry", "train", "--resume", str(run), "--quiet"],
                          capture_output=True, text=True)
     assert out.returncode == 2 and "Traceback" not in out.stderr
     assert out.stderr.startswith("error:") and "no intact checkpoint" in out.stderr and str(only) in out.stderr

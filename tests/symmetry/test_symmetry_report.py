@@ -550,7 +550,7 @@ def test_sigterm_to_the_sweep_alone_stops_its_trainings_after_a_checkpoint(tmp_p
     training, which checkpoints and stops; the next run never starts; exit code 143."""
     body = SWEEP.replace('set = ["epochs=1"]', 'set = ["epochs=400", "env.threads=1", "torch_threads=1"]')
     sweep_file = write_sweep(tmp_path, body)
-    proc = subprocess.Popen([sys.executable, "-m", "agile_cli.cli.main", "sweep", str(sweep_file), "--runs-root",
+    proc = subprocess.Popen([sys.executable, "-m", "agile_cli.cli.entry", "sweep", str(sweep_file), "--runs-root",
                              str(tmp_path / "runs"), "--parallel", "1"],
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     first = tmp_path / "runs" / "t" / "a-s0"
@@ -623,7 +623,7 @@ def test_a_second_sweep_of_the_same_folder_is_refused(tmp_path):
                                "    print('held', flush=True); time.sleep(60)"], stdout=subprocess.PIPE, text=True)
     try:
         assert holder.stdout.readline().strip() == "held"
-        result = subprocess.run([sys.executable, "-m", "agile_cli.cli.main", "sweep", str(write_sweep(tmp_path, SWEEP)),
+        result = subprocess.run([sys.executable, "-m", "agile_cli.cli.entry", "sweep", str(write_sweep(tmp_path, SWEEP)),
                                  "--runs-root", str(tmp_path / "runs")], capture_output=True, text=True)
     finally:
         holder.kill()

@@ -7,8 +7,6 @@ adds the commands of the command files beside it, in the order `agile --help` li
 
 from __future__ import annotations
 
-import sys
-
 from agile_cli.cli import bench_cmds, evaluate_cmds, train_cmds
 from agile_cli.cli.app import app
 from agile_cli.interrupts import interrupts_held
@@ -28,12 +26,4 @@ def _register_commands() -> None:
     export_cmds.register(app)
 
 
-_register_commands()
-
-
-def main() -> None:  # pragma: no cover - console script entry
-    app()
-
-
-if __name__ == "__main__":  # pragma: no cover
-    sys.exit(app())
+_register_commands()  # the console script and `python -m agile_cli.cli.entry` run `app` (cli/entry.py)

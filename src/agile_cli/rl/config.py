@@ -127,10 +127,11 @@ class CurriculumConfig(Strict):
 
     @model_validator(mode="after")
     def _levels_mode_terrains(self) -> "CurriculumConfig":
-        if self.mode == "levels" and (mixes := [t for t in self.stage_terrains if MIX_SEPARATOR in t]):
+        if self.mode != "levels":
+            return self
+        if mixes := [t for t in self.stage_terrains if MIX_SEPARATOR in t]:
             raise ValueError(f"mode \"levels\" mixes its terrains itself: name them one by one, not {mixes[0]!r}")
-        ungraded = ungradable(self.stage_terrains, self.levels)
-        if self.mode == "levels" and ungraded:
+        if ungraded := ungradable(self.stage_terrains, self.levels):
             raise ValueError(f"mode \"levels\" grades {' and '.join(GRADED_TERRAINS)} only, not {', '.join(ungraded)} "
                              "(levels = 1 mixes any terrains at their full difficulty)")
         return self
