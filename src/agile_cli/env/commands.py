@@ -11,10 +11,17 @@ from agile_cli.env.config import CommandConfig
 
 
 def draw_commands(c: CommandConfig, rng: np.random.Generator, k: int, scale: float) -> np.ndarray:
-    """(k, 3) commands (vx, vy, wz), uniform in the ranges of `c` scaled by `scale`."""
+    """(k, 3) commands (vx, vy, wz) in the ranges of `c` scaled by `scale`: uniform, but for a
+    `corner_share` of them, which lie in the outer `corner_band` of every axis."""
     lo = np.array([c.vx[0], c.vy[0], c.wz[0]])
     hi = np.array([c.vx[1], c.vy[1], c.wz[1]])
-    return rng.uniform(lo, hi, size=(k, 3)) * scale
+    command = rng.uniform(lo, hi, size=(k, 3))
+    if c.corner_share > 0.0:  # draws only then: a run without corners keeps its random stream
+        corner = rng.random(k) < c.corner_share
+        end = np.where(rng.random((k, 3)) < 0.5, lo, hi)  # (k, 3): the corner, axis by axis
+        towards_middle = rng.uniform(0.0, c.corner_band, size=(k, 3)) * (hi - lo)
+        command[corner] = (end + np.sign(lo + hi - 2 * end) * towards_middle)[corner]
+    return command * scale
 
 
 def curriculum_grows(c: CommandConfig, scale: float, lin_vel_tracking: float, steps_since_change: int,

@@ -55,6 +55,12 @@ class CommandConfig(Strict):
     wz: Range = (-3.14, 3.14)
     resample_interval_s: Annotated[float, Field(ge=0.0)] = 0.0  # 0: only at reset, as in the paper
     side_deadband: Annotated[float, Field(ge=0.0)] = 0.0  # |vy| <= deadband counts as side "none"
+    # Share of the drawn commands near the box's corners: each axis within `corner_band` of its
+    # range's width from an end picked at random, all three at once (band 0.25 of -2..2 m/s:
+    # |vx| >= 1). Uniform draws put (2 x 0.25)^3 = 1 in 8 there, and there the command grid's
+    # cells fell (fast sidestep with a fast turn). 0: uniform only, the paper's.
+    corner_share: Annotated[float, Field(ge=0.0, le=1.0)] = 0.0
+    corner_band: Annotated[float, Field(gt=0.0, le=1.0)] = 0.25
     # Growing command ranges (legged_gym's command curriculum): commands are drawn from the ranges
     # scaled by a factor that starts at `scale_start` and grows by `scale_step` after an epoch whose
     # mean linear-velocity tracking term reaches `scale_threshold`, at most once per
