@@ -51,3 +51,17 @@ def test_corners_follow_the_command_scale():
 def test_out_of_range_corner_settings_are_refused(field, value):
     with pytest.raises(ValueError, match=field):
         CommandConfig(**{field: value})
+
+
+def test_the_env_draws_its_commands_with_the_corner_share():
+    from agile_cli.env.batched import A1Batch
+    from agile_cli.env.config import EnvConfig
+
+    cfg = EnvConfig(num_envs=64, threads=1, commands={"corner_share": 1.0})
+    sim = A1Batch(cfg, seed=0)
+    sim.reset(np.ones(64, dtype=bool))
+    bound = np.array([2.0, 2.0, 3.14])
+    assert (np.abs(sim.command) >= 0.5 * bound - 1e-12).all()  # a quarter of each axis's width from its end
+    uniform = A1Batch(EnvConfig(num_envs=64, threads=1), seed=0)
+    uniform.reset(np.ones(64, dtype=bool))
+    assert not (np.abs(uniform.command) >= 0.5 * bound).all()
