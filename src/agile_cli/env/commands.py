@@ -12,7 +12,7 @@ from agile_cli.env.config import CommandConfig
 
 def draw_commands(c: CommandConfig, rng: np.random.Generator, k: int, scale: float) -> np.ndarray:
     """(k, 3) commands (vx, vy, wz) in the ranges of `c` scaled by `scale`: uniform, but for a
-    `corner_share` of them, which lie in the outer `corner_band` of every axis."""
+    `corner_share` of them, which lie within `corner_band` of each axis's width from one of its ends."""
     lo = np.array([c.vx[0], c.vy[0], c.wz[0]])
     hi = np.array([c.vx[1], c.vy[1], c.wz[1]])
     command = rng.uniform(lo, hi, size=(k, 3))
