@@ -17,11 +17,15 @@ import pytest
 
 from agile_cli.pipeline import child
 
-# a stand-in training: on SIGTERM it notes the signal in a file and exits as a training does
+# a stand-in training: on SIGTERM it notes the signal in a file and exits as a training does;
+# the note appears whole (written aside, then renamed), so a test that waits for the file
+# never reads it half written
 TRAINING = textwrap.dedent("""
-    import signal, sys, time
+    import os, signal, sys, time
     def stop(signum, frame):
-        open(sys.argv[1], "w").write(f"stopped by {signum}")
+        with open(sys.argv[1] + ".part", "w") as part:
+            part.write(f"stopped by {signum}")
+        os.replace(sys.argv[1] + ".part", sys.argv[1])
         sys.exit(143)
     signal.signal(signal.SIGTERM, stop)
     open(sys.argv[1] + ".ready", "w").close()
