@@ -377,6 +377,22 @@ def test_the_curriculum_stage_draws_its_own_ground_friction():
         resolve_config("smoke", overrides=["curriculum.friction=[0.0, 1.0]"])
 
 
+def test_the_curriculum_stage_draws_its_own_share_of_corner_commands():
+    from agile_cli.rl.curriculum import curriculum_schedule
+
+    cfg = resolve_config("smoke", overrides=["env.commands.corner_share=0.2", "curriculum.corner_share=0.0"])
+    stage_cfg, _ = curriculum_schedule(cfg)
+    assert stage_cfg.env.commands.corner_share == 0.0 and cfg.env.commands.corner_share == 0.2
+    assert stage_cfg.env.commands.corner_band == cfg.env.commands.corner_band  # only the share is the stage's
+    unset, _ = curriculum_schedule(resolve_config("smoke", overrides=["env.commands.corner_share=0.2"]))
+    assert unset.env.commands.corner_share == 0.2  # None: the train stage's
+    levels_cfg, _ = curriculum_schedule(resolve_config("smoke", overrides=["curriculum.corner_share=0.5",
+                                                                           'curriculum.mode="levels"']))
+    assert levels_cfg.env.commands.corner_share == 0.5
+    with pytest.raises(ConfigError, match="curriculum.corner_share"):
+        resolve_config("smoke", overrides=["curriculum.corner_share=1.5"])
+
+
 def test_a_partial_table_keeps_the_rest_of_its_fields_default():
     """--set on one key of a randomization item keeps the item's own range (it got (0, 0))."""
     cfg = resolve_config("smoke", overrides=["env.randomization.latency.enabled=true"])
@@ -435,7 +451,8 @@ def test_the_small_preset_randomizes_the_hardware_and_the_paper_preset_keeps_tab
 
 def test_fig6_trains_what_it_trained_before_the_small_preset_widened_its_randomization():
     """experiments/fig6.toml moved to the paper preset so that its "dr" group keeps Table S2's
-    randomization; with its settings the training is the small preset's of before."""
+    randomization; with its settings the training is the small preset's of before (before its
+    hardware randomization and its corner commands)."""
     import tomllib
 
     from agile_cli.pipeline.sweep import load_sweep
@@ -446,6 +463,7 @@ def test_fig6_trains_what_it_trained_before_the_small_preset_widened_its_randomi
     before = resolve_config("small", overrides=[*sets, "env.randomization.joint_damping.range=[0.05, 0.2]",
                                                 "env.randomization.joint_damping.distribution=\"uniform\"",
                                                 "env.randomization.joint_friction.range=[0.0, 0.05]",
+                                                "env.commands.corner_share=0.0",  # the small preset's since
                                                 *(f"env.randomization.{i}.enabled=false"
                                                   for i in ("armature", "link_mass", "motor_back_emf", "latency"))],
                             seed=0)

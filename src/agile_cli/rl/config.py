@@ -13,7 +13,7 @@ from __future__ import annotations
 import logging
 import tomllib
 from pathlib import Path
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
 from pydantic import Field, NonNegativeInt, PositiveFloat, PositiveInt, ValidationError, field_validator, model_validator
 
@@ -92,6 +92,10 @@ class CurriculumConfig(Strict):
     # train stage's. Wider than training's flat ground so that low friction is met where the
     # policy already walks (issue 32); the evaluation's tiles and slippery floor stay unseen.
     friction: tuple[float, float] | None = None
+    # The share of commands drawn near the box's corners in this stage (env.commands.corner_share),
+    # None: the train stage's. 0 in the small preset: corners in both stages lost steps and the
+    # A1 motor's speed on seed 4, corners in the train stage only kept them (docs/measurements.md).
+    corner_share: Annotated[float, Field(ge=0.0, le=1.0)] | None = None
 
     @field_validator("terrains")
     @classmethod
@@ -255,7 +259,11 @@ PRESETS: dict[str, dict[str, Any]] = {
     },
     "small": {
         "epochs": 350, "steps_per_env": 24,
-        "env": {"num_envs": 1024, "commands": {"grow_ranges": True, "resample_interval_s": 5.0},
+        # a fifth of the train stage's commands near the box's corners (|vx|, |vy| >= 1 m/s and a
+        # turn >= 1.57 rad/s), where seed 4's grid fell in 12 cells: 0 cells after it (seed 4,
+        # whole pipeline; docs/measurements.md, "Where the grid falls"); the curriculum draws
+        # uniformly (its corner_share below)
+        "env": {"num_envs": 1024, "commands": {"grow_ranges": True, "resample_interval_s": 5.0, "corner_share": 0.2},
                 "randomization": HARDWARE_RANDOMIZATION},
         # desired_kl 0.01 (rsl_rl's) instead of Table S3's 0.008: with 0.008 the rate collapsed to
         # ~1e-5 once the command ranges widened (mean omnidirectional error of seeds 0-2: 0.250 ->
@@ -269,7 +277,7 @@ PRESETS: dict[str, dict[str, Any]] = {
                        # at least 150 on each (steps got 42 without the floor, and its skill was lost)
                        "terrains": ("flat", "slopes", "steps", "cobbles"), "epochs_per_terrain": 200,
                        "min_epochs_per_terrain": 150,
-                       "friction": (0.25, 1.25)},
+                       "friction": (0.25, 1.25), "corner_share": 0.0},
     },
     "paper": {
         "epochs": 1500, "steps_per_env": 24,

@@ -32,12 +32,17 @@ def curriculum_schedule(cfg: TrainConfig) -> tuple[TrainConfig, tuple[str, ...]]
     """The curriculum stage's config and terrain schedule. Sequential: `cfg` and its terrains.
     Levels: the terrains mixed in one batch (`EnvConfig.terrain_levels`), a schedule of one
     entry named after them ("slopes+steps"), so there is nothing to move on to. Either way with
-    the stage's ground friction range (`CurriculumConfig.friction`) where it sets one."""
+    the stage's ground friction range (`CurriculumConfig.friction`) and share of corner commands
+    (`CurriculumConfig.corner_share`) where it sets them."""
     terrains = curriculum_terrains(cfg)
+    env = cfg.env
     if cfg.curriculum.friction is not None:
-        randomization = cfg.env.randomization.model_copy(deep=True)
+        randomization = env.randomization.model_copy(deep=True)
         randomization.friction.range = cfg.curriculum.friction
-        cfg = cfg.model_copy(update={"env": cfg.env.model_copy(update={"randomization": randomization})})
+        env = env.model_copy(update={"randomization": randomization})
+    if cfg.curriculum.corner_share is not None:
+        env = env.model_copy(update={"commands": env.commands.model_copy(update={"corner_share": cfg.curriculum.corner_share})})
+    cfg = cfg.model_copy(update={"env": env})
     if cfg.curriculum.mode == "sequential":
         return cfg, terrains
     env = mixed_env(cfg.env, terrains, cfg.curriculum.levels)
