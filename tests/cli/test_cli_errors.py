@@ -113,6 +113,8 @@ CASES = [
     ("train --resume {root}/run --set epochs=3", "--resume continues RUN with its own config"),
     ("evaluate {root}/run --quick --envs-per-command 0", "--envs-per-command"),
     ("evaluate {root}/run --quick --envs-per-command -3", "--envs-per-command"),
+    ("evaluate {root}/run --quick --speed 7", "--speed"),
+    ("evaluate {root}/run --speed 1", "--speed: goes with --quick"),
     ("evaluate {root}/run --quick --controller bogus", "--controller"),
     ("evaluate {root}/run --quick --controller composite", "mirror stage"),
     ("evaluate {root}/run --quick --robot {root}/nowhere.xml", "nowhere.xml: robot description not found"),
@@ -258,6 +260,14 @@ def test_quick_evaluation_names_its_controller_and_policy_file(bad):
     assert result.exit_code == 0, result.output
     out = json.loads(result.output)
     assert out["controller"] == "policy" and out["source"].endswith("train/policy.pt") and "1.0" in out
+    assert set(out["1.0"]) == {"abs_vx_err", "vx_bias", "fall_rate"}
+
+
+def test_quick_evaluation_runs_the_speeds_asked_for(bad):
+    result = CliRunner().invoke(app, ["evaluate", str(bad / "run"), "--quick", "--json", "--envs-per-command", "1",
+                                      "--speed", "2.5", "--speed", "-0.5", "--speed", "2.5"])
+    assert result.exit_code == 0, result.output
+    assert [k for k in json.loads(result.output) if k[0].isdigit() or k[0] == "-"] == ["2.5", "-0.5"]  # in order, once
 
 
 def test_export_of_an_unfinished_run_is_allowed_only_when_asked_and_then_recorded(bad, tmp_path):

@@ -532,7 +532,7 @@ def test_the_transfer_conditions_write_the_folders_their_targets_read(tmp_path):
     rows = {r["target"]: r for r in read_targets(run / "evaluate", targets_of("transfer"))}
     assert all(r["value"] is not None for r in rows.values()), rows  # every key is written
     flat = json.loads((run / "evaluate" / CONDITIONS[0].folder / "metrics.json").read_text())["experiments"]["flat_check"]
-    assert set(flat["summary"]) >= {f"abs_vx_err_mps_at_{v:.1f}" for v in FLAT_SPEEDS}
+    assert set(flat["summary"]) >= {f"{key}_mps_at_{v:.1f}" for v in FLAT_SPEEDS for key in ("abs_vx_err", "vx_bias")}
     for name in ("robot-a1_independent-ideal-20ms/linear_speed.top_speed_median_best_1s_mps",
                  "a1-20ms/linear_speed.top_speed_median_best_1s_mps",
                  "robot-a1_independent-ideal-20ms/flat_check.worst_abs_vx_err_mps"):

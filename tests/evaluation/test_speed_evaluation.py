@@ -112,6 +112,17 @@ def test_a_robot_that_falls_counts_as_not_completed(cfg):
 
 
 # ------------------------------------------------------------------ command grid
+def test_the_quick_check_says_a_standing_robot_runs_slow_by_the_whole_command(cfg):
+    """The flat check's signed error (mean vx - command): a robot that stands is short by the
+    command at each speed, so its |vx err| and its bias agree in size and the bias is negative."""
+    from agile_cli.evaluation.quick import quick_evaluate
+
+    out = quick_evaluate(StandStill(), cfg, speeds=(0.5, 1.5), envs_per_command=2, duration_s=1.0, settle_s=0.5)
+    for speed, r in out.items():
+        assert r["fall_rate"] == 0.0
+        assert r["vx_bias"] == pytest.approx(-float(speed), abs=0.05) and r["abs_vx_err"] == pytest.approx(-r["vx_bias"], abs=0.02)
+
+
 def test_grid_default_size_resolves_its_cells():
     params = inspect.signature(tracking.command_grid).parameters
     cells = params["points"].default ** 3

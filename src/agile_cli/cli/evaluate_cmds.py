@@ -31,9 +31,11 @@ def evaluate(
              "default: composite if the run's mirror stage is complete, else policy.", show_default=False)] = None,
     only: Annotated[list[str], typer.Option("--only", help=f"Run only these experiments (repeatable): {', '.join(EXPERIMENT_NAMES)}.")] = [],
     video: Annotated[bool, typer.Option(help="Render GIF clips offscreen (EGL, else OSMesa).")] = False,
-    quick: Annotated[bool, typer.Option(help="Only forward-speed tracking and falls on flat ground (0.5/1.0/1.5 m/s).")] = False,
+    quick: Annotated[bool, typer.Option(help="Only forward-speed tracking (|error| and mean error) and falls on flat ground (0.5/1.0/1.5 m/s, or --speed).")] = False,
     as_json: Annotated[bool, typer.Option("--json", help="Print one JSON object.")] = False,
     envs_per_command: Annotated[int, typer.Option(min=1, help="--quick: robots per command.")] = 32,
+    speeds: Annotated[list[float], typer.Option("--speed", min=-6.0, max=6.0, help="--quick: a forward speed command "
+                                                "in m/s (repeatable; default 0.5, 1.0, 1.5).", show_default=False)] = [],
     motor: Annotated[Optional[Motor], typer.Option(help="Evaluate on other motors than the run trained with: ideal, "
                                                        "or a1 (the A1 motor's torque-speed envelope). Results go to "
                                                        "RUN/evaluate/<motor>-<latency>ms/.", show_default=False)] = None,
@@ -57,6 +59,8 @@ def evaluate(
     if transfer and (quick or only or motor or latency_ms is not None or robot):
         fail("--transfer: the transfer conditions go with the whole suite on the run's own model and motors; "
              "leave out --quick, --only, --motor, --latency-ms and --robot")
+    if speeds and not quick:
+        fail("--speed: goes with --quick (the suite's experiments have their own commands)")
     path = resolve_run(run)
     with interrupts_held():
         from agile_cli.pipeline.registry import StageOptions, run_stage
@@ -66,7 +70,8 @@ def evaluate(
     log = (lambda m: None) if as_json or quick else console.print
     actuator = {**({"motor": value(motor)} if motor else {}), **({"latency_s": latency_ms / 1000} if latency_ms is not None else {})}
     options = StageOptions(evaluate_controller=kind, evaluate_video=video, evaluate_quick=quick,
-                           evaluate_only=tuple(only), quick_envs_per_command=envs_per_command, evaluate_actuator=actuator,
+                           evaluate_only=tuple(only), quick_envs_per_command=envs_per_command,
+                           quick_speeds=tuple(dict.fromkeys(speeds)) or None, evaluate_actuator=actuator,
                            evaluate_robot=robot, evaluate_transfer=transfer)
     out = run_stage("evaluate", path, options, force=force, log=log).detail  # one route for every flag
     if quick:
@@ -78,10 +83,11 @@ def evaluate(
         on = f", robot {out['robot']}" if out["robot"] else ""
         table = Table(title=f"quick evaluation of the {kind} controller ({source}), motors {out['actuator']}{on}",
                       header_style="bold cyan")
-        for col in ("command vx (m/s)", "mean |vx err| (m/s)", "fall rate"):
+        for col in ("command vx (m/s)", "mean |vx err| (m/s)", "mean vx - command (m/s)", "fall rate"):
             table.add_column(col, justify="right")
         for speed, r in result.items():
-            table.add_row(speed, "-" if r["abs_vx_err"] is None else f"{r['abs_vx_err']:.3f}", f"{r['fall_rate']:.0%}")
+            table.add_row(speed, "-" if r["abs_vx_err"] is None else f"{r['abs_vx_err']:.3f}",
+                          "-" if r["vx_bias"] is None else f"{r['vx_bias']:+.3f}", f"{r['fall_rate']:.0%}")
         console.print(table)
         return
     if out.get("skipped"):

@@ -34,6 +34,7 @@ def quick_evaluate(controller: Controller, env_cfg: EnvConfig, *, speeds=QUICK_S
     settle = int(round(settle_s / cfg.control_dt))
     alive = np.ones(n, dtype=bool)
     err_sum = np.zeros(n)
+    bias_sum = np.zeros(n)  # signed: whether a robot runs slow or fast, not only by how much
     err_count = np.zeros(n)
     for t in range(steps):
         r = sim.step(controller.act(obs))
@@ -42,6 +43,7 @@ def quick_evaluate(controller: Controller, env_cfg: EnvConfig, *, speeds=QUICK_S
         if t >= settle:
             vx = r.obs[:, 0]  # no observation noise here: the true body-frame vx
             err_sum += np.where(alive, np.abs(vx - command[:, 0]), 0.0)
+            bias_sum += np.where(alive, vx - command[:, 0], 0.0)
             err_count += alive
     sim.close()
     out = {}
@@ -50,6 +52,7 @@ def quick_evaluate(controller: Controller, env_cfg: EnvConfig, *, speeds=QUICK_S
         count = err_count[sl].sum()
         out[f"{speed:.1f}"] = {
             "abs_vx_err": float(err_sum[sl].sum() / count) if count else None,
+            "vx_bias": float(bias_sum[sl].sum() / count) if count else None,  # mean vx - command
             "fall_rate": float(1.0 - alive[sl].mean()),
         }
     return out

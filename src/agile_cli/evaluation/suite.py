@@ -258,8 +258,8 @@ def robot_section(controller: Controller, training_env: EnvConfig, env_cfg: EnvC
     log("evaluate: flat check on the robot description")
     flat = quick_evaluate(controller, env_cfg, **flat_check)
     robots = flat_check.get("envs_per_command", 32)
-    flat_rows = [{"command vx (m/s)": speed, "mean abs vx error (m/s)": r["abs_vx_err"], "fall rate": r["fall_rate"]}
-                 for speed, r in flat.items()]
+    flat_rows = [{"command vx (m/s)": speed, "mean abs vx error (m/s)": r["abs_vx_err"],
+                  "mean vx - command (m/s)": r["vx_bias"], "fall rate": r["fall_rate"]} for speed, r in flat.items()]
     lines = [f"## The robot description: {env_cfg.robot}", "",
              "The controller runs on this description instead of the model it trained on: its joints matched by name, "
              "its drive set to the controller's kp / kd / torque limit, its time step "
@@ -281,6 +281,7 @@ def flat_check_summary(flat: Mapping[str, Mapping[str, float | None]]) -> dict[s
     return {"worst_abs_vx_err_mps": None if None in errors else max(errors),
             "worst_fall_rate": max(r["fall_rate"] for r in flat.values()),
             **{f"abs_vx_err_mps_at_{speed}": r["abs_vx_err"] for speed, r in flat.items()},
+            **{f"vx_bias_mps_at_{speed}": r["vx_bias"] for speed, r in flat.items()},
             **{f"fall_rate_at_{speed}": r["fall_rate"] for speed, r in flat.items()}}
 
 

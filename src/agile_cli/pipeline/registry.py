@@ -46,6 +46,7 @@ class StageOptions:
     evaluate_only: tuple[str, ...] = ()  # evaluate: a part of the suite (the stage stays incomplete)
     evaluate_quick: bool = False  # evaluate: only the flat-ground check; writes nothing into the run
     quick_envs_per_command: int = 32  # evaluate --quick: robots per command
+    quick_speeds: tuple[float, ...] | None = None  # evaluate --quick: its forward speed commands; None: QUICK_SPEEDS
     evaluate_actuator: dict[str, Any] = field(default_factory=dict)  # evaluate: other motors ({"motor", "latency_s"})
     evaluate_robot: Path | None = None  # evaluate: another description of the A1 (an MJCF file)
     export_format: str = "onnx"  # export: onnx | pt2
@@ -112,7 +113,8 @@ def _evaluate(run_dir: Path, o: StageOptions, force: bool, log: Log) -> StageOut
 
         controller = load_controller(run_dir, o.evaluate_controller)
         env_cfg = with_variant(controller.cfg.env, o.evaluate_actuator, o.evaluate_robot)
-        result = quick_evaluate(controller, env_cfg, envs_per_command=o.quick_envs_per_command)
+        result = quick_evaluate(controller, env_cfg, envs_per_command=o.quick_envs_per_command,
+                                **({"speeds": o.quick_speeds} if o.quick_speeds else {}))
         return StageOutcome("evaluate", "incomplete", {"quick": result, "controller": controller.kind,
                                                        "source": controller.source, "actuator": actuator_label(env_cfg),
                                                        "robot": env_cfg.robot})
