@@ -219,3 +219,22 @@ def test_cli_exports_checks_and_writes_parity(composite_run):
     assert parity["latency"]["exported"]["calls"] >= 1000
     bad = CliRunner().invoke(app, ["export-controller", str(composite_run), "--format", "tflite"])
     assert bad.exit_code == 2 and "Invalid value for '--format'" in bad.output and "'onnx', 'pt2'" in bad.output
+
+
+def test_a_run_with_the_filtered_tracking_error_exports_its_longer_observation(tmp_path):
+    """Trained with `env.observation.tracking_error_lowpass_s` (and train-time symmetry, whose
+    maps then span 51 values): the composite exports with 51 inputs, passes parity on the
+    env's own observations, and the metadata says how the robot keeps the filter."""
+    run = tmp_path / "run"
+    start_training(resolve_config("smoke", overrides=["epochs=1", "env.observation.tracking_error_lowpass_s=0.5",
+                                                      'symmetry="loss"']), run)
+    add_mirror_stage(run)
+    result = export_controller(run, "pt2")
+    meta = json.loads(Path(result["metadata"]).read_text())
+    assert meta["inputs"][0]["shape"] == ["batch", 51] and meta["observation"]["size"] == 51
+    assert list(meta["observation"]["blocks"])[-1] == "tracking_error_lowpass"
+    lowpass = meta["observation"]["tracking_error_lowpass"]
+    assert lowpass["time_constant_s"] == 0.5 and lowpass["gain"] == pytest.approx(1 - np.exp(-0.02 / 0.5))
+    assert "m = 0 at start and after a reset" in lowpass["rule"]
+    report = verify_export(run, latency_calls=LATENCY_CALLS)
+    assert report["passed"], report

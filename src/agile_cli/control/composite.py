@@ -51,7 +51,7 @@ import torch
 from torch import nn
 
 from agile_cli.env.mirror import ACTION_MIRROR, SignedPermutation, observation_mirror
-from agile_cli.env.observation import ACTION_SIZE, OBS_LAYOUT, OBS_SIZE, ObservationLayout
+from agile_cli.env.observation import ACTION_SIZE, OBS_LAYOUT, ObservationLayout
 from agile_cli.rl.actor_critic import ActorMean
 from agile_cli.rl.config import TrainConfig
 
@@ -119,7 +119,7 @@ def select(roll: torch.Tensor, mirror_active: torch.Tensor, band: float, advanta
 class CompositeController(nn.Module):
     """The deployed controller of Fig. 5E: trained policy, mirror-world network, selector.
 
-    `forward(obs)` (N, 48) -> actions (N, 12) also advances the per-environment selector
+    `forward(obs)` (N, layout size) -> actions (N, 12) also advances the per-environment selector
     state held in the buffer `mirror_active` (N,), so a batch of robots can be evaluated
     at once; N is fixed by `num_envs` (change it with `resize`). Both networks are
     evaluated for every row and the selector picks per row: branch-free tensor code that
@@ -175,7 +175,7 @@ def composite_payload(actor: ActorMean, advantage: Side, band: float, train_conf
         "advantage": advantage,
         "band": float(band),
         "config": train_config,
-        "obs_layout": OBS_LAYOUT.as_dict(),
+        "obs_layout": TrainConfig.model_validate(train_config).env.obs_layout.as_dict(),
         "policy_source": policy_source,
         "impact_test": impact_test,
     }
@@ -191,7 +191,8 @@ def load_composite(path: Path, num_envs: int = 1) -> tuple[CompositeController, 
 def composite_from_payload(payload: dict[str, Any], num_envs: int = 1) -> CompositeController:
     """The composite controller a `composite_payload` describes."""
     cfg = TrainConfig.model_validate(payload["config"])
-    actor = ActorMean(OBS_SIZE, ACTION_SIZE, tuple(cfg.network.hidden), cfg.ppo.init_noise_std)
+    layout = cfg.env.obs_layout
+    actor = ActorMean(layout.size, ACTION_SIZE, tuple(cfg.network.hidden), cfg.ppo.init_noise_std)
     actor.load_state_dict(payload["actor"])
     actor.eval()
-    return CompositeController(deterministic_policy(actor), payload["advantage"], payload["band"], num_envs)
+    return CompositeController(deterministic_policy(actor), payload["advantage"], payload["band"], num_envs, layout)

@@ -44,7 +44,7 @@ LIN_VEL_TERM = REWARD_TERMS.index("lin_vel")  # r_lv's column of the episode's t
 
 @dataclass
 class StepResult:
-    obs: np.ndarray  # (N, 48), what the policy sees (noise included)
+    obs: np.ndarray  # (N, layout size: 48, or 51 with the filtered tracking error), what the policy sees (noise included)
     reward: np.ndarray  # (N,)
     terms: dict[str, np.ndarray]  # unweighted reward terms, (N,) each
     terminated: np.ndarray  # (N,) bool: fell (or diverged); no bootstrapping
@@ -109,7 +109,12 @@ class A1Batch:
         # each env's push clock runs across episodes from a random phase (see PushConfig)
         self.push_clock = seeded_rng(seed, "push_clock").integers(0, max(self.push_every, 1), size=n)
         self.xy_offset = np.zeros((n, 2))  # wrapped-away displacement, for unwrapped positions
-        self.obs = np.zeros((n, OBS_SIZE))
+        self.layout = cfg.obs_layout
+        self.obs = np.zeros((n, self.layout.size))
+        # the filtered tracking error (EnvConfig.observation): its state and its per-step gain
+        lowpass_s = cfg.observation.tracking_error_lowpass_s
+        self.tracking_error_lowpass = np.zeros((n, 3))
+        self._lowpass_gain = 1.0 - np.exp(-cfg.control_dt / lowpass_s) if lowpass_s > 0 else 0.0
         self.diverged_total = 0  # simulations reset after a blow-up, since construction
         self._pushed = np.zeros(n, dtype=bool)  # pushed during the current step
         # preallocated rollout buffers
@@ -161,6 +166,7 @@ class A1Batch:
                 self.episode_limit[:] = self.rng.integers(1, self.max_steps + 1, size=k)
             self.episode_return[idx] = 0.0
             self.episode_terms[idx] = 0.0
+            self.tracking_error_lowpass[idx] = 0.0
             self.obs[idx] = self._observe(idx)
         return self.obs
 
@@ -311,7 +317,7 @@ class A1Batch:
                 self.command[due] = self._draw_commands(int(due.sum()))
                 # the episode's side is the side of the command in force: a later fall counts there
                 self.episode_side[due] = core.command_side(self.command[due], cfg.commands.side_deadband)
-        self.obs = self._observe(None, body)
+        self.obs = self._observe(None, body, advance_filter=True)
         info = {
             "fell": fell, "diverged": diverged, "knee_contact": knee, "side": side, "pushed": self._pushed.copy(),
             "tracking_error": tracking_error,
@@ -360,11 +366,16 @@ class A1Batch:
             self.state[due, STATE_QVEL.start : STATE_QVEL.start + 2] += self.rng.uniform(-push.max_velocity, push.max_velocity, size=(k, 2))
 
     def refresh_observation(self) -> np.ndarray:
-        """Recompute every observation after the state was edited from outside (pushes, lifts)."""
+        """Recompute every observation after the state was edited from outside (pushes, lifts);
+        no time passes, so the tracking-error filter keeps its state."""
         self.obs = self._observe(None)
         return self.obs
 
-    def _observe(self, idx: np.ndarray | None, body: dict[str, np.ndarray] | None = None) -> np.ndarray:
+    def _observe(self, idx: np.ndarray | None, body: dict[str, np.ndarray] | None = None,
+                 advance_filter: bool = False) -> np.ndarray:
+        """The observations of envs `idx` (None: all): Table S1's 48 values with their noise,
+        then, where the config has it, the filtered tracking error, advanced by one control
+        step with these observations if `advance_filter` (a step, not a reset or a refresh)."""
         sel = slice(None) if idx is None else idx
         qpos, qvel = self.state[sel, STATE_QPOS], self.state[sel, STATE_QVEL]
         if body is None:
@@ -376,7 +387,12 @@ class A1Batch:
             for block in ("base_lin_vel", "base_ang_vel", "gravity", "joint_pos", "joint_vel"):
                 scale[OBS_LAYOUT.slice(block)] = getattr(noise, block)
             obs = obs + self.rng.uniform(-1.0, 1.0, size=obs.shape) * scale
-        return obs
+        if self.layout is OBS_LAYOUT:
+            return obs
+        if advance_filter:
+            error = core.observed_tracking_error(obs, self.command[sel])
+            self.tracking_error_lowpass[sel] += self._lowpass_gain * (error - self.tracking_error_lowpass[sel])
+        return np.concatenate([obs, self.tracking_error_lowpass[sel]], axis=1)
 
     # ------------------------------------------------------------------ body state (evaluations)
     # What experiments read between steps (their edits: `env.state_edits`).

@@ -12,7 +12,6 @@ import mujoco
 from agile_cli.errors import AgileError
 from agile_cli.env.config import EnvConfig
 from agile_cli.env.core import STATE_SIZE
-from agile_cli.env.observation import OBS_SIZE
 from agile_cli.env.randomization import model_motor
 from agile_cli.robot import a1
 from agile_cli.robot.description import build_description_model
@@ -59,7 +58,7 @@ def check_batch_fits(base: mujoco.MjModel, cfg: EnvConfig, available: int | None
     """The same for the batch's own buffers (state, sensors and controls of every physics
     step), with or without randomization: an absurd robot count (an evaluation's
     --envs-per-command 1e9) is one error line, not an OOM kill."""
-    per_env = 8 * (cfg.control.substeps * (base.nsensordata + STATE_SIZE + base.nu) + 4 * STATE_SIZE + 4 * OBS_SIZE)
+    per_env = 8 * (cfg.control.substeps * (base.nsensordata + STATE_SIZE + base.nu) + 4 * STATE_SIZE + 4 * cfg.obs_layout.size)
     need = cfg.num_envs * per_env
     if available is not None and need > available:
         raise EnvError(f"env.num_envs: {cfg.num_envs} simulated robots need {need / 1e9:.1f} GB of buffers, "

@@ -14,6 +14,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, PositiveFloat, PositiveInt, field_validator, model_validator
 
 from agile_cli.choices import MOTORS, PRESETS
+from agile_cli.env.observation import ObservationLayout, observation_layout
 from agile_cli.env.terrain import GRADED_TERRAINS, parse_terrain
 from agile_cli.robot.a1 import PHYSICS_DT
 
@@ -276,6 +277,19 @@ class TerrainLevels(Strict):
         return self
 
 
+class ObservationConfig(Strict):
+    """What the policy sees beyond Table S1's 48 values (env/observation.py: `observation_layout`)."""
+
+    # Time constant (s) of a low-pass filter of the tracking error as the policy observes it
+    # (command - observed vx, vy, wz; observation noise included, as a robot's estimate has it),
+    # appended as the 3-value block "tracking_error_lowpass"; 0: off, Table S1's layout. A
+    # feed-forward policy sees only the present error, so it can correct a steady speed offset
+    # on dynamics it did not expect only in proportion (measured: it keeps 10% at 2 m/s on the
+    # second description); the filtered error lets it act on the error's history, as a PI loop
+    # does on its integral (issue 32; docs/measurements.md, "The transfer's flat error").
+    tracking_error_lowpass_s: Annotated[float, Field(ge=0.0)] = 0.0
+
+
 class EnvConfig(Strict):
     num_envs: PositiveInt = 256
     terrain: str = "flat"
@@ -293,6 +307,7 @@ class EnvConfig(Strict):
     # (`agile evaluate RUN --robot FILE.xml`; robot/description.py says what is kept from it).
     robot: str | None = None
     commands: CommandConfig = CommandConfig()
+    observation: ObservationConfig = ObservationConfig()
     control: ControlConfig = ControlConfig()
     reward: RewardConfig = RewardConfig()
     randomization: RandomizationConfig = RandomizationConfig()
@@ -339,6 +354,12 @@ class EnvConfig(Strict):
     @property
     def max_episode_steps(self) -> int:
         return int(round(self.episode_length_s / self.control_dt))
+
+    @property
+    def obs_layout(self) -> ObservationLayout:
+        """The policy's observation layout under this config (Table S1's, or with the
+        filtered tracking error appended)."""
+        return observation_layout(tracking_error_lowpass=self.observation.tracking_error_lowpass_s > 0)
 
     def nominal(self, num_envs: int, terrain: str = "flat", duration_s: float = 10.0) -> "EnvConfig":
         """This config as every evaluation runs it: the nominal model (randomization off), no

@@ -101,6 +101,13 @@ def observation(
     return obs
 
 
+def observed_tracking_error(obs: np.ndarray, command: np.ndarray) -> np.ndarray:
+    """(N, 3) command - (vx, vy, wz) as Table S1's observation `obs` (N, 48) has them: what a
+    robot's own estimate says, noise included (the input of the filtered tracking error)."""
+    lin, ang = obs[:, OBS_LAYOUT.slice("base_lin_vel")], obs[:, OBS_LAYOUT.slice("base_ang_vel")]
+    return command - np.stack([lin[:, 0], lin[:, 1], ang[:, 2]], axis=1)
+
+
 def reward_terms(
     body: dict[str, np.ndarray],
     command: np.ndarray,

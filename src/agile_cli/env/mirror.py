@@ -81,6 +81,7 @@ def observation_mirror(layout: ObservationLayout = OBS_LAYOUT) -> SignedPermutat
         "joint_pos": (JOINT_MIRROR.perm, JOINT_MIRROR.sign),
         "joint_vel": (JOINT_MIRROR.perm, JOINT_MIRROR.sign),
         "last_action": (JOINT_MIRROR.perm, JOINT_MIRROR.sign),
+        "tracking_error_lowpass": (np.arange(3), COMMAND_SIGN),  # command - (vx, vy, wz): as the command
     }
     perm = np.empty(layout.size, dtype=int)
     sign = np.empty(layout.size)
@@ -105,6 +106,11 @@ class SymmetryMaps:
 
 
 A1_SYMMETRY = SymmetryMaps(observation=OBS_MIRROR, action=ACTION_MIRROR)
+
+
+def a1_symmetry(layout: ObservationLayout = OBS_LAYOUT) -> SymmetryMaps:
+    """The A1's symmetry maps for an observation layout (`EnvConfig.obs_layout`)."""
+    return A1_SYMMETRY if layout == OBS_LAYOUT else SymmetryMaps(observation_mirror(layout), ACTION_MIRROR)
 
 
 def mirror_qpos(qpos: np.ndarray) -> np.ndarray:

@@ -1,7 +1,9 @@
 """The 48-value observation of paper Table S1: one layout object names every slice.
 
 The mirror maps, the exported controller's metadata and the logs read slices from
-`OBS_LAYOUT` rather than from literal indices.
+`OBS_LAYOUT` rather than from literal indices. A config may append the low-pass filtered
+tracking error (`EnvConfig.observation`); `observation_layout` gives the layout of either,
+the Table S1 blocks first and in place.
 """
 
 from __future__ import annotations
@@ -47,3 +49,13 @@ OBS_LAYOUT = ObservationLayout(
 )
 OBS_SIZE = OBS_LAYOUT.size  # 48
 ACTION_SIZE = NUM_JOINTS  # 12
+
+# (command - observed) vx, vy, wz, low-pass filtered (env/batched.py keeps the filter)
+TRACKING_ERROR_LOWPASS = ("tracking_error_lowpass", 3)
+OBS_LAYOUT_WITH_TRACKING_ERROR = ObservationLayout(blocks=OBS_LAYOUT.blocks + (TRACKING_ERROR_LOWPASS,))
+
+
+def observation_layout(tracking_error_lowpass: bool = False) -> ObservationLayout:
+    """Table S1's layout, or with the filtered tracking error appended (`EnvConfig.obs_layout`)."""
+    return OBS_LAYOUT_WITH_TRACKING_ERROR if tracking_error_lowpass else OBS_LAYOUT
+

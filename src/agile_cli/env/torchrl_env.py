@@ -27,7 +27,7 @@ from agile_cli.env.batched import A1Batch
 from agile_cli.env.config import EnvConfig
 from agile_cli.env.core import REWARD_TERMS
 from agile_cli.env.seeding import rng as seeded_rng
-from agile_cli.env.observation import ACTION_SIZE, OBS_SIZE
+from agile_cli.env.observation import ACTION_SIZE
 
 
 class AgileEnv(EnvBase):
@@ -43,7 +43,7 @@ class AgileEnv(EnvBase):
         n = cfg.num_envs
         terms = len(REWARD_TERMS)
         self.observation_spec = Composite(
-            observation=Unbounded(shape=(n, OBS_SIZE), dtype=torch.float32),
+            observation=Unbounded(shape=(n, cfg.obs_layout.size), dtype=torch.float32),
             side=Categorical(3, shape=(n, 1), dtype=torch.int64),  # command side + 1: 0 right, 1 none, 2 left
             stats=Composite(
                 terms=Unbounded(shape=(n, terms), dtype=torch.float64),  # REWARD_TERMS order, unweighted

@@ -38,6 +38,7 @@ from __future__ import annotations
 import contextlib
 import hashlib
 import io
+import math
 import warnings
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
@@ -52,7 +53,8 @@ from torch import nn
 
 from agile_cli.choices import EXPORT_FORMATS
 from agile_cli.control.composite import CompositeController, deterministic_policy
-from agile_cli.env.observation import ACTION_SIZE, OBS_LAYOUT, OBS_SIZE
+from agile_cli.env.config import EnvConfig
+from agile_cli.env.observation import ACTION_SIZE
 from agile_cli.errors import AgileError
 from agile_cli.interrupts import import_held
 from agile_cli.robot import a1
@@ -87,6 +89,22 @@ SELECTOR_RULE = (
     "mirror_active_next = lean < -band or (mirror_active and not lean > band)"
 )
 DRIVE_LAW = "tau = kp * (theta0 + action_scale * action - theta) - kd * theta_dot, |tau| <= torque_limit"
+# how the robot side keeps the block "tracking_error_lowpass" (env/batched.py computes it so)
+TRACKING_ERROR_LOWPASS_RULE = (
+    "e = command - (base_lin_vel[0], base_lin_vel[1], base_ang_vel[2]) of this call's observation; "
+    "m = m + gain * (e - m) once per control step, m = 0 at start and after a reset; "
+    "the block holds m after this step's update; gain = 1 - exp(-control_dt / time_constant_s)"
+)
+
+
+def tracking_error_lowpass_metadata(env: EnvConfig) -> dict[str, Any]:
+    """The filter behind the observation's "tracking_error_lowpass" block, where it has one."""
+    time_constant = env.observation.tracking_error_lowpass_s
+    if time_constant <= 0:
+        return {}
+    return {"tracking_error_lowpass": {"time_constant_s": time_constant, "control_dt": env.control_dt,
+                                       "gain": 1.0 - math.exp(-env.control_dt / time_constant),
+                                       "rule": TRACKING_ERROR_LOWPASS_RULE}}
 
 
 class ExportError(AgileError):
@@ -196,7 +214,8 @@ def write_export(controller: RunController, run_dir: Path, fmt: str, out: Path, 
         stale.unlink(missing_ok=True)
     model_path = out / MODEL_FILES[fmt]
     module = deployed_module(controller)
-    data = onnx_bytes(module) if fmt == "onnx" else pt2_bytes(module)
+    obs_size = controller.cfg.env.obs_layout.size
+    data = onnx_bytes(module, obs_size) if fmt == "onnx" else pt2_bytes(module, obs_size)
     atomic_write_bytes(model_path, data)
     metadata_path = out / METADATA_FILE
     write_json_atomic(metadata_path, {**controller_metadata(controller, run_dir, fmt, model_path),
@@ -204,16 +223,16 @@ def write_export(controller: RunController, run_dir: Path, fmt: str, out: Path, 
     return [model_path, metadata_path]
 
 
-def _example_inputs() -> tuple[torch.Tensor, torch.Tensor]:
+def _example_inputs(obs_size: int) -> tuple[torch.Tensor, torch.Tensor]:
     """Inputs the exporters run the module on: batch 2, so no size is mistaken for a constant."""
-    return torch.zeros(2, OBS_SIZE), torch.tensor([0.0, 1.0])
+    return torch.zeros(2, obs_size), torch.tensor([0.0, 1.0])
 
 
-def _exported_program(module: nn.Module) -> torch.export.ExportedProgram:
+def _exported_program(module: nn.Module, obs_size: int) -> torch.export.ExportedProgram:
     """`torch.export` of the controller with a dynamic batch dimension shared by both inputs."""
     batch = torch.export.Dim("batch", min=1, max=65536)
     with torch.no_grad():
-        return torch.export.export(module, _example_inputs(), dynamic_shapes=({0: batch}, {0: batch}))
+        return torch.export.export(module, _example_inputs(obs_size), dynamic_shapes=({0: batch}, {0: batch}))
 
 
 @contextmanager
@@ -225,13 +244,13 @@ def quiet_exporter() -> Iterator[None]:
         yield
 
 
-def onnx_bytes(module: nn.Module) -> bytes:
+def onnx_bytes(module: nn.Module, obs_size: int) -> bytes:
     """The module as an ONNX model with a dynamic batch dimension (checked by onnx)."""
     onnx = import_extra("onnx")
     import_extra("onnxscript")  # torch's ONNX exporter imports it; said here as one line if missing
 
     with quiet_exporter(), contextlib.redirect_stdout(io.StringIO()):  # the exporter narrates its passes
-        program = torch.onnx.export(_exported_program(module), input_names=list(INPUT_NAMES),
+        program = torch.onnx.export(_exported_program(module, obs_size), input_names=list(INPUT_NAMES),
                                     output_names=list(OUTPUT_NAMES), opset_version=ONNX_OPSET, dynamo=True,
                                     verbose=False)
     buffer = io.BytesIO()
@@ -241,11 +260,11 @@ def onnx_bytes(module: nn.Module) -> bytes:
     return data
 
 
-def pt2_bytes(module: nn.Module) -> bytes:
+def pt2_bytes(module: nn.Module, obs_size: int) -> bytes:
     """The module as a `torch.export` program file (`torch.export.save`)."""
     buffer = io.BytesIO()
     with quiet_exporter():
-        torch.export.save(_exported_program(module), buffer)
+        torch.export.save(_exported_program(module, obs_size), buffer)
     return buffer.getvalue()
 
 
@@ -266,6 +285,7 @@ def controller_metadata(controller: RunController, run_dir: Path, fmt: str, mode
     manifest_path = Path(run_dir) / MANIFEST_FILE
     manifest = RunManifest.load(manifest_path)
     control = controller.cfg.env.control
+    layout = controller.cfg.env.obs_layout
     batch = "batch"
     return {
         "format": fmt,
@@ -274,7 +294,7 @@ def controller_metadata(controller: RunController, run_dir: Path, fmt: str, mode
         "opset": ONNX_OPSET if fmt == "onnx" else None,
         "controller": controller.kind,
         "inputs": [
-            {"name": INPUT_NAMES[0], "dtype": "float32", "shape": [batch, OBS_SIZE],
+            {"name": INPUT_NAMES[0], "dtype": "float32", "shape": [batch, layout.size],
              "description": "raw observation in `observation.blocks` order; the model normalizes it"},
             {"name": INPUT_NAMES[1], "dtype": "float32", "shape": [batch],
              "description": "selector state returned by the previous call; 0 at start and after a reset"},
@@ -285,7 +305,8 @@ def controller_metadata(controller: RunController, run_dir: Path, fmt: str, mode
             {"name": OUTPUT_NAMES[1], "dtype": "float32", "shape": [batch],
              "description": "1 where the mirror-world network acts; pass it as mirror_active next call"},
         ],
-        "observation": {"size": OBS_SIZE, "blocks": OBS_LAYOUT.as_dict()},
+        "observation": {"size": layout.size, "blocks": layout.as_dict(),
+                        **tracking_error_lowpass_metadata(controller.cfg.env)},
         "joint_order": list(JOINT_NAMES),
         "theta0": a1.standing_joint_positions().tolist(),
         "drive": {"law": DRIVE_LAW, "kp": control.kp, "kd": control.kd, "action_scale": control.action_scale,

@@ -21,7 +21,6 @@ import torch
 from agile_cli.control.batched import PolicyController
 from agile_cli.env.batched import A1Batch
 from agile_cli.env.config import EnvConfig
-from agile_cli.env.observation import OBS_SIZE
 from agile_cli.export.controller import (
     FORMATS, INPUT_NAMES, METADATA_FILE, OUTPUT_NAMES, STATE_DTYPE, ExportError, deployed_module, file_sha256,
     import_extra, quiet_exporter,
@@ -97,7 +96,7 @@ def load_exported(export_dir: Path) -> tuple[ExportedController, dict[str, Any]]
 def record_observations(actor: ActorMean, env_cfg: EnvConfig, *, num_envs: int = PARITY_ENVS,
                         duration_s: float = PARITY_DURATION_S, push_interval_s: float = PUSH_INTERVAL_S,
                         push_speed: float = PUSH_SPEED, seed: int = 0) -> np.ndarray:
-    """Observations (steps, num_envs, 48) float32 of the trained policy under lateral pushes.
+    """Observations (steps, num_envs, the layout's size) float32 of the trained policy under lateral pushes.
 
     Nominal model, flat ground, no noise. Pushes come half an interval into each
     interval; a robot that falls keeps lying there (no reset), which is just more data.
@@ -108,7 +107,7 @@ def record_observations(actor: ActorMean, env_cfg: EnvConfig, *, num_envs: int =
     interval = max(1, int(round(push_interval_s / cfg.control_dt)))
     first_side = np.where(np.arange(num_envs) % 2 == 0, 1.0, -1.0)  # +1 = push to the left
     everyone = np.ones(num_envs, dtype=bool)
-    frames = np.empty((steps, num_envs, OBS_SIZE), dtype=np.float32)
+    frames = np.empty((steps, num_envs, cfg.obs_layout.size), dtype=np.float32)
     sim = A1Batch(cfg, seed)
     try:
         for t in range(steps):
@@ -136,7 +135,7 @@ def _torch_threads(count: int) -> Iterator[None]:
 def measure_latency(call: Callable[[np.ndarray, np.ndarray], Any], obs: np.ndarray,
                     calls: int = LATENCY_CALLS) -> dict[str, float]:
     """Median and 99th percentile (ms) of `call(obs_row, state)` at batch 1, one torch thread."""
-    rows = obs.reshape(-1, OBS_SIZE)
+    rows = obs.reshape(-1, obs.shape[-1])
     inputs = [np.ascontiguousarray(rows[i % len(rows)][None]) for i in range(calls)]
     state = np.zeros(1, dtype=STATE_DTYPE)
     times_ms = []

@@ -28,9 +28,9 @@ import numpy as np
 import torch
 from torchrl.collectors import Collector
 
-from agile_cli.env.mirror import A1_SYMMETRY
+from agile_cli.env.mirror import a1_symmetry
 from agile_cli.env.seeding import stage_seed
-from agile_cli.env.observation import ACTION_SIZE, OBS_SIZE
+from agile_cli.env.observation import ACTION_SIZE
 from agile_cli.env.torchrl_env import AgileEnv
 from agile_cli.interrupts import stop_requests
 from agile_cli.rl.actor_critic import build_actor_critic
@@ -115,12 +115,12 @@ class Trainer:
                         "run emulated, ~8x slower than float32 here; network.bf16 = \"auto\" chooses per CPU")
         self.curriculum = CurriculumState.for_training(cfg, terrains, terrain_reward_threshold)
         self.actor, self.critic, self.actor_net, self.critic_net = build_actor_critic(
-            OBS_SIZE, ACTION_SIZE, cfg.network.hidden, cfg.ppo.init_noise_std, cfg.network.bf16 is True
+            cfg.env.obs_layout.size, ACTION_SIZE, cfg.network.hidden, cfg.ppo.init_noise_std, cfg.network.bf16 is True
         )
         if init_weights is not None:
             self.actor_net.load_state_dict(init_weights["actor"])
             self.critic_net.load_state_dict(init_weights["critic"])
-        self.ppo = PPO(cfg, self.actor, self.critic, self.actor_net, symmetry=A1_SYMMETRY)
+        self.ppo = PPO(cfg, self.actor, self.critic, self.actor_net, symmetry=a1_symmetry(cfg.env.obs_layout))
         if init_optimizer is not None and not resume:  # continue an earlier stage's optimizer
             self.ppo.load_state_dict(init_optimizer)
         self.start_epoch = 0

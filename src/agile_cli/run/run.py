@@ -110,14 +110,14 @@ class Run:
     def load_policy(self, stage: str | None = None) -> tuple[ActorMean, TrainConfig, str]:
         """The trained actor (see `policy_path`), the run's config and the file it came from.
         An incomplete curriculum is said so on stderr: its policy is not the one served."""
-        from agile_cli.env.observation import ACTION_SIZE, OBS_SIZE
+        from agile_cli.env.observation import ACTION_SIZE
         from agile_cli.rl.actor_critic import ActorMean
         from agile_cli.rl.checkpoint import load_checkpoint
 
         cfg = self.config()
         path = self.policy_path(stage)
         weights = load_checkpoint(path)
-        actor = ActorMean(OBS_SIZE, ACTION_SIZE, cfg.network.hidden, cfg.ppo.init_noise_std)
+        actor = ActorMean(cfg.env.obs_layout.size, ACTION_SIZE, cfg.network.hidden, cfg.ppo.init_noise_std)
         actor.load_state_dict(weights["actor"])
         actor.eval()
         incomplete = self.curriculum_incomplete() if stage is None else None
