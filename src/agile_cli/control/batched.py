@@ -1,4 +1,4 @@
-"""Controllers as the simulator drives them: numpy observations (N, 48) in, actions (N, 12) out.
+"""Controllers as the simulator drives them: numpy observations (N, 48; 51 with the filtered tracking error) in, actions (N, 12) out.
 
 Every experiment, the impact test, the parity check, play and the benches talk to this
 protocol: `act(obs)` for a batch of robots, and `reset(mask)` where the robots marked

@@ -4,7 +4,7 @@ What a robot runs (paper Fig. 5E) is more than the policy network: observation
 normalization, the trained MLP, the mirror-world network and the roll-angle selector
 with its hysteresis state. `export_controller` writes all of it as ONE model
 
-    (obs [B, 48] float32, mirror_active [B] float32) -> (action [B, 12], mirror_active_next [B] float32)
+    (obs [B, 48] float32 (51 with the filtered tracking error), mirror_active [B] float32) -> (action [B, 12], mirror_active_next [B] float32)
 
 in ONNX (`RUN/export/controller.onnx`) or as a torch.export program (`RUN/export/controller.pt2`).
 The selector state is an explicit input and output: the model itself is stateless and

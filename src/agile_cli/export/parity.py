@@ -50,7 +50,7 @@ LATENCY_WARMUP_CALLS = 100  # caches and allocators settle during the first call
 class ExportedController:
     """An exported model behind one numpy call, as deployment code in Python would run it.
 
-    `controller(obs, mirror_active)` with obs (B, 48) float32 and mirror_active (B,)
+    `controller(obs, mirror_active)` with obs (B, 48 or 51) float32 and mirror_active (B,)
     float32 returns (action (B, 12), mirror_active_next (B,)) as numpy arrays.
     """
 
