@@ -286,7 +286,10 @@ class ObservationConfig(Strict):
     # feed-forward policy sees only the present error, so it can correct a steady speed offset
     # on dynamics it did not expect only in proportion (measured: it keeps 10% at 2 m/s on the
     # second description); the filtered error lets it act on the error's history, as a PI loop
-    # does on its integral (issue 32; docs/measurements.md, "The transfer's flat error").
+    # does on its integral. Off in every preset: on seed 4's train stage it took the offsets
+    # away in sample and on the A1 motor, but cost falls on the second description (with 2 s
+    # all fell at 0.5 m/s) and in training (issue 32; docs/measurements.md, "The transfer's
+    # flat error").
     tracking_error_lowpass_s: Annotated[float, Field(ge=0.0)] = 0.0
 
 
