@@ -111,10 +111,8 @@ class A1Batch:
         self.xy_offset = np.zeros((n, 2))  # wrapped-away displacement, for unwrapped positions
         self.layout = cfg.obs_layout
         self.obs = np.zeros((n, self.layout.size))
-        # the filtered tracking error (EnvConfig.observation): its state and its per-step gain
-        lowpass_s = cfg.observation.tracking_error_lowpass_s
-        self.tracking_error_lowpass = np.zeros((n, 3))
-        self._lowpass_gain = 1.0 - np.exp(-cfg.control_dt / lowpass_s) if lowpass_s > 0 else 0.0
+        self.tracking_error_lowpass = np.zeros((n, 3))  # the filter's state (EnvConfig.observation)
+        self._lowpass_gain = cfg.tracking_error_lowpass_gain
         self.diverged_total = 0  # simulations reset after a blow-up, since construction
         self._pushed = np.zeros(n, dtype=bool)  # pushed during the current step
         # preallocated rollout buffers

@@ -364,6 +364,12 @@ class EnvConfig(Strict):
         filtered tracking error appended)."""
         return observation_layout(tracking_error_lowpass=self.observation.tracking_error_lowpass_s > 0)
 
+    @property
+    def tracking_error_lowpass_gain(self) -> float:
+        """The filtered tracking error's gain per control step, g = 1 - exp(-dt / tau) (0: off)."""
+        tau = self.observation.tracking_error_lowpass_s
+        return float(1.0 - np.exp(-self.control_dt / tau)) if tau > 0 else 0.0
+
     def nominal(self, num_envs: int, terrain: str = "flat", duration_s: float = 10.0) -> "EnvConfig":
         """This config as every evaluation runs it: the nominal model (randomization off), no
         command resampling, `num_envs` robots on `terrain` (no terrain levels), one episode

@@ -105,12 +105,12 @@ class SymmetryMaps:
     action: Callable
 
 
-A1_SYMMETRY = SymmetryMaps(observation=OBS_MIRROR, action=ACTION_MIRROR)
-
-
 def a1_symmetry(layout: ObservationLayout = OBS_LAYOUT) -> SymmetryMaps:
     """The A1's symmetry maps for an observation layout (`EnvConfig.obs_layout`)."""
-    return A1_SYMMETRY if layout == OBS_LAYOUT else SymmetryMaps(observation_mirror(layout), ACTION_MIRROR)
+    return SymmetryMaps(observation=observation_mirror(layout), action=ACTION_MIRROR)
+
+
+A1_SYMMETRY = a1_symmetry()  # Table S1's layout
 
 
 def mirror_qpos(qpos: np.ndarray) -> np.ndarray:

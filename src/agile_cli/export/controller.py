@@ -38,7 +38,6 @@ from __future__ import annotations
 import contextlib
 import hashlib
 import io
-import math
 import warnings
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
@@ -99,11 +98,10 @@ TRACKING_ERROR_LOWPASS_RULE = (
 
 def tracking_error_lowpass_metadata(env: EnvConfig) -> dict[str, Any]:
     """The filter behind the observation's "tracking_error_lowpass" block, where it has one."""
-    time_constant = env.observation.tracking_error_lowpass_s
-    if time_constant <= 0:
+    if env.tracking_error_lowpass_gain == 0:
         return {}
-    return {"tracking_error_lowpass": {"time_constant_s": time_constant, "control_dt": env.control_dt,
-                                       "gain": 1.0 - math.exp(-env.control_dt / time_constant),
+    return {"tracking_error_lowpass": {"time_constant_s": env.observation.tracking_error_lowpass_s,
+                                       "control_dt": env.control_dt, "gain": env.tracking_error_lowpass_gain,
                                        "rule": TRACKING_ERROR_LOWPASS_RULE}}
 
 

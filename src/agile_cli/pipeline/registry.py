@@ -106,15 +106,15 @@ def _evaluate(run_dir: Path, o: StageOptions, force: bool, log: Log) -> StageOut
     """Every route of `agile evaluate`: --quick (writes nothing), --only (a part of the suite:
     the stage stays incomplete) and the whole suite (the stage)."""
     if o.evaluate_quick:
-        from agile_cli.evaluation.quick import quick_evaluate
+        from agile_cli.evaluation.quick import QUICK_SPEEDS, quick_evaluate
         from agile_cli.run.controller import load_controller
 
         from agile_cli.evaluation.suite import actuator_label, with_variant
 
         controller = load_controller(run_dir, o.evaluate_controller)
         env_cfg = with_variant(controller.cfg.env, o.evaluate_actuator, o.evaluate_robot)
-        result = quick_evaluate(controller, env_cfg, envs_per_command=o.quick_envs_per_command,
-                                **({"speeds": o.quick_speeds} if o.quick_speeds else {}))
+        result = quick_evaluate(controller, env_cfg, speeds=o.quick_speeds or QUICK_SPEEDS,
+                                envs_per_command=o.quick_envs_per_command)
         return StageOutcome("evaluate", "incomplete", {"quick": result, "controller": controller.kind,
                                                        "source": controller.source, "actuator": actuator_label(env_cfg),
                                                        "robot": env_cfg.robot})
