@@ -18,7 +18,8 @@ BLOCK = LAYOUT.slice("tracking_error_lowpass")
 
 
 def lowpass_cfg(num_envs: int = 4, **kw) -> EnvConfig:
-    return EnvConfig(num_envs=num_envs, threads=2, observation={"tracking_error_lowpass_s": TIME_CONSTANT}, **kw)
+    kw.setdefault("observation", {"tracking_error_lowpass_s": TIME_CONSTANT})
+    return EnvConfig(num_envs=num_envs, threads=2, **kw)
 
 
 def test_the_block_follows_table_s1_and_is_off_by_default():
@@ -87,3 +88,35 @@ def test_the_torchrl_env_declares_the_longer_observation():
 def test_a_bad_time_constant_is_refused_naming_the_field(value):
     with pytest.raises(ValueError, match="observation.tracking_error_lowpass_s"):
         EnvConfig(observation={"tracking_error_lowpass_s": value})
+
+
+def test_a_clip_bounds_each_component_after_every_update():
+    """Standing under a command of (1, 0.5, -1) with the block clipped to 0.2: the same
+    recursion, each component clipped after its update, so the forward and turn errors
+    (about 1) saturate at +-0.2 within a time constant while nothing exceeds it."""
+    clip = 0.2
+    cfg = lowpass_cfg(observation={"tracking_error_lowpass_s": TIME_CONSTANT,
+                                   "tracking_error_lowpass_clip": clip}).nominal(4, duration_s=2.0)
+    sim = A1Batch(cfg, seed=0)
+    command = np.tile([1.0, 0.5, -1.0], (4, 1))
+    sim.set_command(command)
+    gain = cfg.tracking_error_lowpass_gain
+    expected = np.zeros((4, 3))
+    for _ in range(int(round(TIME_CONSTANT / cfg.control_dt))):
+        obs = sim.step(np.zeros((4, 12))).obs
+        error = core.observed_tracking_error(obs[:, :OBS_SIZE], command)
+        expected = np.clip(expected + gain * (error - expected), -clip, clip)
+        np.testing.assert_allclose(obs[:, BLOCK], expected, atol=1e-12)
+    assert np.abs(obs[:, BLOCK]).max() <= clip
+    np.testing.assert_allclose(obs[:, BLOCK][:, [0, 2]], [[clip, -clip]] * 4)  # saturated
+    sim.close()
+
+
+@pytest.mark.parametrize("observation, field", [
+    ({"tracking_error_lowpass_s": 0.5, "tracking_error_lowpass_clip": 0.0}, "tracking_error_lowpass_clip"),
+    ({"tracking_error_lowpass_s": 0.5, "tracking_error_lowpass_clip": -1}, "tracking_error_lowpass_clip"),
+    ({"tracking_error_lowpass_clip": 0.3}, "tracking_error_lowpass_clip"),  # a clip with the filter off
+])
+def test_a_bad_clip_is_refused_naming_the_field(observation, field):
+    with pytest.raises(ValueError, match=field):
+        EnvConfig(observation=observation)

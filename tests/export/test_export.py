@@ -222,11 +222,12 @@ def test_cli_exports_checks_and_writes_parity(composite_run):
 
 
 def test_a_run_with_the_filtered_tracking_error_exports_its_longer_observation(tmp_path):
-    """Trained with `env.observation.tracking_error_lowpass_s` (and train-time symmetry, whose
+    """Trained with `env.observation.tracking_error_lowpass_s`, clipped, (and train-time symmetry, whose
     maps then span 51 values): the composite exports with 51 inputs, passes parity on the
     env's own observations, and the metadata says how the robot keeps the filter."""
     run = tmp_path / "run"
     start_training(resolve_config("smoke", overrides=["epochs=1", "env.observation.tracking_error_lowpass_s=0.5",
+                                                      "env.observation.tracking_error_lowpass_clip=0.3",
                                                       'symmetry="loss"']), run)
     add_mirror_stage(run)
     result = export_controller(run, "pt2")
@@ -235,6 +236,7 @@ def test_a_run_with_the_filtered_tracking_error_exports_its_longer_observation(t
     assert list(meta["observation"]["blocks"])[-1] == "tracking_error_lowpass"
     lowpass = meta["observation"]["tracking_error_lowpass"]
     assert lowpass["time_constant_s"] == 0.5 and lowpass["gain"] == pytest.approx(1 - np.exp(-0.02 / 0.5))
-    assert "m = 0 at start and after a reset" in lowpass["rule"]
+    assert "m = 0 at start and after a reset" in lowpass["rule"] and "clipped to [-clip, clip]" in lowpass["rule"]
+    assert lowpass["clip"] == 0.3
     report = verify_export(run, latency_calls=LATENCY_CALLS)
     assert report["passed"], report

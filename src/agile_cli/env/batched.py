@@ -113,6 +113,7 @@ class A1Batch:
         self.obs = np.zeros((n, self.layout.size))
         self.tracking_error_lowpass = np.zeros((n, 3))  # the filter's state (EnvConfig.observation)
         self._lowpass_gain = cfg.tracking_error_lowpass_gain
+        self._lowpass_clip = cfg.observation.tracking_error_lowpass_clip
         self.diverged_total = 0  # simulations reset after a blow-up, since construction
         self._pushed = np.zeros(n, dtype=bool)  # pushed during the current step
         # preallocated rollout buffers
@@ -389,7 +390,10 @@ class A1Batch:
             return obs
         if advance_filter:
             error = core.observed_tracking_error(obs, self.command[sel])
-            self.tracking_error_lowpass[sel] += self._lowpass_gain * (error - self.tracking_error_lowpass[sel])
+            updated = self.tracking_error_lowpass[sel] + self._lowpass_gain * (error - self.tracking_error_lowpass[sel])
+            if self._lowpass_clip is not None:
+                updated = np.clip(updated, -self._lowpass_clip, self._lowpass_clip)
+            self.tracking_error_lowpass[sel] = updated
         return np.concatenate([obs, self.tracking_error_lowpass[sel]], axis=1)
 
     # ------------------------------------------------------------------ body state (evaluations)

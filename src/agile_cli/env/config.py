@@ -291,6 +291,18 @@ class ObservationConfig(Strict):
     # all fell at 0.5 m/s) and in training (issue 32; docs/measurements.md, "The transfer's
     # flat error").
     tracking_error_lowpass_s: Annotated[float, Field(ge=0.0)] = 0.0
+    # A bound on each component of the filtered error (m/s for vx, vy; rad/s for wz), applied
+    # after every update: the filter then holds a steady offset (the second description's is
+    # ~0.25 m/s at 2 m/s) but not the large transient errors of a new command, a push or a
+    # stumble, which would otherwise wind it up like an unbounded integrator. None: unbounded.
+    tracking_error_lowpass_clip: PositiveFloat | None = None
+
+    @model_validator(mode="after")
+    def _a_clip_needs_its_filter(self) -> "ObservationConfig":
+        if self.tracking_error_lowpass_clip is not None and self.tracking_error_lowpass_s == 0:
+            raise ValueError("tracking_error_lowpass_clip: bounds the filtered tracking error, which is off "
+                             "(tracking_error_lowpass_s = 0); set a time constant or leave the clip out")
+        return self
 
 
 class EnvConfig(Strict):

@@ -91,7 +91,8 @@ DRIVE_LAW = "tau = kp * (theta0 + action_scale * action - theta) - kd * theta_do
 # how the robot side keeps the block "tracking_error_lowpass" (env/batched.py computes it so)
 TRACKING_ERROR_LOWPASS_RULE = (
     "e = command - (base_lin_vel[0], base_lin_vel[1], base_ang_vel[2]) of this call's observation; "
-    "m = m + gain * (e - m) once per control step, m = 0 at start and after a reset; "
+    "m = m + gain * (e - m) once per control step, then each component of m clipped to [-clip, clip] "
+    "where clip is not null; m = 0 at start and after a reset; "
     "the block holds m after this step's update; gain = 1 - exp(-control_dt / time_constant_s)"
 )
 
@@ -102,6 +103,7 @@ def tracking_error_lowpass_metadata(env: EnvConfig) -> dict[str, Any]:
         return {}
     return {"tracking_error_lowpass": {"time_constant_s": env.observation.tracking_error_lowpass_s,
                                        "control_dt": env.control_dt, "gain": env.tracking_error_lowpass_gain,
+                                       "clip": env.observation.tracking_error_lowpass_clip,
                                        "rule": TRACKING_ERROR_LOWPASS_RULE}}
 
 
