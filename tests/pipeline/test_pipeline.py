@@ -45,6 +45,23 @@ def test_pipeline_runs_stages_in_order_then_skips_them(tmp_path):
     assert all(outcome.skipped for outcome in second.values()), second
 
 
+def test_the_pipeline_runs_every_stage_with_the_filtered_tracking_error(tmp_path):
+    """experiments/pipeline-filtered.toml's observation (51 values: Table S1's and the clipped
+    filtered error) through every stage: the curriculum, the impact test and the mirror world
+    run on the longer layout and the exported controller takes 51 inputs."""
+    import json
+
+    run_dir = tmp_path / "run"
+    file = tmp_path / "pipe.toml"
+    file.write_text(PIPELINE.format(run_dir=run_dir)
+                    + "[env.observation]\ntracking_error_lowpass_s = 0.5\ntracking_error_lowpass_clip = 0.3\n")
+    outcomes = run_pipeline(file, log=lambda m: None)
+    for stage in ("train", "impact-test", "mirror", "export"):
+        assert outcomes[stage].status == "complete", (stage, outcomes[stage])
+    meta = json.loads((run_dir / "export" / "controller.json").read_text())
+    assert meta["observation"]["size"] == 51 and meta["observation"]["tracking_error_lowpass"]["clip"] == 0.3
+
+
 def test_pipeline_file_errors_name_the_problem(tmp_path):
     file = tmp_path / "p.toml"
     file.write_text('preset = "smoke"\n')
@@ -125,5 +142,10 @@ def test_every_pipeline_file_of_experiments_loads():
     assert {p.name for p in files} >= {"pipeline.toml", "pipeline-fast.toml"}
     loaded = {p.name: load_pipeline(p) for p in files}
     default, fast = loaded["pipeline.toml"], loaded["pipeline-fast.toml"]
+    # the filtered pipeline is the default with the clipped filtered tracking error, nothing else
+    filtered = loaded["pipeline-filtered.toml"][1]
+    assert filtered.env.obs_layout.size == 51 and filtered.env.observation.tracking_error_lowpass_clip == 0.3
+    assert filtered.model_copy(update={"env": default[1].env}) == default[1]
+    assert filtered.env.model_copy(update={"observation": default[1].env.observation}) == default[1].env
     assert (default[1].epochs, fast[1].epochs, fast[0].curriculum_epochs) == (350, 250, 300)
     assert default[0].curriculum_epochs is None  # the default: per-terrain budget x terrains

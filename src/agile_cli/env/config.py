@@ -289,7 +289,9 @@ class ObservationConfig(Strict):
     # does on its integral. Off in every preset: on seed 4's train stage it took the offsets
     # away in sample and on the A1 motor, but cost falls on the second description (with 2 s
     # all fell at 0.5 m/s) and in training (issue 32; docs/measurements.md, "The transfer's
-    # flat error").
+    # flat error"). Clipped (below, 0.3), the falls went and the offsets stayed small on seeds
+    # 3 and 4's train stages ("The filtered error, clipped"); still off until a pipeline with
+    # it is measured on the three seeds.
     tracking_error_lowpass_s: Annotated[float, Field(ge=0.0)] = 0.0
     # A bound on each component of the filtered error (m/s for vx, vy; rad/s for wz), applied
     # after every update: the filter then holds a steady offset (the second description's is
